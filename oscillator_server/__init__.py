@@ -1,0 +1,1 @@
+"""oscillator_server package."""

@@ -1,0 +1,399 @@
+"""The contract for anyone writing a solver: the :class:`Solver` base class.
+
+A solver is a plain Python object. The server runtime (``protocol.server``)
+wraps it, speaks ZeroMQ and msgpack, enforces the state machine and turns
+exceptions into error replies; the solver itself never sees a socket.
+Third-party solvers in other languages implement the same rules directly
+against PROTOCOL.md.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .errors import (
+    BadShape,
+    Divergence,
+    InvalidArgument,
+    NonFinite,
+    SolverFailure,
+    StateError,
+    Unsupported,
+)
+from .signals import MAX_ORDER, InputSignal
+from .variables import VARIABLES, variable_shape
+
+__all__ = [
+    "COUPLING_ROLES",
+    "Capabilities",
+    "ConfigureResult",
+    "CouplingSpec",
+    "OutputInfo",
+    "Solver",
+    "StepResult",
+]
+
+COUPLING_ROLES = ("upper", "lower")
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a solver declares in ``hello`` (PROTOCOL.md §5.1).
+
+    ``coupling`` maps a coupling type ("x-t", "x-x") to the roles the solver
+    can play in it ("upper" = owns the sleepers/vehicle side, "lower" = owns
+    the ground). ``rollback`` is True when save/restore is exact.
+    """
+
+    name: str
+    version: str
+    coupling: Mapping[str, tuple[str, ...]]
+    input_orders: tuple[int, ...] = (0, 1, 2)
+    rollback: bool = True
+    description: str = ""
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_wire(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "version": self.version,
+            "coupling": {k: list(v) for k, v in self.coupling.items()},
+            "input_orders": list(self.input_orders),
+            "rollback": self.rollback,
+            "description": self.description,
+            "extra": dict(self.extra),
+        }
+
+
+@dataclass(frozen=True)
+class CouplingSpec:
+    """What the master tells a solver about its place in the coupling.
+
+    ``inputs``: variables it will receive every step; ``outputs``: variables
+    it must return every step (initialize and step replies); ``input_order``:
+    the polynomial order of the inputs (0 = ZOH). ``n_points`` is None when the
+    solver derives the number of coupling points from its own model.
+    """
+
+    type: str
+    role: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    input_order: int = 0
+    n_points: int | None = None
+
+    def to_wire(self) -> dict[str, Any]:
+        return {
+            "type": self.type,
+            "role": self.role,
+            "inputs": list(self.inputs),
+            "outputs": list(self.outputs),
+            "input_order": self.input_order,
+            "n_points": self.n_points,
+        }
+
+    @classmethod
+    def from_wire(cls, d: Mapping[str, Any]) -> CouplingSpec:
+        try:
+            return cls(
+                type=str(d["type"]),
+                role=str(d["role"]),
+                inputs=tuple(str(x) for x in d["inputs"]),
+                outputs=tuple(str(x) for x in d["outputs"]),
+                input_order=int(d.get("input_order", 0)),
+                n_points=None if d.get("n_points") is None else int(d["n_points"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidArgument("coupling", f"malformed coupling description: {exc!r}") from exc
+
+
+@dataclass(frozen=True)
+class OutputInfo:
+    """Description of one output array: shape (``-1`` = varies per step) and unit."""
+
+    shape: tuple[int, ...]
+    unit: str
+    description: str = ""
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"shape": list(self.shape), "unit": self.unit, "description": self.description}
+
+
+@dataclass(frozen=True)
+class ConfigureResult:
+    """What ``_configure_impl`` returns.
+
+    ``n_points``: number of coupling points; ``point_positions``: their
+    abscissa along the track (m), so the master can check both sides agree;
+    ``outputs``: every output array the solver will return (coupling variables
+    and monitored ones); ``info``: free-form facts for the results metadata
+    (DOF count, static-equilibrium statement, microstep, ...).
+    """
+
+    n_points: int
+    outputs: Mapping[str, OutputInfo]
+    point_positions: np.ndarray | None = None
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class StepResult:
+    """What ``_step_impl`` returns: outputs at t+H and step statistics."""
+
+    outputs: dict[str, np.ndarray]
+    microsteps: int = 1
+    iterations: int = 0
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def _time_matches(a: float, b: float) -> bool:
+    return abs(a - b) <= 1e-9 * max(1.0, abs(a), abs(b))
+
+
+class Solver(ABC):
+    """Base class of every solver served over the railcosim protocol.
+
+    The public methods (``configure``, ``initialize``, ``step``, ``save``,
+    ``restore``, ``outputs``, ``finalize``) do the bookkeeping (argument checks,
+    time keeping, counters, wall time); subclasses implement the ``_*_impl``
+    hooks. Rules for writers of a solver:
+
+    1. Declare what you can do in :attr:`capabilities` — coupling types and
+       the role you play in each ("upper" owns the sleepers and, in X-T, the
+       ballast element; "lower" owns the ground), input polynomial orders,
+       whether save/restore is exact. The master refuses any configuration
+       that needs more, before any work starts.
+    2. ``_configure_impl(model, coupling)`` receives the model parameters (a
+       plain mapping of msgpack values, SI units) and a :class:`CouplingSpec`.
+       Validate every parameter there and raise :class:`InvalidArgument`
+       naming the parameter (dotted path, e.g. ``"model.rail.E"``) and its
+       allowed range. Allocate everything the hot loop needs. Return a
+       :class:`ConfigureResult` listing every output you will return.
+    3. ``_initialize_impl(t0)`` puts the model in its initial state (for the
+       railway: the static equilibrium of step 0) and returns the outputs at
+       ``t0``. Coupling outputs are relative to that state.
+    4. ``_step_impl(t, H, inputs)`` advances from ``t`` to exactly ``t + H``.
+       ``inputs`` maps each input variable to an :class:`InputSignal`;
+       evaluate it at your own microstep times (``signal.evaluate(tau, out)``).
+       Return a :class:`StepResult` with every declared output at ``t + H``.
+       Microsteps must end exactly on ``t + H``.
+    5. Units are SI and signs are those of ``protocol.variables``: motion
+       positive upward, ballast force on the lower subsystem positive
+       downward, both relative to the static state.
+    6. If you cannot advance (Newton failure, tolerance not met, divergence),
+       raise :class:`SolverFailure` (or :class:`Divergence`) with ``t`` and the
+       reason, and leave the state exactly as it was before the step: the
+       runtime keeps answering and the master decides.
+    7. ``_save_impl()`` returns an object holding the complete state (copies,
+       not views); ``_restore_impl(state)`` puts it back so that repeating a
+       step after a restore is bit-identical. If you cannot, declare
+       ``rollback=False``.
+    8. Never block forever, never print to stdout, log through ``logging``.
+       Never mutate an array after returning it in outputs (the runtime may
+       still be sending it).
+    9. ``_finalize_impl()`` returns a small summary mapping (counters, totals)
+       and releases large buffers.
+    """
+
+    #: Set by subclasses, or override the property.
+    CAPABILITIES: ClassVar[Capabilities]
+
+    def __init__(self) -> None:
+        self.time: float | None = None
+        self.coupling: CouplingSpec | None = None
+        self.config: ConfigureResult | None = None
+        self.last_outputs: dict[str, np.ndarray] = {}
+        self.counters: dict[str, float] = {}
+        self._reset_counters()
+
+    # ---- declared capabilities ------------------------------------------------
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self.CAPABILITIES
+
+    # ---- public bookkeeping methods (called by the runtime) -------------------
+
+    def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        caps = self.capabilities
+        roles = caps.coupling.get(coupling.type)
+        if roles is None:
+            raise Unsupported(
+                "coupling.type",
+                f"solver {caps.name!r} does not support coupling type {coupling.type!r}; "
+                f"it supports {sorted(caps.coupling)}",
+            )
+        if coupling.role not in roles:
+            raise Unsupported(
+                "coupling.role",
+                f"solver {caps.name!r} cannot play role {coupling.role!r} in "
+                f"{coupling.type!r}; it can play {list(roles)}",
+            )
+        if coupling.input_order not in caps.input_orders:
+            raise Unsupported(
+                "coupling.input_order",
+                f"input order {coupling.input_order} not in declared {list(caps.input_orders)}",
+            )
+        for name in (*coupling.inputs, *coupling.outputs):
+            if name not in VARIABLES:
+                raise InvalidArgument(
+                    "coupling", f"unknown coupling variable {name!r}; known: {sorted(VARIABLES)}"
+                )
+        result = self._configure_impl(model, coupling)
+        missing = [n for n in coupling.outputs if n not in result.outputs]
+        if missing:
+            raise SolverFailure(f"solver does not provide required outputs {missing}")
+        if coupling.n_points is not None and result.n_points != coupling.n_points:
+            raise InvalidArgument(
+                "coupling.n_points",
+                f"master expects {coupling.n_points} coupling points, model has {result.n_points}",
+            )
+        self.coupling = coupling
+        self.config = result
+        self.time = None
+        self.last_outputs = {}
+        self._reset_counters()
+        return result
+
+    def initialize(self, t0: float) -> dict[str, np.ndarray]:
+        self._require_configured("initialize")
+        if not math.isfinite(t0):
+            raise NonFinite("t0", f"must be finite, got {t0!r}")
+        outputs = self._initialize_impl(float(t0))
+        self._check_outputs(outputs, float(t0))
+        self.time = float(t0)
+        self.last_outputs = outputs
+        return outputs
+
+    def step(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
+        coupling = self._require_running("step")
+        if not (math.isfinite(t) and math.isfinite(H)):
+            raise NonFinite("t" if not math.isfinite(t) else "H", "must be finite")
+        if not H > 0.0:
+            raise InvalidArgument("H", f"macro step must be > 0, got {H!r}")
+        now = float(self.time)  # type: ignore[arg-type]  # _require_running checked it
+        if not _time_matches(t, now):
+            raise InvalidArgument(
+                "t", f"step starts at t = {t!r} but the solver is at t = {now!r}"
+            )
+        self._check_inputs(coupling, inputs, t, H)
+        wall0 = time.perf_counter()
+        result = self._step_impl(now, float(H), inputs)
+        wall = time.perf_counter() - wall0
+        t_new = now + H
+        self._check_outputs(result.outputs, t_new)
+        self.time = t_new
+        self.last_outputs = result.outputs
+        self.counters["steps"] += 1
+        self.counters["microsteps"] += result.microsteps
+        self.counters["iterations"] += result.iterations
+        self.counters["wall_time"] += wall
+        result.stats.setdefault("wall_time", wall)
+        return result
+
+    def save(self) -> Any:
+        self._require_running("save")
+        if not self.capabilities.rollback:
+            raise Unsupported("save", "this solver declared rollback=False")
+        return (self.time, dict(self.last_outputs), dict(self.counters), self._save_impl())
+
+    def restore(self, state: Any) -> None:
+        self._require_running("restore")
+        if not self.capabilities.rollback:
+            raise Unsupported("restore", "this solver declared rollback=False")
+        t, outputs, counters, inner = state
+        self._restore_impl(inner)
+        self.time = t
+        self.last_outputs = dict(outputs)
+        self.counters = dict(counters)
+
+    def outputs(self) -> dict[str, np.ndarray]:
+        self._require_running("outputs")
+        return self.last_outputs
+
+    def finalize(self) -> dict[str, Any]:
+        summary = dict(self.counters)
+        if self.config is not None:
+            summary.update(self._finalize_impl())
+        self.time = None
+        return summary
+
+    # ---- hooks ----------------------------------------------------------------
+
+    @abstractmethod
+    def _configure_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec
+    ) -> ConfigureResult: ...
+
+    @abstractmethod
+    def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]: ...
+
+    @abstractmethod
+    def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult: ...
+
+    def _save_impl(self) -> Any:
+        raise Unsupported("save", f"{type(self).__name__} does not implement save/restore")
+
+    def _restore_impl(self, state: Any) -> None:
+        raise Unsupported("restore", f"{type(self).__name__} does not implement save/restore")
+
+    def _finalize_impl(self) -> dict[str, Any]:
+        return {}
+
+    # ---- helpers --------------------------------------------------------------
+
+    def _reset_counters(self) -> None:
+        self.counters = {"steps": 0, "microsteps": 0, "iterations": 0, "wall_time": 0.0}
+
+    def _require_configured(self, op: str) -> CouplingSpec:
+        if self.coupling is None or self.config is None:
+            raise StateError(f"{op} before configure")
+        return self.coupling
+
+    def _require_running(self, op: str) -> CouplingSpec:
+        coupling = self._require_configured(op)
+        if self.time is None:
+            raise StateError(f"{op} before initialize")
+        return coupling
+
+    def _check_inputs(
+        self, coupling: CouplingSpec, inputs: Mapping[str, InputSignal], t: float, H: float
+    ) -> None:
+        expected = set(coupling.inputs)
+        got = set(inputs)
+        if got != expected:
+            raise InvalidArgument(
+                "inputs",
+                f"expected inputs {sorted(expected)}, got {sorted(got)}",
+            )
+        n = self.config.n_points if self.config is not None else 0
+        for name, sig in inputs.items():
+            want = variable_shape(name, n)
+            if tuple(sig.shape) != want:
+                raise BadShape(
+                    f"inputs.{name}", f"expected shape {want} per sample, got {tuple(sig.shape)}"
+                )
+            if sig.order > MAX_ORDER or sig.order not in self.capabilities.input_orders:
+                raise Unsupported(f"inputs.{name}", f"input order {sig.order} not supported")
+            if not np.all(np.isfinite(sig.samples)):
+                raise NonFinite(f"inputs.{name}", "contains NaN or infinity")
+            if not (_time_matches(sig.t, t) and _time_matches(sig.H, H)):
+                raise InvalidArgument(f"inputs.{name}", "signal interval differs from the step")
+
+    def _check_outputs(self, outputs: Mapping[str, np.ndarray], t: float) -> None:
+        required = self.coupling.outputs if self.coupling is not None else ()
+        for name in required:
+            if name not in outputs:
+                raise SolverFailure(f"solver did not return required output {name!r}", t=t)
+        for name, arr in outputs.items():
+            a = np.asarray(arr)
+            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+                # The run cannot go on from a non-finite state; say which output and when.
+                raise Divergence(f"output {name!r} is not finite", t=t, output=name)
