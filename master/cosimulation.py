@@ -1,0 +1,299 @@
+"""The co-simulation run loop (paper §4, Fig. 6; DESIGN §2).
+
+::
+
+    hello both -> capability check (one CapabilityMismatch naming both sides)
+    configure both (CouplingSpec from the coupling type) -> n_points / positions check
+    initialize(t0) both -> history <- outputs at t0
+    for n in 0..N-1:  t_n = t0 + n*H   (exact count, no drift)
+        scheme.advance(step n)          Jacobi: both at once; Gauss-Seidel: in order
+        history <- outputs at t_{n+1}; record; energy monitor; results file
+    finalize both
+
+Start-up. An input of order k needs k+1 history points; at macro step n only
+n+1 exist. Extrapolating with fewer points at step 0 gives an input error
+O(H) there, hence a one-off state error O(H^2) that would cap the global
+order at 2 (order k = 2 expects 3). With ``startup = "iterate"`` and
+solvers that declare exact rollback, each macro step n < k-1 is therefore
+repeated ``k+1`` times with save/restore: every repeat interpolates through
+the previous pass's outputs at t_{n+1}, which reduces the input error by a
+factor O(H) per pass (waveform iteration), so after k+1 passes the one-off
+error is below O(H^(k+1)). Otherwise (``"reduced"`` or no rollback) the
+start uses the points available, and a warning says the start is of lower
+order.
+
+The master reaches the solvers only through :class:`protocol.endpoint.Endpoint`.
+Every :class:`~protocol.errors.CosimError` raised in the loop is completed
+with the macro step, the results file is closed with status
+``"failed: <message>"`` holding every completed step, and the error is
+re-raised.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from protocol.endpoint import Endpoint, Reply
+from protocol.errors import CosimError, SetupError
+from protocol.solver import COUPLING_ROLES
+
+from .config import CosimConfig
+from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
+from .energy import EnergyMonitor
+from .extrapolation import EXTRAPOLATIONS
+from .history import OutputHistory
+from .macro_step import MacroStep, with_step_context
+from .progress import ProgressBar
+from .record import RunRecord, StepRecord
+from .results import ResultsWriter
+from .schemes import SCHEMES, Scheme
+
+__all__ = ["Cosimulation", "RunResult"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class RunResult:
+    """The outcome of :meth:`Cosimulation.run`."""
+
+    config: CosimConfig
+    record: RunRecord
+    solvers: Mapping[str, SolverInfo]
+    summaries: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    wall_time: float = 0.0
+
+    @property
+    def energy_residual(self) -> float:
+        res = self.record.monitor("residual")
+        return float(res[-1]) if res.size else 0.0
+
+
+class Cosimulation:
+    """Drive two solvers (roles "upper" and "lower") through one run.
+
+    ``endpoints`` maps each role to an :class:`Endpoint`; the caller owns them
+    (opens, closes, shuts servers down). ``results``: an optional
+    :class:`ResultsWriter` (not yet started). ``progress``: None = a bar on
+    stderr when it is a terminal.
+    """
+
+    def __init__(
+        self,
+        config: CosimConfig,
+        endpoints: Mapping[str, Endpoint],
+        *,
+        results: ResultsWriter | None = None,
+        scenario: Mapping[str, Any] | None = None,
+        progress: bool | None = None,
+    ):
+        missing = [r for r in COUPLING_ROLES if r not in endpoints]
+        if missing:
+            raise SetupError(f"no endpoint for role(s) {missing}")
+        self.config = config
+        self.endpoints = dict(endpoints)
+        self.coupling: CouplingType = COUPLING_TYPES[config.coupling]()
+        self.scheme: Scheme = SCHEMES[config.scheme](first=config.first)
+        self.extrapolation = EXTRAPOLATIONS[config.order]()
+        self.results = results
+        self.scenario = scenario
+        self.progress = progress
+        self.solvers: dict[str, SolverInfo] = {}
+        self._hello: dict[str, Mapping[str, Any]] = {}
+        self._configure: dict[str, Reply] = {}
+        self._rollback = False
+
+    # ---- set-up ---------------------------------------------------------------------
+
+    def setup(self) -> dict[str, SolverInfo]:
+        """hello + capability check + configure + coupling-point check."""
+        cfg = self.config
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            ep.macro_step = None
+            rep = ep.hello()
+            self._hello[role] = dict(rep.result)
+            caps = rep.result.get("capabilities") or {}
+            self.solvers[role] = SolverInfo(role, ep.name, ep.address, caps)
+        self.coupling.check_capabilities(self.solvers, cfg.order)
+        self._rollback = all(bool(s.capabilities.get("rollback")) for s in self.solvers.values())
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            spec = self.coupling.spec(role, cfg.order)
+            rep = ep.configure(cfg.models[role], spec)
+            self._configure[role] = rep
+            n = rep.result.get("n_points")
+            pos = rep.arrays.get("point_positions")
+            self.solvers[role] = SolverInfo(
+                role,
+                ep.name,
+                ep.address,
+                self.solvers[role].capabilities,
+                None if n is None else int(n),
+                None if pos is None else np.asarray(pos),
+            )
+            log.info("configured %s as %s in %s (%s points)", ep.name, role, cfg.coupling, n)
+        self.coupling.check_points(self.solvers)
+        return dict(self.solvers)
+
+    # ---- the run --------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        cfg = self.config
+        wall0 = time.perf_counter()
+        if self.results is not None:
+            self.results.start(cfg.to_mapping(), self.scenario)
+        try:
+            if not self.solvers:
+                self.setup()
+            self._write_solvers()
+            record, summaries = self._run_loop()
+        except CosimError as exc:
+            if self.results is not None:
+                self.results.fail(str(exc))
+            raise
+        except KeyboardInterrupt:
+            if self.results is not None:
+                self.results.close(status="interrupted")
+            raise
+        except BaseException as exc:
+            if self.results is not None:
+                self.results.fail(f"{type(exc).__name__}: {exc}")
+            raise
+        wall = time.perf_counter() - wall0
+        if self.results is not None:
+            self.results.close(
+                "completed",
+                summary={
+                    "wall_time": wall,
+                    "energy_residual": self.monitor.residual,
+                    "steps": record.n_done,
+                },
+                solver_summaries=summaries,
+            )
+        return RunResult(cfg, record, dict(self.solvers), summaries, wall)
+
+    def _run_loop(self) -> tuple[RunRecord, dict[str, Any]]:
+        cfg = self.config
+        history = OutputHistory(COUPLING_ROLES)
+        initial: dict[str, Mapping[str, np.ndarray]] = {}
+        for role in COUPLING_ROLES:
+            rep = self.endpoints[role].initialize(cfg.t0)
+            problem = self.coupling.check_outputs(role, rep.arrays, self._n_points)
+            if problem is not None:
+                ep = self.endpoints[role]
+                raise SetupError(
+                    f"protocol violation: {problem}",
+                    server=ep.name,
+                    endpoint=ep.address,
+                    op="initialize",
+                )
+            initial[role] = dict(rep.arrays)
+            history.commit(role, cfg.t0, initial[role])
+        if self.results is not None:
+            self.results.write_initial(cfg.t0, initial)
+        record = RunRecord(cfg.t0, initial)
+        self.monitor = EnergyMonitor(self.coupling)
+        iterate = cfg.startup == "iterate" and cfg.order >= 2
+        if iterate and not self._rollback:
+            log.warning(
+                "start-up iteration needs rollback on both solvers; starting with "
+                "reduced order (one-off O(H^2) error)"
+            )
+            iterate = False
+        bar = ProgressBar(
+            cfg.n_steps, label=f"{cfg.scheme} {cfg.coupling} k={cfg.order}", enabled=self.progress
+        )
+        try:
+            for n in range(cfg.n_steps):
+                passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
+                record.append(self._macro_step(n, history, passes))
+                bar.update(n + 1)
+        finally:
+            bar.close()
+        summaries: dict[str, Any] = {}
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            ep.macro_step = None
+            summaries[role] = dict(ep.finalize().result.get("summary") or {})
+        log.info(
+            "run done: %d macro steps, energy residual %.3g J", record.n_done, self.monitor.residual
+        )
+        return record, summaries
+
+    def _macro_step(self, n: int, history: OutputHistory, passes: int) -> StepRecord:
+        cfg = self.config
+        t = cfg.time(n)
+        w0 = time.perf_counter()
+        tag = f"startup-{n}"
+        try:
+            history.clear_provisional()
+            if passes > 1:
+                for role in COUPLING_ROLES:
+                    self.endpoints[role].macro_step = n
+                    self.endpoints[role].save(tag)
+            for p in range(passes):
+                if p > 0:
+                    for role in COUPLING_ROLES:
+                        self.endpoints[role].restore(tag)
+                ms = MacroStep(
+                    n=n,
+                    t=t,
+                    H=cfg.H,
+                    order=cfg.order,
+                    coupling=self.coupling,
+                    extrapolation=self.extrapolation,
+                    history=history,
+                    endpoints=self.endpoints,
+                    n_points=self._n_points,
+                )
+                self.scheme.advance(ms)
+        except CosimError as exc:
+            raise with_step_context(exc, n) from exc
+        start = {r: history.latest(r)[1] for r in COUPLING_ROLES}
+        end = {r: dict(ms.replies[r].arrays) for r in COUPLING_ROLES}
+        monitor = self.monitor.update(t, cfg.H, ms.inputs_sent, start, end)
+        for role in COUPLING_ROLES:
+            history.commit(role, ms.t_next, end[role])
+        rec = StepRecord(
+            n=n,
+            t=t,
+            H=cfg.H,
+            inputs=ms.inputs_sent,
+            outputs=end,
+            stats={r: ms.replies[r].stats for r in COUPLING_ROLES},
+            passes=passes,
+            monitor=monitor,
+            master_wall_time=time.perf_counter() - w0,
+        )
+        if self.results is not None:
+            self.results.append(rec)
+        return rec
+
+    # ---- helpers ----------------------------------------------------------------------
+
+    @property
+    def _n_points(self) -> int:
+        n = self.solvers["upper"].n_points
+        return 0 if n is None else n
+
+    def _write_solvers(self) -> None:
+        if self.results is None:
+            return
+        for role in COUPLING_ROLES:
+            info = self.solvers[role]
+            rep = self._configure[role]
+            self.results.write_solver(
+                role,
+                server=info.server,
+                address=info.address,
+                hello=self._hello[role],
+                configure=dict(rep.result),
+                point_positions=info.point_positions,
+            )

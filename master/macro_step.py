@@ -1,0 +1,149 @@
+"""One macro step as a scheme sees it: inputs from the history, send, receive, publish.
+
+A scheme (:mod:`master.schemes`) only decides *in which order* solvers step
+and *which outputs* each one's inputs are built from; this object does the
+rest: builds the input samples with the extrapolation, talks to the
+endpoints (the only way the master reaches a solver), validates replies and
+keeps what was exchanged for the record.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from protocol.endpoint import Endpoint, Reply
+from protocol.errors import CosimError, RunError
+
+from .couplings import CouplingType
+from .extrapolation import Extrapolation
+from .history import OutputHistory
+
+__all__ = ["MacroStep", "gather"]
+
+log = logging.getLogger(__name__)
+
+
+def gather(endpoints: Mapping[str, Endpoint], pending: Mapping[str, int]) -> dict[str, Reply]:
+    """Replies to several pending requests, waited for under one deadline.
+
+    Uses :func:`protocol.client.gather` for socket endpoints; endpoints that
+    are not :class:`protocol.client.SolverClient` (e.g. LocalEndpoint, which
+    answers at send time) are received one after the other.
+    """
+    try:
+        from protocol.client import SolverClient
+        from protocol.client import gather as client_gather
+    except ImportError:  # protocol without a socket client: sequential receive
+        SolverClient = None  # type: ignore[assignment,misc]
+        client_gather = None  # type: ignore[assignment]
+    replies: dict[str, Reply] = {}
+    remote = {
+        r: rid
+        for r, rid in pending.items()
+        if SolverClient is not None and isinstance(endpoints[r], SolverClient)
+    }
+    if len(remote) > 1 and client_gather is not None:
+        got = client_gather([(endpoints[r], rid) for r, rid in remote.items()])
+        replies.update(zip(remote, got, strict=True))
+    else:
+        remote = {}
+    for r, rid in pending.items():
+        if r not in remote:
+            replies[r] = endpoints[r].receive(rid)
+    return {r: replies[r] for r in pending}
+
+
+class MacroStep:
+    """Macro step ``n`` over [t, t+H]; see module doc."""
+
+    def __init__(
+        self,
+        *,
+        n: int,
+        t: float,
+        H: float,
+        order: int,
+        coupling: CouplingType,
+        extrapolation: Extrapolation,
+        history: OutputHistory,
+        endpoints: Mapping[str, Endpoint],
+        n_points: int,
+    ):
+        self.n = n
+        self.t = t
+        self.H = H
+        self.t_next = t + H
+        self.order = order
+        self.coupling = coupling
+        self.extrapolation = extrapolation
+        self.history = history
+        self.endpoints = endpoints
+        self.n_points = n_points
+        self.inputs_sent: dict[str, dict[str, np.ndarray]] = {}
+        self.replies: dict[str, Reply] = {}
+
+    # ---- building blocks for schemes ---------------------------------------------
+
+    def inputs(self, role: str) -> dict[str, np.ndarray]:
+        """Input samples (order+1, *shape) of ``role`` from the history (+ provisional)."""
+        out = {}
+        for var, source in self.coupling.sources(role).items():
+            times, values = self.history.points(source, var)
+            out[var] = self.extrapolation.samples(times, values, self.t, self.H)
+        return out
+
+    def send(self, role: str, inputs: Mapping[str, np.ndarray]) -> int:
+        self.inputs_sent[role] = dict(inputs)
+        ep = self.endpoints[role]
+        ep.macro_step = self.n
+        args = {"t": self.t, "H": self.H, "order": self.order}
+        return ep.send("step", args, inputs)
+
+    def receive(self, role: str, request_id: int) -> Reply:
+        return self.accept(role, self.endpoints[role].receive(request_id))
+
+    def step(self, role: str, inputs: Mapping[str, np.ndarray]) -> Reply:
+        """Send and wait: one solver advances [t, t+H]."""
+        return self.receive(role, self.send(role, inputs))
+
+    def gather(self, pending: Mapping[str, int]) -> dict[str, Reply]:
+        """Wait for several solvers at once (Jacobi)."""
+        got = gather(self.endpoints, pending)
+        return {r: self.accept(r, rep) for r, rep in got.items()}
+
+    def publish(self, role: str, reply: Reply) -> None:
+        """Make ``role``'s outputs at t+H available to the inputs built next."""
+        self.history.set_provisional(role, self.t_next, reply.arrays)
+
+    # ---- validation ---------------------------------------------------------------
+
+    def accept(self, role: str, reply: Reply) -> Reply:
+        """Check a step reply (time, outputs present and shaped) and keep it."""
+        ep = self.endpoints[role]
+        t_reply = reply.result.get("t") if isinstance(reply.result, Mapping) else None
+        problem = None
+        if not isinstance(t_reply, int | float) or not math.isclose(
+            float(t_reply), self.t_next, rel_tol=1e-9, abs_tol=1e-12
+        ):
+            problem = f"step reply says t = {t_reply!r}, expected {self.t_next!r}"
+        else:
+            problem = self.coupling.check_outputs(role, reply.arrays, self.n_points)
+        if problem is not None:
+            raise RunError(
+                f"protocol violation: {problem}",
+                server=ep.name,
+                endpoint=ep.address,
+                op="step",
+                macro_step=self.n,
+            )
+        self.replies[role] = reply
+        return reply
+
+
+def with_step_context(exc: CosimError, n: int) -> CosimError:
+    """``exc`` with the macro step filled in if the endpoint did not."""
+    return exc if exc.macro_step is not None else exc.with_context(macro_step=n)
