@@ -151,12 +151,12 @@ def test_invalid_parameter_is_named(bad, field):
 def test_wrong_inputs_for_role_are_refused():
     s = OscillatorSolver()
     spec = CouplingSpec("x-t", "lower", ("sleeper_motion",), ("ground_motion",), 0, 1)
-    with pytest.raises(InvalidArgument, match="coupling.inputs"):
+    with pytest.raises(InvalidArgument, match=r"coupling\.inputs"):
         s.configure({}, spec)
     spec = CouplingSpec(
         "x-t", "lower", ("ballast_force",), ("ground_motion", "soil_ballast_force"), 0, 1
     )
-    with pytest.raises(Unsupported, match="coupling.outputs"):
+    with pytest.raises(Unsupported, match=r"coupling\.outputs"):
         s.configure({}, spec)
 
 
