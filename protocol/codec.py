@@ -1,0 +1,544 @@
+"""Wire codec: one msgpack header frame plus one raw frame per numpy array.
+
+A message is the ZeroMQ multipart ``[b"", header, *array_frames]``
+(PROTOCOL.md §2-4); on the server's ROUTER socket the peer identity frame
+comes in front and is not part of what this module sees. The header is a
+msgpack map:
+
+* request: ``{"v": [major, minor], "id": int, "op": str, "args": map,
+  "arrays": [{"name", "dtype", "shape"}, ...]}``
+* reply: ``{"v", "id", "op", "ok": bool, "result": map | "error": map,
+  "arrays": [...]}``
+
+Array ``i`` travels as frame ``2 + i``: its bytes, little-endian,
+C-contiguous, exactly ``prod(shape) * itemsize`` long, with a dtype from
+:data:`DTYPES` only.
+
+Decoding treats every byte as untrusted: msgpack is unpacked with explicit
+limits, the header's shape and types are validated, and each array frame's
+count, dtype, shape and byte length are checked against its descriptor.
+Failures raise a :class:`DecodeError` subclass (codes 100-103) that carries
+whatever request id and op could be read, so the runtime can answer with a
+typed error reply.
+
+Zero-copy rules. Decoded arrays are read-only views on the received frames
+(copied only when a frame is not aligned for its dtype). Encoded array frames
+are memoryviews on the caller's arrays when they are already little-endian
+C-contiguous: when such frames are sent with ``copy=False`` ZeroMQ may still
+be reading the buffer after ``send`` returns, so **an array handed to the
+encoder must not be mutated until the message has been sent** (the client
+guarantees it by the time the reply has arrived; the server relies on
+Solver rule 8: outputs are never mutated after being returned).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from .errors import ErrorCode, NonFinite, SolverError
+
+__all__ = [
+    "DTYPES",
+    "PROTOCOL_VERSION",
+    "BadArraysError",
+    "BadHeaderError",
+    "DecodeError",
+    "EncodeError",
+    "Limits",
+    "MalformedError",
+    "Request",
+    "StaleIdError",
+    "TooLargeError",
+    "UnknownOpError",
+    "WireReply",
+    "check_finite",
+    "decode_reply",
+    "decode_request",
+    "encode_error",
+    "encode_reply",
+    "encode_request",
+    "message_size",
+]
+
+#: The only dtypes allowed on the wire (name as in the descriptor -> numpy dtype).
+DTYPES: dict[str, np.dtype[Any]] = {
+    "float64": np.dtype("<f8"),
+    "float32": np.dtype("<f4"),
+    "int64": np.dtype("<i8"),
+    "int32": np.dtype("<i4"),
+    "uint8": np.dtype("u1"),
+    "bool": np.dtype("?"),
+}
+
+#: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
+PROTOCOL_VERSION: tuple[int, int] = (1, 0)
+
+#: Largest request id (ids are unsigned 63-bit so every language has a type for them).
+MAX_ID = 2**63 - 1
+MAX_OP_LEN = 64
+MAX_NAME_LEN = 128
+
+Frame = bytes | memoryview | bytearray
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Size limits a server enforces on every request (advertised in ``hello``).
+
+    ``max_message_bytes`` caps the sum of all frames; ``max_header_bytes``
+    the header frame; the ``max_*_len`` limits are handed to msgpack so that
+    a small header cannot expand into a huge object; ``max_depth`` caps the
+    nesting of maps/arrays in ``args``/``result``.
+    """
+
+    max_message_bytes: int = 64 * 2**20
+    max_header_bytes: int = 2**20
+    max_arrays: int = 64
+    max_ndim: int = 8
+    max_depth: int = 32
+    max_str_len: int = 2**20
+    max_bin_len: int = 2**20
+    max_array_len: int = 2**17
+    max_map_len: int = 2**16
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"Limits.{name} must be a positive integer, got {value!r}")
+
+    def to_wire(self) -> dict[str, int]:
+        return asdict(self)
+
+
+#: Limits a client applies to replies: same structure, generous sizes (the server is trusted
+#: more than arbitrary peers, but a corrupt reply must still not blow up the master).
+REPLY_LIMITS = Limits(
+    max_message_bytes=2**32,
+    max_header_bytes=64 * 2**20,
+    max_arrays=4096,
+    max_str_len=64 * 2**20,
+    max_bin_len=64 * 2**20,
+    max_array_len=2**22,
+    max_map_len=2**20,
+)
+
+
+# ---- typed decode errors (PROTOCOL.md §7, codes 100-105) ----------------------
+
+
+class DecodeError(SolverError):
+    """A request (or reply) that cannot be accepted as a message.
+
+    ``request_id`` and ``op`` are what could be read of the header (0 and ""
+    when nothing could), so the error reply can echo them.
+    """
+
+    code = ErrorCode.MALFORMED
+
+    def __init__(self, message: str, *, request_id: int = 0, op: str = "", **details: Any):
+        super().__init__(message, **details)
+        self.request_id = request_id
+        self.op = op
+
+
+class MalformedError(DecodeError):
+    code = ErrorCode.MALFORMED
+
+
+class BadHeaderError(DecodeError):
+    code = ErrorCode.BAD_HEADER
+
+
+class BadArraysError(DecodeError):
+    code = ErrorCode.BAD_ARRAYS
+
+
+class TooLargeError(DecodeError):
+    code = ErrorCode.TOO_LARGE
+
+
+class UnknownOpError(DecodeError):
+    code = ErrorCode.UNKNOWN_OP
+
+
+class StaleIdError(DecodeError):
+    code = ErrorCode.STALE_ID
+
+
+class EncodeError(ValueError):
+    """A value the codec cannot put on the wire (bad dtype, unpackable object)."""
+
+
+# ---- messages -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Request:
+    version: tuple[int, int]
+    id: int
+    op: str
+    args: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class WireReply:
+    version: tuple[int, int]
+    id: int
+    op: str
+    ok: bool
+    result: dict[str, Any]
+    error: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+
+
+# ---- encoding -----------------------------------------------------------------
+
+
+def _wire_dtype_name(dtype: np.dtype[Any]) -> str:
+    for name, wire in DTYPES.items():
+        if dtype.kind == wire.kind and dtype.itemsize == wire.itemsize:
+            return name
+    raise EncodeError(f"dtype {dtype} is not allowed on the wire; allowed: {sorted(DTYPES)}")
+
+
+def _array_frames(
+    arrays: Mapping[str, np.ndarray] | None,
+) -> tuple[list[dict[str, Any]], list[Frame]]:
+    descs: list[dict[str, Any]] = []
+    frames: list[Frame] = []
+    for name, value in (arrays or {}).items():
+        a = np.asarray(value)
+        dname = _wire_dtype_name(a.dtype)
+        wire = DTYPES[dname]
+        if a.dtype != wire:  # big-endian or native alias: convert (copies)
+            a = a.astype(wire)
+        if not a.flags.c_contiguous:  # (np.ascontiguousarray would turn 0-d into 1-d)
+            a = a.copy(order="C")
+        descs.append({"name": str(name), "dtype": dname, "shape": list(a.shape)})
+        frames.append(a.reshape(-1).view(np.uint8).data)
+    return descs, frames
+
+
+def _to_msgpack(obj: Any) -> Any:
+    """msgpack ``default`` hook: numpy scalars/arrays and other mappings/sequences."""
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    if isinstance(obj, set | frozenset):
+        return sorted(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__} in a msgpack header")
+
+
+def _pack(header: Mapping[str, Any]) -> bytes:
+    try:
+        return msgpack.packb(header, use_bin_type=True, default=_to_msgpack)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise EncodeError(f"header not encodable: {exc}") from exc
+
+
+def _version(version: Sequence[int]) -> list[int]:
+    return [int(version[0]), int(version[1])]
+
+
+def encode_request(
+    request_id: int,
+    op: str,
+    args: Mapping[str, Any] | None = None,
+    arrays: Mapping[str, np.ndarray] | None = None,
+    *,
+    version: Sequence[int] = PROTOCOL_VERSION,
+) -> list[Frame]:
+    """Frames ``[b"", header, *array_frames]`` of one request."""
+    descs, frames = _array_frames(arrays)
+    header = {
+        "v": _version(version),
+        "id": int(request_id),
+        "op": op,
+        "args": dict(args or {}),
+        "arrays": descs,
+    }
+    return [b"", _pack(header), *frames]
+
+
+def encode_reply(
+    request_id: int,
+    op: str,
+    result: Mapping[str, Any],
+    arrays: Mapping[str, np.ndarray] | None = None,
+    *,
+    version: Sequence[int] = PROTOCOL_VERSION,
+) -> list[Frame]:
+    """Frames of a successful reply."""
+    descs, frames = _array_frames(arrays)
+    header = {
+        "v": _version(version),
+        "id": int(request_id),
+        "op": op,
+        "ok": True,
+        "result": dict(result),
+        "arrays": descs,
+    }
+    return [b"", _pack(header), *frames]
+
+
+def encode_error(
+    request_id: int, op: str, error: Mapping[str, Any], *, version: Sequence[int] = PROTOCOL_VERSION
+) -> list[Frame]:
+    """Frames of an error reply; ``error`` is ``{"code", "name", "message", "details"}``."""
+    header = {
+        "v": _version(version),
+        "id": int(request_id),
+        "op": op,
+        "ok": False,
+        "error": dict(error),
+        "arrays": [],
+    }
+    try:
+        return [b"", _pack(header)]
+    except EncodeError:
+        # Details a solver put in its exception may not be encodable; the code and message are.
+        header["error"] = {
+            "code": int(error.get("code", ErrorCode.INTERNAL)),
+            "name": str(error.get("name", "")),
+            "message": str(error.get("message", "")),
+            "details": {"unencodable_details": repr(error.get("details"))[:4096]},
+        }
+        return [b"", _pack(header)]
+
+
+# ---- decoding -----------------------------------------------------------------
+
+
+def _nbytes(frame: Any) -> int:
+    return memoryview(frame).nbytes
+
+
+def message_size(frames: Sequence[Any]) -> int:
+    """Total bytes of all frames (the quantity ``max_message_bytes`` caps)."""
+    return sum(_nbytes(f) for f in frames)
+
+
+def _reject_ext(code: int, data: bytes) -> Any:
+    raise ValueError(f"msgpack extension type {code} is not allowed")
+
+
+def _unpack(header: Any, limits: Limits) -> Any:
+    try:
+        return msgpack.unpackb(
+            memoryview(header),
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            ext_hook=_reject_ext,
+            timestamp=0,
+            max_str_len=limits.max_str_len,
+            max_bin_len=limits.max_bin_len,
+            max_array_len=limits.max_array_len,
+            max_map_len=limits.max_map_len,
+            max_ext_len=0,
+        )
+    except Exception as exc:  # any failure to unpack untrusted bytes is "malformed"
+        raise MalformedError(f"header is not valid msgpack: {exc}") from exc
+
+
+def _depth_ok(value: Any, max_depth: int) -> bool:
+    """True when maps/arrays in ``value`` nest at most ``max_depth`` deep (iterative)."""
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            children: Any = v.values()
+        elif isinstance(v, list):
+            children = v
+        else:
+            continue
+        if d > max_depth:
+            return False
+        stack.extend((c, d + 1) for c in children if isinstance(c, dict | list))
+    return True
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _header_map(frames: Sequence[Any], limits: Limits) -> dict[str, Any]:
+    if len(frames) < 2 or _nbytes(frames[0]) != 0:
+        raise MalformedError(
+            f"a message is [empty delimiter, header, *arrays]; got {len(frames)} frame(s)"
+            + ("" if len(frames) < 2 else " with a non-empty first frame")
+        )
+    size = message_size(frames)
+    if size > limits.max_message_bytes:
+        raise TooLargeError(
+            f"message of {size} bytes exceeds max_message_bytes = {limits.max_message_bytes}",
+            size=size,
+            limit=limits.max_message_bytes,
+        )
+    hsize = _nbytes(frames[1])
+    if hsize > limits.max_header_bytes:
+        raise TooLargeError(
+            f"header of {hsize} bytes exceeds max_header_bytes = {limits.max_header_bytes}",
+            size=hsize,
+            limit=limits.max_header_bytes,
+        )
+    header = _unpack(frames[1], limits)
+    if not isinstance(header, dict):
+        raise BadHeaderError(f"header must be a msgpack map, got {type(header).__name__}")
+    return header
+
+
+def _common_fields(
+    header: dict[str, Any], *, reply: bool = False
+) -> tuple[tuple[int, int], int, str]:
+    # A reply to a request whose id/op could not be read carries id 0 and op "".
+    min_id, min_op = (0, 0) if reply else (1, 1)
+    rid: Any = header.get("id")
+    op: Any = header.get("op")
+    known_id = rid if _is_int(rid) and 0 <= rid <= MAX_ID else 0
+    known_op = op if isinstance(op, str) and len(op) <= MAX_OP_LEN else ""
+    ctx: dict[str, Any] = {"request_id": known_id, "op": known_op}
+    v: Any = header.get("v")
+    if not (isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x >= 0 for x in v)):
+        raise BadHeaderError(
+            f"header.v must be [major, minor] (non-negative ints), got {v!r}", **ctx
+        )
+    if not (_is_int(rid) and min_id <= rid <= MAX_ID):
+        raise BadHeaderError(
+            f"header.id must be an integer in {min_id}..2**63-1, got {rid!r}", **ctx
+        )
+    if not (isinstance(op, str) and min_op <= len(op) <= MAX_OP_LEN):
+        raise BadHeaderError(
+            f"header.op must be a string of {min_op}..{MAX_OP_LEN} chars, got {op!r}", **ctx
+        )
+    return (v[0], v[1]), rid, op
+
+
+def _descriptors(
+    header: dict[str, Any], limits: Limits, ctx: dict[str, Any]
+) -> list[tuple[str, np.dtype[Any], tuple[int, ...], int]]:
+    descs = header.get("arrays", [])
+    if not isinstance(descs, list):
+        raise BadHeaderError(f"header.arrays must be a list, got {type(descs).__name__}", **ctx)
+    if len(descs) > limits.max_arrays:
+        raise BadArraysError(f"{len(descs)} arrays exceed max_arrays = {limits.max_arrays}", **ctx)
+    out = []
+    seen: set[str] = set()
+    for i, d in enumerate(descs):
+        where = f"header.arrays[{i}]"
+        if not isinstance(d, dict):
+            raise BadHeaderError(f"{where} must be a map {{name, dtype, shape}}", **ctx)
+        name, dname, shape = d.get("name"), d.get("dtype"), d.get("shape")
+        if not (isinstance(name, str) and 1 <= len(name) <= MAX_NAME_LEN):
+            raise BadHeaderError(f"{where}.name must be a string of 1..{MAX_NAME_LEN} chars", **ctx)
+        where = f"array {name!r}"
+        if name in seen:
+            raise BadHeaderError(f"{where} appears twice", **ctx)
+        seen.add(name)
+        if dname not in DTYPES:
+            raise BadArraysError(
+                f"{where}: dtype {dname!r} not allowed; allowed: {sorted(DTYPES)}", **ctx
+            )
+        if not (isinstance(shape, list) and all(_is_int(n) and n >= 0 for n in shape)):
+            raise BadArraysError(f"{where}: shape must be a list of non-negative ints", **ctx)
+        if len(shape) > limits.max_ndim:
+            raise BadArraysError(
+                f"{where}: {len(shape)} dimensions exceed {limits.max_ndim}", **ctx
+            )
+        dtype = DTYPES[dname]
+        nbytes = math.prod(shape) * dtype.itemsize  # Python ints: no overflow
+        if nbytes > limits.max_message_bytes:
+            raise TooLargeError(f"{where}: shape {shape} needs {nbytes} bytes", **ctx)
+        out.append((name, dtype, tuple(shape), nbytes))
+    return out
+
+
+def _arrays(
+    frames: Sequence[Any], header: dict[str, Any], limits: Limits, ctx: dict[str, Any]
+) -> dict[str, np.ndarray]:
+    descs = _descriptors(header, limits, ctx)
+    payload = frames[2:]
+    if len(payload) != len(descs):
+        raise BadArraysError(
+            f"header describes {len(descs)} array(s) but {len(payload)} array frame(s) follow",
+            **ctx,
+        )
+    arrays: dict[str, np.ndarray] = {}
+    for (name, dtype, shape, nbytes), frame in zip(descs, payload, strict=True):
+        buf = memoryview(frame)
+        if buf.nbytes != nbytes:
+            raise BadArraysError(
+                f"array {name!r}: frame has {buf.nbytes} bytes, descriptor "
+                f"{dtype.name}{list(shape)} needs {nbytes}",
+                **ctx,
+            )
+        a = np.frombuffer(buf, dtype=dtype).reshape(shape)
+        if not a.flags.aligned:
+            a = a.copy()
+        a.flags.writeable = False  # a view on a received frame is nobody's to change
+        if dtype.kind == "b" and a.size and a.view(np.uint8).max() > 1:
+            raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
+        arrays[name] = a
+    return arrays
+
+
+def decode_request(frames: Sequence[Any], limits: Limits) -> Request:
+    """Validate and decode request frames (identity frame already removed)."""
+    header = _header_map(frames, limits)
+    version, rid, op = _common_fields(header)
+    ctx: dict[str, Any] = {"request_id": rid, "op": op}
+    args = header.get("args", {})
+    if not isinstance(args, dict):
+        raise BadHeaderError(f"header.args must be a map, got {type(args).__name__}", **ctx)
+    if not _depth_ok(args, limits.max_depth):
+        raise BadHeaderError(f"header.args nests deeper than max_depth = {limits.max_depth}", **ctx)
+    arrays = _arrays(frames, header, limits, ctx)
+    return Request(version=version, id=rid, op=op, args=args, arrays=arrays)
+
+
+def decode_reply(frames: Sequence[Any], limits: Limits = REPLY_LIMITS) -> WireReply:
+    """Validate and decode reply frames (what a DEALER receives)."""
+    header = _header_map(frames, limits)
+    version, rid, op = _common_fields(header, reply=True)
+    ctx: dict[str, Any] = {"request_id": rid, "op": op}
+    ok = header.get("ok")
+    if not isinstance(ok, bool):
+        raise BadHeaderError(f"reply header.ok must be a bool, got {ok!r}", **ctx)
+    result: dict[str, Any] = {}
+    error: dict[str, Any] = {}
+    if ok:
+        result = header.get("result", {})
+        if not isinstance(result, dict):
+            raise BadHeaderError("reply header.result must be a map", **ctx)
+    else:
+        error = header.get("error")  # type: ignore[assignment]
+        if not (
+            isinstance(error, dict)
+            and _is_int(error.get("code"))
+            and isinstance(error.get("message"), str)
+            and isinstance(error.get("details", {}), dict)
+        ):
+            raise BadHeaderError(
+                "reply header.error must be a map {code: int, message: str, details: map}", **ctx
+            )
+    arrays = _arrays(frames, header, limits, ctx)
+    return WireReply(
+        version=version, id=rid, op=op, ok=ok, result=result, error=error, arrays=arrays
+    )
+
+
+def check_finite(arrays: Mapping[str, np.ndarray]) -> None:
+    """Raise :class:`NonFinite` naming the first floating array holding NaN or infinity."""
+    for name, a in arrays.items():
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            raise NonFinite(f"arrays.{name}", "contains NaN or infinity")

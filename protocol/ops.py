@@ -1,0 +1,119 @@
+"""The op catalogue as methods: what every Endpoint implementation shares.
+
+:class:`EndpointMethods` builds the arguments of each op (PROTOCOL.md §5)
+and calls ``self.send`` / ``self.receive``; an Endpoint implementation
+(:class:`~protocol.client.SolverClient`, :class:`~protocol.local.LocalEndpoint`)
+only provides transport: ``send``, ``receive``, ``close``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .codec import PROTOCOL_VERSION
+from .endpoint import Reply
+from .errors import SETUP_OPS, CosimError, RunError, SetupError
+from .signals import MAX_ORDER
+from .solver import CouplingSpec
+
+__all__ = ["EndpointMethods", "step_args"]
+
+
+def step_args(t: float, H: float, inputs: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """``step`` arguments; the order is read from the inputs' first axis (order + 1 samples)."""
+    orders = {int(np.shape(a)[0]) - 1 for a in inputs.values() if np.ndim(a) >= 1}
+    if len(orders) > 1:
+        raise ValueError(f"all inputs of one step must have the same order, got {sorted(orders)}")
+    order = orders.pop() if orders else 0
+    if not 0 <= order <= MAX_ORDER:
+        raise ValueError(f"input order must be 0..{MAX_ORDER}, got {order}")
+    return {"t": float(t), "H": float(H), "order": order}
+
+
+def protocol_failure(op: str, message: str, **context: Any) -> CosimError:
+    """A master-side error for a reply that breaks the protocol (family from the op)."""
+    cls: type[CosimError] = SetupError if op in SETUP_OPS else RunError
+    return cls(message, op=op, **context)
+
+
+class EndpointMethods:
+    """hello/configure/.../shutdown on top of ``send`` and ``receive``.
+
+    After :meth:`hello`, :attr:`server_hello` holds the server's hello result
+    (protocol, capabilities, limits, state).
+    """
+
+    name: str
+    address: str
+    macro_step: int | None
+    server_hello: Mapping[str, Any] | None = None
+    client_name = "railcosim-master"
+
+    # Provided by the transport class.
+    def send(self, op: str, args: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> int:
+        raise NotImplementedError
+
+    def receive(self, request_id: int, timeout: float | None = None) -> Reply:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def call(
+        self,
+        op: str,
+        args: Mapping[str, Any] | None = None,
+        arrays: Mapping[str, np.ndarray] | None = None,
+        timeout: float | None = None,
+    ) -> Reply:
+        """Send ``op`` and wait for its reply."""
+        return self.receive(self.send(op, args or {}, arrays or {}), timeout)
+
+    def hello(self) -> Reply:
+        reply = self.call("hello", {"protocol": list(PROTOCOL_VERSION), "client": self.client_name})
+        theirs = reply.result.get("protocol")
+        if not (isinstance(theirs, list) and len(theirs) == 2 and theirs[0] == PROTOCOL_VERSION[0]):
+            raise protocol_failure(
+                "hello",
+                f"server answered hello with protocol {theirs!r}; this master speaks "
+                f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
+                server=self.name,
+                endpoint=self.address,
+            )
+        self.server_hello = dict(reply.result)
+        return reply
+
+    def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> Reply:
+        return self.call("configure", {"model": dict(model), "coupling": coupling.to_wire()})
+
+    def initialize(self, t0: float) -> Reply:
+        return self.call("initialize", {"t0": float(t0)})
+
+    def step(self, t: float, H: float, inputs: Mapping[str, np.ndarray]) -> Reply:
+        return self.call("step", step_args(t, H, inputs), inputs)
+
+    def send_step(self, t: float, H: float, inputs: Mapping[str, np.ndarray]) -> int:
+        """Send a ``step`` without waiting (Jacobi: send to all, then ``gather``)."""
+        return self.send("step", step_args(t, H, inputs), inputs)
+
+    def save(self, tag: str) -> Reply:
+        return self.call("save", {"tag": tag})
+
+    def restore(self, tag: str) -> Reply:
+        return self.call("restore", {"tag": tag})
+
+    def outputs(self) -> Reply:
+        return self.call("outputs")
+
+    def finalize(self) -> Reply:
+        return self.call("finalize")
+
+    def ping(self) -> Reply:
+        return self.call("ping")
+
+    def shutdown(self) -> None:
+        self.call("shutdown")
+        self.close()

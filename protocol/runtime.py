@@ -1,0 +1,494 @@
+"""The solver runtime: state machine, session, reply cache and op dispatch.
+
+:class:`SolverRuntime` turns the frames of one request into the frames of its
+reply, around a :class:`~protocol.solver.Solver`. It owns everything the
+protocol promises independently of the transport (PROTOCOL.md §7-10):
+
+* decoding and validation through :mod:`protocol.codec` (typed 1xx errors);
+* version check (200), unknown op (104), non-finite input arrays (402);
+* session ownership: the peer that configured owns the session; another
+  peer gets BUSY (302) unless the owner has been idle past ``idle_timeout``,
+  in which case the session is logged, finalized and dropped;
+* request ids: a repeated id gets the cached reply (the solver is not called
+  again), an older id gets STALE_ID (105);
+* the state machine (:data:`ALLOWED`), enforced here and not by each solver,
+  with WRONG_STATE (300) naming the state and the allowed ones;
+* every :class:`~protocol.errors.SolverError` becomes an error reply with its
+  code, message and details; any other exception becomes INTERNAL (900) with
+  the traceback in details. :meth:`SolverRuntime.handle` never raises.
+
+The ZeroMQ server (:mod:`protocol.server`) and the in-process
+:class:`~protocol.local.LocalEndpoint` both call :meth:`SolverRuntime.handle`,
+so both paths behave identically.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import traceback
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from .codec import (
+    PROTOCOL_VERSION,
+    DecodeError,
+    Frame,
+    Limits,
+    Request,
+    StaleIdError,
+    UnknownOpError,
+    check_finite,
+    decode_request,
+    encode_error,
+    encode_reply,
+)
+from .errors import (
+    BadShape,
+    ErrorCode,
+    InvalidArgument,
+    NonFinite,
+    SolverError,
+    StateError,
+    UnknownTag,
+    Unsupported,
+)
+from .signals import MAX_ORDER, InputSignal
+from .solver import CouplingSpec, Solver
+
+__all__ = [
+    "ALLOWED",
+    "OPS",
+    "BusyError",
+    "InternalError",
+    "Outcome",
+    "SolverRuntime",
+    "State",
+    "VersionError",
+]
+
+log = logging.getLogger(__name__)
+
+
+class State(StrEnum):
+    """Server states (PROTOCOL.md §8)."""
+
+    NEW = "NEW"
+    GREETED = "GREETED"
+    CONFIGURED = "CONFIGURED"
+    RUNNING = "RUNNING"
+    FINALIZED = "FINALIZED"
+
+
+_ANY = frozenset(State)
+
+#: op -> states in which it is allowed; anything else is WRONG_STATE (300).
+ALLOWED: dict[str, frozenset[State]] = {
+    "hello": _ANY,
+    "ping": _ANY,
+    "shutdown": _ANY,
+    "configure": frozenset({State.GREETED, State.CONFIGURED, State.FINALIZED}),
+    "initialize": frozenset({State.CONFIGURED}),
+    "step": frozenset({State.RUNNING}),
+    "save": frozenset({State.RUNNING}),
+    "restore": frozenset({State.RUNNING}),
+    "outputs": frozenset({State.RUNNING}),
+    "finalize": frozenset({State.CONFIGURED, State.RUNNING}),
+}
+
+OPS: tuple[str, ...] = tuple(ALLOWED)
+
+#: Ops a peer that does not own the session may still send (they change nothing).
+_READ_ONLY_OPS = frozenset({"hello", "ping"})
+
+
+class VersionError(SolverError):
+    code = ErrorCode.VERSION
+
+
+class BusyError(StateError):
+    code = ErrorCode.BUSY
+
+
+class InternalError(SolverError):
+    """Any exception that is not a SolverError: a bug in the solver or the runtime."""
+
+    code = ErrorCode.INTERNAL
+
+
+@dataclass
+class Outcome:
+    """Reply frames for one request, and what the transport must do next."""
+
+    frames: list[Frame]
+    op: str = ""
+    request_id: int = 0
+    ok: bool = True
+    replayed: bool = False  # the cached reply to a repeated id
+    shutdown: bool = False  # the server must exit after sending
+    session_ended: bool = False  # a finalize succeeded
+
+
+@dataclass
+class _PeerRecord:
+    last_id: int
+    frames: list[Frame]
+
+
+@dataclass
+class _Session:
+    owner: bytes | None = None
+    last_seen: float = 0.0
+    saved: dict[str, Any] = field(default_factory=dict)
+
+
+def _float_arg(args: Mapping[str, Any], name: str) -> float:
+    v = args.get(name)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise InvalidArgument(f"args.{name}", f"must be a number, got {v!r}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise NonFinite(f"args.{name}", f"must be finite, got {v!r}")
+    return f
+
+
+def _int_arg(args: Mapping[str, Any], name: str) -> int:
+    v = args.get(name)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InvalidArgument(f"args.{name}", f"must be an integer, got {v!r}")
+    return v
+
+
+def _str_arg(args: Mapping[str, Any], name: str, max_len: int = 256) -> str:
+    v = args.get(name)
+    if not (isinstance(v, str) and 1 <= len(v) <= max_len):
+        raise InvalidArgument(f"args.{name}", f"must be a string of 1..{max_len} chars, got {v!r}")
+    return v
+
+
+def _map_arg(args: Mapping[str, Any], name: str) -> dict[str, Any]:
+    v = args.get(name)
+    if not isinstance(v, dict):
+        raise InvalidArgument(f"args.{name}", f"must be a map, got {type(v).__name__}")
+    return v
+
+
+class SolverRuntime:
+    """Dispatch of requests to one :class:`Solver`, with the protocol's rules.
+
+    ``clock`` (monotonic seconds) is injectable so the idle timeout can be
+    tested without sleeping. ``advertised`` is merged into hello's
+    ``limits`` (the server adds its heartbeat settings).
+    """
+
+    max_saved_states = 64
+    max_peers = 16
+
+    def __init__(
+        self,
+        solver: Solver,
+        *,
+        limits: Limits | None = None,
+        idle_timeout: float = 300.0,
+        clock: Callable[[], float] = time.monotonic,
+        advertised: Mapping[str, Any] | None = None,
+    ):
+        if not idle_timeout > 0:
+            raise ValueError(f"idle_timeout must be > 0, got {idle_timeout!r}")
+        self.solver = solver
+        self.limits = limits or Limits()
+        self.idle_timeout = float(idle_timeout)
+        self.state = State.NEW
+        self._clock = clock
+        self._advertised = dict(advertised or {})
+        self._session = _Session()
+        self._peers: OrderedDict[bytes, _PeerRecord] = OrderedDict()
+        # The dispatch table: op -> handler(request, peer) -> (result, arrays).
+        self._handlers: dict[
+            str, Callable[[Request, bytes], tuple[dict[str, Any], Mapping[str, np.ndarray]]]
+        ] = {
+            "hello": self._op_hello,
+            "configure": self._op_configure,
+            "initialize": self._op_initialize,
+            "step": self._op_step,
+            "save": self._op_save,
+            "restore": self._op_restore,
+            "outputs": self._op_outputs,
+            "finalize": self._op_finalize,
+            "ping": self._op_ping,
+            "shutdown": self._op_shutdown,
+        }
+
+    @property
+    def owner(self) -> bytes | None:
+        """Identity of the peer holding the session (None when free)."""
+        return self._session.owner
+
+    # ---- the one entry point -------------------------------------------------
+
+    def handle(self, frames: Sequence[Any], peer: bytes) -> Outcome:
+        """The reply to one request from ``peer``. Never raises."""
+        try:
+            return self._handle(frames, peer)
+        except Exception as exc:  # a bug here must not take the server down
+            log.exception("internal error while handling a request")
+            return self._error(0, "", self._internal(exc))
+
+    def _handle(self, frames: Sequence[Any], peer: bytes) -> Outcome:
+        try:
+            req = decode_request(frames, self.limits)
+        except DecodeError as exc:
+            log.info("rejected request from %s: %s", peer.hex(), exc.message)
+            return self._error(exc.request_id, exc.op, exc)
+        try:
+            self._admit(req, peer)
+        except SolverError as exc:
+            log.info("rejected %s #%d from %s: %s", req.op, req.id, peer.hex(), exc.message)
+            return self._error(req.id, req.op, exc)
+        record = self._peers.get(peer)
+        if record is not None and req.id == record.last_id:
+            log.info("repeated request id %d (%s): replaying cached reply", req.id, req.op)
+            return Outcome(list(record.frames), req.op, req.id, replayed=True)
+        if record is not None and req.id < record.last_id:
+            stale = StaleIdError(
+                f"request id {req.id} is older than the last answered id {record.last_id}",
+                last_id=record.last_id,
+            )
+            return self._error(req.id, req.op, stale)
+        outcome = self._dispatch(req, peer)
+        self._remember(peer, req.id, outcome.frames)
+        return outcome
+
+    # ---- admission: version, op, finiteness, ownership ------------------------
+
+    def _admit(self, req: Request, peer: bytes) -> None:
+        if req.version[0] != PROTOCOL_VERSION[0]:
+            raise VersionError(
+                f"protocol major version {req.version[0]} not supported; server speaks "
+                f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
+                server=list(PROTOCOL_VERSION),
+                client=list(req.version),
+            )
+        if req.op not in self._handlers:
+            raise UnknownOpError(f"unknown op {req.op!r}; known: {sorted(self._handlers)}")
+        check_finite(req.arrays)
+        self._check_owner(req.op, peer)
+
+    def _check_owner(self, op: str, peer: bytes) -> None:
+        s = self._session
+        now = self._clock()
+        if s.owner is None or s.owner == peer:
+            if s.owner == peer:
+                s.last_seen = now
+            return
+        idle = now - s.last_seen
+        if idle > self.idle_timeout:
+            log.warning(
+                "session of peer %s idle for %.1f s (> idle_timeout %.1f s) in state %s: "
+                "dropped so that peer %s can connect",
+                s.owner.hex(),
+                idle,
+                self.idle_timeout,
+                self.state.value,
+                peer.hex(),
+            )
+            self._drop_session()
+            return
+        if op in _READ_ONLY_OPS:
+            return
+        raise BusyError(
+            f"another master holds the session (state {self.state.value}, idle {idle:.1f} s; "
+            f"it is dropped after idle_timeout = {self.idle_timeout:.1f} s)",
+            state=self.state.value,
+            idle=idle,
+            idle_timeout=self.idle_timeout,
+        )
+
+    def _drop_session(self) -> None:
+        try:
+            self.solver.finalize()
+        except Exception:
+            log.exception("finalize of a dropped session failed (ignored)")
+        self._session = _Session()
+        self.state = State.NEW
+
+    def _remember(self, peer: bytes, request_id: int, frames: list[Frame]) -> None:
+        self._peers[peer] = _PeerRecord(request_id, frames)
+        self._peers.move_to_end(peer)
+        while len(self._peers) > self.max_peers:
+            self._peers.popitem(last=False)
+
+    # ---- dispatch -------------------------------------------------------------
+
+    def _dispatch(self, req: Request, peer: bytes) -> Outcome:
+        allowed = ALLOWED[req.op]
+        if self.state not in allowed:
+            err = StateError(
+                f"{req.op} not allowed in state {self.state.value}; allowed in "
+                f"{sorted(s.value for s in allowed)}",
+                state=self.state.value,
+                allowed=sorted(s.value for s in allowed),
+            )
+            return self._error(req.id, req.op, err)
+        try:
+            result, arrays = self._handlers[req.op](req, peer)
+            frames = encode_reply(req.id, req.op, result, arrays)
+        except SolverError as exc:
+            log.info("%s #%d failed: [%s] %s", req.op, req.id, exc.code.name, exc.message)
+            self._after_failure(req.op)
+            return self._error(req.id, req.op, exc)
+        except Exception as exc:
+            log.exception("%s #%d: internal error", req.op, req.id)
+            self._after_failure(req.op)
+            return self._error(req.id, req.op, self._internal(exc))
+        out = Outcome(frames, req.op, req.id)
+        out.shutdown = req.op == "shutdown"
+        out.session_ended = req.op == "finalize"
+        return out
+
+    def _after_failure(self, op: str) -> None:
+        # A failed configure may have half-overwritten the solver's model: configure again.
+        if op == "configure" and self.state in (State.CONFIGURED, State.FINALIZED):
+            self.state = State.GREETED
+            self._session = _Session()
+
+    def _error(self, request_id: int, op: str, exc: SolverError) -> Outcome:
+        return Outcome(encode_error(request_id, op, exc.to_wire()), op, request_id, ok=False)
+
+    @staticmethod
+    def _internal(exc: BaseException) -> SolverError:
+        return InternalError(
+            f"internal error: {type(exc).__name__}: {exc}",
+            exception=type(exc).__name__,
+            traceback="".join(traceback.format_exception(exc)),
+        )
+
+    # ---- handlers ---------------------------------------------------------------
+
+    def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        theirs = req.args.get("protocol", list(req.version))
+        if not (
+            isinstance(theirs, list)
+            and len(theirs) == 2
+            and all(isinstance(x, int) and not isinstance(x, bool) for x in theirs)
+        ):
+            raise InvalidArgument("args.protocol", f"must be [major, minor], got {theirs!r}")
+        if theirs[0] != PROTOCOL_VERSION[0]:
+            raise VersionError(
+                f"client speaks protocol {theirs[0]}.{theirs[1]}, server "
+                f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}: major versions must match",
+                server=list(PROTOCOL_VERSION),
+                client=theirs,
+            )
+        if self.state is State.NEW:
+            self.state = State.GREETED
+        log.info("hello from %s (%s)", peer.hex(), req.args.get("client", "?"))
+        limits = {
+            **self.limits.to_wire(),
+            "max_saved_states": self.max_saved_states,
+            "idle_timeout": self.idle_timeout,
+            **self._advertised,
+        }
+        return {
+            "protocol": [PROTOCOL_VERSION[0], min(PROTOCOL_VERSION[1], theirs[1])],
+            "capabilities": self.solver.capabilities.to_wire(),
+            "limits": limits,
+            "state": self.state.value,
+        }, {}
+
+    def _op_configure(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        model = _map_arg(req.args, "model")
+        coupling = CouplingSpec.from_wire(_map_arg(req.args, "coupling"))
+        res = self.solver.configure(model, coupling)
+        self.state = State.CONFIGURED
+        self._session = _Session(owner=peer, last_seen=self._clock())
+        arrays = {}
+        if res.point_positions is not None:
+            arrays["point_positions"] = np.asarray(res.point_positions, dtype=np.float64)
+        result = {
+            "n_points": int(res.n_points),
+            "outputs": {k: v.to_wire() for k, v in res.outputs.items()},
+            "info": dict(res.info),
+        }
+        return result, arrays
+
+    def _op_initialize(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
+        t0 = _float_arg(req.args, "t0")
+        outputs = self.solver.initialize(t0)
+        self.state = State.RUNNING
+        return {"t": t0}, outputs
+
+    def _step_inputs(self, req: Request, t: float, H: float, order: int) -> dict[str, InputSignal]:
+        if not H > 0.0:
+            raise InvalidArgument("args.H", f"macro step must be > 0, got {H!r}")
+        inputs = {}
+        for name, a in req.arrays.items():
+            if a.dtype != np.float64:
+                raise InvalidArgument(f"inputs.{name}", f"dtype must be float64, got {a.dtype}")
+            if a.ndim < 1 or a.shape[0] != order + 1:
+                raise BadShape(
+                    f"inputs.{name}",
+                    f"order {order} needs {order + 1} samples on axis 0, got shape {a.shape}",
+                )
+            inputs[name] = InputSignal(t, H, a)
+        return inputs
+
+    def _op_step(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
+        t = _float_arg(req.args, "t")
+        H = _float_arg(req.args, "H")
+        order = _int_arg(req.args, "order")
+        if not 0 <= order <= MAX_ORDER:
+            raise Unsupported("args.order", f"input order must be 0..{MAX_ORDER}, got {order}")
+        inputs = self._step_inputs(req, t, H, order)
+        wall_start = time.time()
+        res = self.solver.step(t, H, inputs)
+        wall_end = time.time()
+        stats = {
+            "microsteps": int(res.microsteps),
+            "iterations": int(res.iterations),
+            **res.stats,
+            "wall_start": wall_start,
+            "wall_end": wall_end,
+        }
+        return {"t": self.solver.time, "stats": stats}, res.outputs
+
+    def _op_save(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        tag = _str_arg(req.args, "tag")
+        saved = self._session.saved
+        if tag not in saved and len(saved) >= self.max_saved_states:
+            raise InvalidArgument(
+                "args.tag",
+                f"at most {self.max_saved_states} saved states; reuse a tag to overwrite",
+            )
+        saved[tag] = self.solver.save()
+        return {"tag": tag, "t": self.solver.time}, {}
+
+    def _op_restore(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        tag = _str_arg(req.args, "tag")
+        saved = self._session.saved
+        if tag not in saved:
+            raise UnknownTag(f"no state saved under tag {tag!r}; saved: {sorted(saved)}", tag=tag)
+        self.solver.restore(saved[tag])
+        return {"tag": tag, "t": self.solver.time}, {}
+
+    def _op_outputs(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
+        return {"t": self.solver.time}, self.solver.outputs()
+
+    def _op_finalize(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        summary = self.solver.finalize()
+        self.state = State.FINALIZED
+        self._session = _Session()
+        return {"summary": summary}, {}
+
+    def _op_ping(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        return {"state": self.state.value, "t": self.solver.time}, {}
+
+    def _op_shutdown(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        log.info("shutdown requested by %s", peer.hex())
+        return {}, {}

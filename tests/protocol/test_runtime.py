@@ -1,0 +1,402 @@
+"""Runtime (state machine, ids, sessions, errors) through LocalEndpoint and raw frames.
+
+No sockets here: the same SolverRuntime serves both the ZeroMQ server and
+LocalEndpoint, so every rule is checked once, fast, in-process.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver, exact_decay
+from scipy.integrate import solve_ivp
+
+from protocol.codec import Limits, decode_reply, encode_request
+from protocol.errors import (
+    ErrorCode,
+    RemoteRunError,
+    RemoteSetupError,
+    SetupError,
+)
+from protocol.local import LocalEndpoint
+from protocol.runtime import SolverRuntime, State
+from protocol.signals import InputSignal
+
+N = CONFORMANCE_MODEL["n_points"]
+H = 0.01
+
+
+def _inputs(order=2, scale=1.0):
+    return {"ballast_force": scale * (1.0 + np.arange((order + 1) * N).reshape(order + 1, N))}
+
+
+class Raw:
+    """Drive a runtime with hand-made requests from a given peer identity."""
+
+    def __init__(self, runtime, peer=b"A"):
+        self.runtime = runtime
+        self.peer = peer
+        self.next_id = 1
+
+    def frames(self, op, args=None, arrays=None, rid=None, version=(1, 0)):
+        if rid is None:
+            rid = self.next_id
+            self.next_id += 1
+        return [
+            bytes(memoryview(f)) for f in encode_request(rid, op, args, arrays, version=version)
+        ]
+
+    def send_frames(self, frames):
+        out = self.runtime.handle(frames, self.peer)
+        return decode_reply([bytes(memoryview(f)) for f in out.frames]), out
+
+    def __call__(self, op, args=None, arrays=None, **kw):
+        return self.send_frames(self.frames(op, args, arrays, **kw))[0]
+
+
+def _configure_args():
+    return {"model": CONFORMANCE_MODEL, "coupling": CONFORMANCE_COUPLING.to_wire()}
+
+
+def _to_state(raw, state):
+    """Walk a fresh runtime to ``state`` along the normal sequence."""
+    seq = {
+        State.NEW: [],
+        State.GREETED: ["hello"],
+        State.CONFIGURED: ["hello", "configure"],
+        State.RUNNING: ["hello", "configure", "initialize"],
+        State.FINALIZED: ["hello", "configure", "initialize", "finalize"],
+    }[state]
+    args = {
+        "hello": {"protocol": [1, 0]},
+        "configure": _configure_args(),
+        "initialize": {"t0": 0.0},
+        "finalize": {},
+    }
+    for op in seq:
+        assert raw(op, args[op]).ok, op
+    assert raw.runtime.state is state
+
+
+# Written out by hand (not read from protocol.runtime.ALLOWED) so a wrong table fails here.
+EXPECTED_ALLOWED = {
+    "hello": "NEW GREETED CONFIGURED RUNNING FINALIZED",
+    "ping": "NEW GREETED CONFIGURED RUNNING FINALIZED",
+    "configure": "GREETED CONFIGURED FINALIZED",
+    "initialize": "CONFIGURED",
+    "step": "RUNNING",
+    "save": "RUNNING",
+    "restore": "RUNNING",
+    "outputs": "RUNNING",
+    "finalize": "CONFIGURED RUNNING",
+}
+OP_ARGS = {
+    "hello": ({"protocol": [1, 0]}, None),
+    "ping": ({}, None),
+    "configure": (_configure_args(), None),
+    "initialize": ({"t0": 0.0}, None),
+    "step": ({"t": 0.0, "H": H, "order": 2}, _inputs()),
+    "save": ({"tag": "a"}, None),
+    "restore": ({"tag": "a"}, None),
+    "outputs": ({}, None),
+    "finalize": ({}, None),
+}
+
+
+@pytest.mark.parametrize("state", list(State), ids=lambda s: s.value)
+@pytest.mark.parametrize("op", sorted(EXPECTED_ALLOWED))
+def test_state_machine_every_op_in_every_state(state, op):
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, state)
+    steps_before = raw.runtime.solver.counters["steps"]
+    args, arrays = OP_ARGS[op]
+    rep = raw(op, args, arrays)
+    if state.value in EXPECTED_ALLOWED[op].split():
+        # restore "a" in RUNNING has no saved tag: the only allowed op with a non-state error.
+        if op == "restore":
+            assert rep.error["code"] == ErrorCode.UNKNOWN_TAG
+        else:
+            assert rep.ok, rep.error
+    else:
+        assert not rep.ok
+        assert rep.error["code"] == ErrorCode.WRONG_STATE
+        assert rep.error["details"]["state"] == state.value
+        assert state.value in rep.error["message"] and op in rep.error["message"]
+        assert raw.runtime.state is state  # a refused op changes nothing
+        assert raw.runtime.solver.counters["steps"] == steps_before
+
+
+def test_transitions_of_the_normal_sequence():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    assert raw("ping").result == {"state": "NEW", "t": None}
+    seq = [
+        ("hello", {"protocol": [1, 0]}, None, "GREETED"),
+        ("configure", _configure_args(), None, "CONFIGURED"),
+        ("initialize", {"t0": 0.25}, None, "RUNNING"),
+        ("step", {"t": 0.25, "H": H, "order": 2}, _inputs(), "RUNNING"),
+        ("finalize", {}, None, "FINALIZED"),
+        ("configure", _configure_args(), None, "CONFIGURED"),  # a new session
+        ("hello", {"protocol": [1, 0]}, None, "CONFIGURED"),
+    ]  # hello never goes back
+    for op, args, arrays, state in seq:
+        rep = raw(op, args, arrays)
+        assert rep.ok, (op, rep.error)
+        assert raw("ping").result["state"] == state
+
+
+def test_decay_solver_matches_closed_form_and_ode_reference():
+    """The test solver itself: exact for constant input, and against solve_ivp for order 2.
+
+    Tolerances: the closed form is evaluated in floating point (1e-14 relative);
+    solve_ivp runs with rtol = atol = 1e-12, so 1e-10 leaves a margin.
+    """
+    ep = LocalEndpoint(DecaySolver())
+    ep.hello()
+    a, x0 = CONFORMANCE_MODEL["rate"], CONFORMANCE_MODEL["x0"]
+    ep.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    ep.initialize(0.0)
+    u = 3.0
+    samples = np.full((3, N), u)
+    rep = ep.step(0.0, H, {"ballast_force": samples})
+    x_exact = u / a + (x0 - u / a) * math.exp(-a * H)
+    np.testing.assert_allclose(rep.arrays["ground_motion"][:, 0], x_exact, rtol=1e-14)
+    np.testing.assert_allclose(rep.arrays["ground_motion"][:, 1], -a * x_exact + u, rtol=1e-12)
+    # Quadratic input on the second step, against an independent ODE integration.
+    samples = np.array([[1.0, -2.0, 0.5], [4.0, 0.0, 1.5], [2.0, 3.0, -1.0]])
+    sig = InputSignal(H, H, samples)
+    x_start = rep.arrays["ground_motion"][:, 0].copy()
+    rep = ep.step(H, H, {"ballast_force": samples})
+    ref = solve_ivp(
+        lambda t, x: -a * x + sig.evaluate(t), (H, 2 * H), x_start, rtol=1e-12, atol=1e-12
+    ).y[:, -1]
+    np.testing.assert_allclose(rep.arrays["ground_motion"][:, 0], ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        exact_decay(x_start, a, sig.coefficients(), H), ref, rtol=1e-10, atol=1e-12
+    )
+    assert rep.result["t"] == pytest.approx(2 * H)
+
+
+def test_repeated_id_returns_cached_reply_without_stepping_twice():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.RUNNING)
+    frames = raw.frames("step", {"t": 0.0, "H": H, "order": 2}, _inputs())
+    first, out1 = raw.send_frames(frames)
+    second, out2 = raw.send_frames(frames)
+    assert first.ok and second.ok and out2.replayed and not out1.replayed
+    assert first.result == second.result  # wall_start/wall_end identical: not re-run
+    np.testing.assert_array_equal(first.arrays["ground_motion"], second.arrays["ground_motion"])
+    assert raw.runtime.solver.counters["steps"] == 1
+    assert raw("ping").result["t"] == pytest.approx(H)
+    # An older id is stale and changes nothing.
+    stale = raw("ping", rid=1)
+    assert stale.error["code"] == ErrorCode.STALE_ID and stale.id == 1
+    # A repeated error reply is replayed too (id of the failed request is recorded).
+    bad = raw.frames("step", {"t": 5.0, "H": H, "order": 2}, _inputs())
+    e1, _ = raw.send_frames(bad)
+    e2, o2 = raw.send_frames(bad)
+    assert not e1.ok and e1.error == e2.error and o2.replayed
+    assert e1.error["details"]["field"] == "t"
+
+
+def test_ids_are_per_peer():
+    rt = SolverRuntime(DecaySolver())
+    a, b = Raw(rt, b"A"), Raw(rt, b"B")
+    for _ in range(5):
+        assert a("ping").ok
+    assert b("ping").ok  # id 1 from another peer is not stale
+
+
+def test_session_owner_busy_and_idle_drop():
+    now = [0.0]
+    rt = SolverRuntime(DecaySolver(), idle_timeout=10.0, clock=lambda: now[0])
+    a, b = Raw(rt, b"A"), Raw(rt, b"B")
+    _to_state(a, State.RUNNING)
+    assert rt.owner == b"A"
+    now[0] = 5.0
+    assert b("hello", {"protocol": [1, 0]}).result["state"] == "RUNNING"  # read-only: allowed
+    assert b("ping").ok
+    for op in ("configure", "step", "finalize", "shutdown"):
+        args, arrays = OP_ARGS.get(op, ({}, None))
+        rep = b(op, args, arrays)
+        assert rep.error["code"] == ErrorCode.BUSY, op
+        assert rep.error["details"]["idle_timeout"] == 10.0
+    now[0] = 14.0
+    assert a("ping").ok  # the owner's activity resets its idle clock
+    now[0] = 23.0
+    assert b("configure", *OP_ARGS["configure"]).error["code"] == ErrorCode.BUSY
+    now[0] = 24.5  # owner idle 10.5 s > 10 s: dropped, B starts from NEW
+    rep = b("configure", *OP_ARGS["configure"])
+    assert rep.error["code"] == ErrorCode.WRONG_STATE and rep.error["details"]["state"] == "NEW"
+    assert b("hello", {"protocol": [1, 0]}).ok and b("configure", *OP_ARGS["configure"]).ok
+    assert rt.owner == b"B"
+    assert a("step", *OP_ARGS["step"]).error["code"] == ErrorCode.BUSY
+    # finalize frees the session for anyone.
+    assert b("finalize").ok and rt.owner is None
+    assert a("configure", *OP_ARGS["configure"]).ok
+
+
+def test_version_rules():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    rep = raw("hello", {"protocol": [2, 0]})
+    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 0]
+    rep = raw("ping", version=(2, 0))
+    assert rep.error["code"] == ErrorCode.VERSION
+    assert raw.runtime.state is State.NEW
+    rep = raw("hello", {"protocol": [1, 7]}, version=(1, 7))  # newer minor: negotiated down
+    assert rep.ok and rep.result["protocol"] == [1, 0]
+    caps = rep.result["capabilities"]
+    assert caps["name"] == "decay" and caps["rollback"] is True
+    assert rep.result["limits"]["max_message_bytes"] == Limits().max_message_bytes
+
+
+def test_typed_errors_for_bad_requests_and_server_keeps_answering():
+    raw = Raw(SolverRuntime(DecaySolver(), limits=Limits(max_message_bytes=4096)))
+    _to_state(raw, State.RUNNING)
+    step = {"t": 0.0, "H": H, "order": 2}
+    cases = [
+        (lambda: raw.frames("jump"), ErrorCode.UNKNOWN_OP),
+        (lambda: [b"", b"\xc1"], ErrorCode.MALFORMED),
+        (lambda: [b"", msgpack.packb([1])], ErrorCode.BAD_HEADER),
+        (lambda: raw.frames("step", step, {"ballast_force": np.zeros(600)}), ErrorCode.TOO_LARGE),
+        (
+            lambda: raw.frames("step", step, {"ballast_force": np.full((3, N), np.nan)}),
+            ErrorCode.NON_FINITE,
+        ),
+        (
+            lambda: raw.frames("step", step, {"ballast_force": np.ones((3, N), np.float32)}),
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (lambda: raw.frames("step", step, {"ballast_force": np.ones((2, N))}), ErrorCode.BAD_SHAPE),
+        (
+            lambda: raw.frames("step", step, {"ballast_force": np.ones((3, N + 1))}),
+            ErrorCode.BAD_SHAPE,
+        ),
+        (
+            lambda: raw.frames("step", step, {"sleeper_motion": np.ones((3, N, 2))}),
+            ErrorCode.INVALID_ARGUMENT,
+        ),
+        (lambda: raw.frames("step", {**step, "order": 3}, _inputs()), ErrorCode.UNSUPPORTED),
+        (lambda: raw.frames("step", {**step, "H": -1.0}, _inputs()), ErrorCode.INVALID_ARGUMENT),
+        (lambda: raw.frames("step", {**step, "t": 1.0}, _inputs()), ErrorCode.INVALID_ARGUMENT),
+        (lambda: raw.frames("step", {**step, "t": "zero"}, _inputs()), ErrorCode.INVALID_ARGUMENT),
+        (lambda: raw.frames("save", {"tag": ""}), ErrorCode.INVALID_ARGUMENT),
+        (lambda: raw.frames("restore", {"tag": "nope"}), ErrorCode.UNKNOWN_TAG),
+    ]
+    for make, code in cases:  # frames built lazily: each takes a fresh, increasing id
+        rep, _ = raw.send_frames(make())
+        assert not rep.ok and rep.error["code"] == code, (code, rep.error)
+        assert isinstance(rep.error["message"], str) and rep.error["message"]
+        assert raw("ping").result == {"state": "RUNNING", "t": 0.0}
+    assert raw.runtime.solver.counters["steps"] == 0
+    assert raw("step", step, _inputs()).ok
+
+
+def test_error_messages_name_the_field():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    rep = raw("configure", {"model": {"n_points": 0}, "coupling": CONFORMANCE_COUPLING.to_wire()})
+    assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT
+    assert rep.error["details"]["field"] == "model.n_points"
+    rep = raw("configure", {"model": {}, "coupling": {"type": "x-t"}})
+    assert rep.error["details"]["field"] == "coupling"
+    rep = raw(
+        "configure", {"model": {}, "coupling": {**CONFORMANCE_COUPLING.to_wire(), "type": "y-y"}}
+    )
+    assert rep.error["code"] == ErrorCode.UNSUPPORTED and "y-y" in rep.error["message"]
+    rep = raw("configure", {"model": [], "coupling": {}})
+    assert rep.error["details"]["field"] == "args.model"
+
+
+def test_failed_configure_needs_a_new_configure():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.CONFIGURED)
+    assert not raw(
+        "configure", {"model": {"rate": -1.0}, "coupling": CONFORMANCE_COUPLING.to_wire()}
+    ).ok
+    assert raw.runtime.state is State.GREETED
+    assert raw("initialize", {"t0": 0.0}).error["code"] == ErrorCode.WRONG_STATE
+
+
+class _Buggy(DecaySolver):
+    def _step_impl(self, t, H, inputs):
+        raise ZeroDivisionError("oops")
+
+
+def test_solver_failure_and_internal_error_become_replies():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    model = {**CONFORMANCE_MODEL, "fail_at_step": 1}
+    assert raw("configure", {"model": model, "coupling": CONFORMANCE_COUPLING.to_wire()}).ok
+    assert raw("initialize", {"t0": 0.0}).ok
+    assert raw("step", {"t": 0.0, "H": H, "order": 2}, _inputs()).ok
+    rep = raw("step", {"t": H, "H": H, "order": 2}, _inputs())
+    assert rep.error["code"] == ErrorCode.SOLVER_FAILURE
+    assert rep.error["details"]["t"] == pytest.approx(H)
+    assert raw("ping").result == {"state": "RUNNING", "t": pytest.approx(H)}
+
+    raw = Raw(SolverRuntime(_Buggy()))
+    _to_state(raw, State.RUNNING)
+    rep = raw("step", {"t": 0.0, "H": H, "order": 2}, _inputs())
+    assert rep.error["code"] == ErrorCode.INTERNAL
+    assert "ZeroDivisionError" in rep.error["message"]
+    assert "Traceback" in rep.error["details"]["traceback"]
+    assert raw("ping").ok
+
+
+def test_save_restore_is_bit_identical_and_tags_are_bounded():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.RUNNING)
+    assert raw("step", {"t": 0.0, "H": H, "order": 2}, _inputs()).ok
+    rep = raw("save", {"tag": "n1"})
+    assert rep.result == {"tag": "n1", "t": pytest.approx(H)}
+    runs = []
+    for k in range(3):
+        rep = raw("step", {"t": H, "H": H, "order": 2}, _inputs(scale=0.3))
+        runs.append(rep.arrays["ground_motion"].tobytes())
+        assert raw("restore", {"tag": "n1"}).result["t"] == pytest.approx(H), k
+    assert runs[0] == runs[1] == runs[2]
+    assert raw.runtime.solver.counters["steps"] == 1  # counters restored too
+    for i in range(SolverRuntime.max_saved_states - 1):
+        assert raw("save", {"tag": f"t{i}"}).ok
+    rep = raw("save", {"tag": "one-too-many"})
+    assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT and "at most" in rep.error["message"]
+    assert raw("save", {"tag": "n1"}).ok  # overwriting is fine
+
+
+def test_local_endpoint_raises_the_two_families_with_context():
+    ep = LocalEndpoint(DecaySolver(), "decay-1")
+    ep.hello()
+    assert ep.server_hello["capabilities"]["name"] == "decay"
+    with pytest.raises(RemoteSetupError) as info:
+        ep.initialize(0.0)
+    e = info.value
+    assert e.code == ErrorCode.WRONG_STATE and e.server == "decay-1" and e.op == "initialize"
+    assert "decay-1" in str(e) and "local:DecaySolver" in str(e) and "WRONG_STATE" in str(e)
+    ep.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    ep.initialize(0.0)
+    ep.macro_step = 4
+    with pytest.raises(RemoteRunError) as info:
+        ep.step(1.0, H, _inputs())
+    assert info.value.macro_step == 4 and "macro step 4" in str(info.value)
+    # send/receive split, replies kept per id.
+    i1 = ep.send_step(0.0, H, _inputs())
+    i2 = ep.send("ping", {}, {})
+    assert ep.receive(i2).result["t"] == pytest.approx(H)
+    assert ep.receive(i1).result["t"] == pytest.approx(H)
+    ep.shutdown()
+    with pytest.raises(SetupError):
+        ep.hello()
+
+
+def test_local_endpoint_does_not_alias_caller_arrays():
+    ep = LocalEndpoint(DecaySolver())
+    ep.hello()
+    ep.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    ep.initialize(0.0)
+    inputs = _inputs()
+    rep = ep.step(0.0, H, inputs)
+    inputs["ballast_force"][:] = 1e9  # the caller may reuse its buffer after the reply
+    assert ep.outputs().arrays["input_echo"].tobytes() == rep.arrays["input_echo"].tobytes()
