@@ -204,7 +204,7 @@ class CosimError(Exception):
 
     def with_context(self, **context: Any) -> CosimError:
         """A copy with more context filled in (e.g. the macro step)."""
-        kw = {
+        kw: dict[str, Any] = {
             "server": self.server,
             "endpoint": self.endpoint,
             "op": self.op,
