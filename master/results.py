@@ -160,7 +160,8 @@ class ResultsWriter:
 
     def start(self, config: Mapping[str, Any], scenario: Mapping[str, Any] | None = None) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        f = h5py.File(self.path, "w")
+        # locking=False: a reader (plot, another process) may open the file mid-run.
+        f = h5py.File(self.path, "w", locking=False)
         self._f = f
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
@@ -314,8 +315,8 @@ class ResultsWriter:
                     var,
                     np.shape(arr),
                     self._catalogue_unit(var),
-                    description="samples at protocol.signals.sample_nodes(t_start, H, order)",
                     **self._var_attrs(var),
+                    samples="at protocol.signals.sample_nodes(t_start, H, order)",
                 )
         for role in rec.stats:
             gs = f.require_group(f"stats/{role}")

@@ -1,0 +1,219 @@
+"""``railcosim oscillator``: the two-mass oscillator co-simulated over real sockets.
+
+Spawns both oscillator servers as local subprocesses on ephemeral loopback
+ports, co-simulates them with the chosen coupling type, scheme, input order
+and macro step, writes the HDF5 results file, prints a summary with the
+error against the exact (matrix exponential) solution, and stops the
+servers — also on Ctrl-C or a failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from oscillator_server.params import OscillatorParams
+from oscillator_server.reference import exact_solution
+from protocol.errors import CosimError
+
+from .config import CosimConfig
+from .cosimulation import Cosimulation, RunResult
+from .couplings import COUPLING_TYPES
+from .extrapolation import EXTRAPOLATIONS
+from .results import ResultsWriter
+from .schemes import SCHEMES
+
+__all__ = ["OscillatorErrors", "oscillator_command", "oscillator_errors", "spawn_oscillators"]
+
+log = logging.getLogger(__name__)
+
+SERVER_ARGV = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
+
+
+@dataclass(frozen=True)
+class OscillatorErrors:
+    """Max over the macro grid of |co-simulated - exact| (m, m/s), and scales."""
+
+    x1: float
+    v1: float
+    x2: float
+    v2: float
+    x_scale: float  # max |x| of the exact solution
+    v_scale: float
+
+    @property
+    def position(self) -> float:
+        return max(self.x1, self.x2)
+
+    @property
+    def relative(self) -> float:
+        return self.position / self.x_scale
+
+
+def oscillator_errors(result: RunResult, params: OscillatorParams) -> OscillatorErrors:
+    """Compare sleeper_motion (mass 1) and ground_motion (mass 2) with the exact solution."""
+    rec = result.record
+    z = exact_solution(params, rec.times, t0=result.config.t0)
+    m1 = rec.output("upper", "sleeper_motion")[:, 0, :]
+    m2 = rec.output("lower", "ground_motion")[:, 0, :]
+    e = [
+        float(np.max(np.abs(a - b)))
+        for a, b in (
+            (m1[:, 0], z[:, 0]),
+            (m1[:, 1], z[:, 1]),
+            (m2[:, 0], z[:, 2]),
+            (m2[:, 1], z[:, 3]),
+        )
+    ]
+    return OscillatorErrors(
+        *e, float(np.max(np.abs(z[:, [0, 2]]))), float(np.max(np.abs(z[:, [1, 3]])))
+    )
+
+
+@contextlib.contextmanager
+def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, object]]:
+    """Two oscillator servers on ephemeral ports; yields role -> connected endpoint.
+
+    Servers are shut down politely when the block ends normally and killed
+    otherwise (spawn_server reaps them whatever happened).
+    """
+    from protocol.client import SolverClient
+    from protocol.testing import spawn_server
+
+    with contextlib.ExitStack() as stack:
+        eps: dict[str, object] = {}
+        for role, name in (("upper", "mass1"), ("lower", "mass2")):
+            address, _proc = stack.enter_context(spawn_server(SERVER_ARGV))
+            client = SolverClient(address, name=name, step_timeout=step_timeout)
+            stack.callback(client.close)
+            eps[role] = client
+        yield eps
+        for ep in eps.values():
+            with contextlib.suppress(CosimError):
+                ep.shutdown()  # type: ignore[attr-defined]
+
+
+@click.command("oscillator")
+@click.option(
+    "--coupling",
+    type=click.Choice(sorted(COUPLING_TYPES)),
+    default="x-t",
+    show_default=True,
+    help="Coupling type.",
+)
+@click.option(
+    "--scheme", type=click.Choice(sorted(SCHEMES)), default="gauss-seidel", show_default=True
+)
+@click.option(
+    "--order",
+    type=click.Choice([str(k) for k in sorted(EXTRAPOLATIONS)]),
+    default="0",
+    show_default=True,
+    help="Input polynomial order (0 = ZOH).",
+)
+@click.option(
+    "-H",
+    "--macro-step",
+    "H",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1e-3,
+    show_default=True,
+    help="Macro step (s).",
+)
+@click.option(
+    "--t-end",
+    type=click.FloatRange(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="End time (s).",
+)
+@click.option(
+    "--first",
+    type=click.Choice(["upper", "lower"]),
+    default="upper",
+    show_default=True,
+    help="Gauss-Seidel: which mass steps first.",
+)
+@click.option(
+    "--startup", type=click.Choice(["iterate", "reduced"]), default="iterate", show_default=True
+)
+@click.option(
+    "--damping",
+    nargs=3,
+    type=float,
+    default=(0.0, 0.0, 0.0),
+    show_default=True,
+    metavar="D1 DC D2",
+    help="Dampers (N s/m).",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Results file [default: results/oscillator-<coupling>-<scheme>-k<order>.h5].",
+)
+@click.option(
+    "--step-timeout",
+    type=float,
+    default=10.0,
+    show_default=True,
+    help="Per-step deadline for each server (s).",
+)
+@click.option(
+    "--progress/--no-progress",
+    default=None,
+    help="Progress bar on stderr [default: when stderr is a terminal].",
+)
+def oscillator_command(
+    coupling, scheme, order, H, t_end, first, startup, damping, output, step_timeout, progress
+):
+    """Co-simulate the two-mass oscillator (DESIGN §6) over local sockets."""
+    d1, dc, d2 = damping
+    params = OscillatorParams(d1=d1, dc=dc, d2=d2)
+    model = params.to_mapping()
+    cfg = CosimConfig(
+        t_end=t_end,
+        H=H,
+        coupling=coupling,
+        scheme=scheme,
+        order=int(order),
+        first=first,
+        startup=startup,
+        models={"upper": model, "lower": model},
+    )
+    path = output or Path("results") / f"oscillator-{coupling}-{scheme}-k{order}.h5"
+    scenario = {
+        "name": "two-mass oscillator",
+        "params": model,
+        "reference": "oscillator_server.reference.exact_solution (matrix exponential)",
+    }
+    try:
+        with spawn_oscillators(step_timeout) as eps:
+            sim = Cosimulation(
+                cfg, eps, results=ResultsWriter(path), scenario=scenario, progress=progress
+            )
+            result = sim.run()
+    except CosimError as exc:
+        raise click.ClickException(
+            f"co-simulation failed: {exc} (partial results in {path})"
+        ) from exc
+    err = oscillator_errors(result, params)
+    res = result.record.monitor("residual")
+    click.echo(
+        f"two-mass oscillator: {coupling} {scheme} order {order}, H = {H:g} s, "
+        f"{cfg.n_steps} macro steps in {result.wall_time:.2f} s\n"
+        f"  max error vs exact: x1 {err.x1:.3e} m, x2 {err.x2:.3e} m "
+        f"({100 * err.relative:.3g} % of max |x| = {err.x_scale:.3g} m); "
+        f"v1 {err.v1:.3e} m/s, v2 {err.v2:.3e} m/s\n"
+        f"  interface energy residual: final {res[-1]:.3e} J, max |.| "
+        f"{np.max(np.abs(res)):.3e} J\n"
+        f"  results: {path}"
+    )
