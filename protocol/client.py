@@ -1,0 +1,352 @@
+"""SolverClient: the master's Endpoint for one solver server, over a DEALER socket.
+
+Guarantees (PROTOCOL.md §11):
+
+* every call has a deadline: :class:`Timeouts` gives one per op, with its
+  own value for ``step`` (FE steps can be slow) and for ``hello`` (the
+  connect timeout); no reply in time raises :class:`DeadlineExceeded`, or
+  :class:`ServerUnreachable` for ``hello`` ("server unreachable or
+  authentication failed");
+* a socket monitor watches the connection: when the server's process dies
+  its TCP connection closes and the pending call raises :class:`ServerLost`
+  at once (well within a second) instead of waiting for the deadline; ZMTP
+  heartbeats turn a silent network loss into the same event;
+* replies whose id is not pending (late replies to calls that timed out)
+  are dropped;
+* error replies re-raise through :func:`protocol.errors.remote_error`,
+  naming the server, endpoint, op and :attr:`SolverClient.macro_step`.
+
+:func:`gather` waits for pending replies of several clients with one
+:class:`zmq.Poller` and one deadline, so Jacobi solvers compute at the same
+time. A client is not thread-safe: one thread drives it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zmq
+from zmq.utils.monitor import recv_monitor_message
+
+from .codec import REPLY_LIMITS, Limits, decode_reply, encode_request, message_size
+from .endpoint import Endpoint, Reply
+from .errors import (
+    CosimError,
+    DeadlineExceeded,
+    ErrorCode,
+    ServerLost,
+    ServerUnreachable,
+    remote_error,
+)
+from .ops import EndpointMethods, protocol_failure
+from .transport import Heartbeat, SocketSecurity, make_dealer
+
+__all__ = ["SolverClient", "Timeouts", "gather"]
+
+log = logging.getLogger(__name__)
+
+_MONITOR_EVENTS = (
+    zmq.EVENT_CONNECTED
+    | zmq.EVENT_DISCONNECTED
+    | zmq.EVENT_HANDSHAKE_SUCCEEDED
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+)
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Deadlines in seconds: ``connect`` for hello, ``step``, ``per_op`` overrides, ``default``.
+
+    Defaults: configure and initialize may assemble and factorise an FE model,
+    so they get two minutes; a step one minute.
+    """
+
+    connect: float = 10.0
+    step: float = 60.0
+    default: float = 10.0
+    per_op: Mapping[str, float] = field(
+        default_factory=lambda: {"configure": 120.0, "initialize": 120.0, "finalize": 60.0}
+    )
+
+    def __post_init__(self) -> None:
+        for name, v in [
+            ("connect", self.connect),
+            ("step", self.step),
+            ("default", self.default),
+            *self.per_op.items(),
+        ]:
+            if not v > 0:
+                raise ValueError(f"timeout {name!r} must be > 0 s, got {v!r}")
+
+    def for_op(self, op: str) -> float:
+        if op == "hello":
+            return self.connect
+        if op == "step":
+            return self.step
+        return float(self.per_op.get(op, self.default))
+
+
+class SolverClient(EndpointMethods):
+    """:class:`protocol.endpoint.Endpoint` over ZeroMQ to one solver server."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        name: str,
+        *,
+        timeouts: Timeouts | None = None,
+        heartbeat: Heartbeat | None = None,
+        context: zmq.Context | None = None,
+        security: SocketSecurity | None = None,
+        reply_limits: Limits = REPLY_LIMITS,
+    ):
+        self.name = name
+        self.address = endpoint
+        self.macro_step: int | None = None
+        self.timeouts = timeouts or Timeouts()
+        self._reply_limits = reply_limits
+        self._context = context or zmq.Context.instance()
+        self._socket = make_dealer(
+            self._context, endpoint, heartbeat=heartbeat or Heartbeat(), security=security
+        )
+        self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
+        self._next_id = 1
+        self._pending: dict[int, str] = {}  # id -> op
+        self._done: dict[int, Reply | CosimError] = {}
+        self._lost: str | None = None  # why the connection is gone
+        self._auth_failed = False
+        self.connected = False
+        self._closed = False
+
+    # ---- Endpoint transport ----------------------------------------------------
+
+    def send(self, op: str, args: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> int:
+        ctx = self._context_kw(op)
+        if self._closed:
+            raise protocol_failure(op, "client is closed", **ctx)
+        self._drain_monitor()
+        if self._lost is not None:
+            raise ServerLost(self._lost, **ctx)
+        rid = self._next_id
+        self._next_id += 1
+        frames = encode_request(rid, op, args, arrays)
+        self._check_size(op, frames)
+        try:
+            # copy=False: large arrays go out without a copy; the caller must not mutate
+            # them before the reply arrives (codec docstring). Small frames are copied.
+            self._socket.send_multipart(frames, copy=False, flags=zmq.NOBLOCK)
+        except zmq.Again:
+            raise ServerLost("no connection to the server (send would block)", **ctx) from None
+        self._pending[rid] = op
+        return rid
+
+    def receive(self, request_id: int, timeout: float | None = None) -> Reply:
+        if request_id not in self._pending and request_id not in self._done:
+            raise LookupError(f"request {request_id} is not pending on {self.address}")
+        if request_id not in self._done:
+            op = self._pending[request_id]
+            limit = self.timeouts.for_op(op) if timeout is None else timeout
+            _wait([self], {self: {request_id}}, time.monotonic() + limit)
+            if request_id not in self._done:
+                self._expire(request_id, limit)
+        return self._take(request_id)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(zmq.ZMQError):
+            self._socket.disable_monitor()
+        self._monitor.close(0)
+        self._socket.close(0)
+
+    def shutdown(self) -> None:
+        """Ask the server to exit; a server already gone is not an error."""
+        try:
+            self.call("shutdown")
+        except ServerLost:
+            pass
+        finally:
+            self.close()
+
+    def __enter__(self) -> SolverClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- internals ---------------------------------------------------------------
+
+    def _context_kw(self, op: str) -> dict[str, Any]:
+        return {
+            "server": self.name,
+            "endpoint": self.address,
+            "op": op,
+            "macro_step": self.macro_step,
+        }
+
+    def _check_size(self, op: str, frames: Sequence[Any]) -> None:
+        limit = (self.server_hello or {}).get("limits", {}).get("max_message_bytes")
+        size = message_size(frames)
+        if isinstance(limit, int) and size > limit:
+            raise protocol_failure(
+                op,
+                f"request of {size} bytes exceeds the server's max_message_bytes = {limit}",
+                server=self.name,
+                endpoint=self.address,
+                macro_step=self.macro_step,
+                code=int(ErrorCode.TOO_LARGE),
+            )
+
+    def _sockets(self) -> tuple[zmq.Socket, zmq.Socket]:
+        return self._socket, self._monitor
+
+    def _drain_monitor(self) -> None:
+        while self._monitor.poll(0):
+            self._on_monitor()
+
+    def _on_monitor(self) -> None:
+        event = recv_monitor_message(self._monitor, flags=zmq.NOBLOCK)
+        kind = event["event"]
+        if kind in (zmq.EVENT_CONNECTED, zmq.EVENT_HANDSHAKE_SUCCEEDED):
+            self.connected = True
+        elif kind == zmq.EVENT_DISCONNECTED:
+            self._lose("connection to the server closed (process died or network down)")
+        elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+            self._auth_failed = True
+            self._lose("authentication with the server failed")
+        elif kind & (zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL):
+            self._lose(f"ZMTP handshake with the server failed (event {kind})")
+
+    def _lose(self, why: str) -> None:
+        if self._lost is None:
+            log.warning("%s at %s: %s", self.name, self.address, why)
+            self._lost = why
+        for rid, op in list(self._pending.items()):
+            cls = ServerUnreachable if op == "hello" else ServerLost
+            self._done[rid] = cls(why, **self._context_kw(op))
+            del self._pending[rid]
+
+    def _on_reply(self) -> None:
+        frames = self._socket.recv_multipart(copy=False)
+        try:
+            msg = decode_reply(frames, self._reply_limits)
+        except Exception as exc:
+            # An undecodable reply cannot be matched to a request: nothing to wake up.
+            log.error(
+                "%s at %s sent an undecodable reply (dropped): %s", self.name, self.address, exc
+            )
+            return
+        op = self._pending.pop(msg.id, None)
+        if op is None:
+            log.info("%s: dropped stale reply id %d (%s)", self.name, msg.id, msg.op)
+            return
+        if msg.ok:
+            self._done[msg.id] = Reply(op=op, id=msg.id, result=msg.result, arrays=msg.arrays)
+        else:
+            self._done[msg.id] = remote_error(
+                msg.error,
+                server=self.name,
+                endpoint=self.address,
+                op=op,
+                macro_step=self.macro_step,
+            )
+
+    def _service(self, sock: Any) -> None:
+        if sock is self._monitor:
+            self._on_monitor()
+        else:
+            self._on_reply()
+
+    def _expire(self, rid: int, limit: float) -> None:
+        op = self._pending.pop(rid)
+        ctx = self._context_kw(op)
+        if op == "hello":
+            self._done[rid] = ServerUnreachable(
+                f"no reply to hello within {limit:.3g} s: server unreachable or "
+                "authentication failed",
+                **ctx,
+            )
+        else:
+            self._done[rid] = DeadlineExceeded(f"no reply within the {limit:.3g} s deadline", **ctx)
+
+    def _take(self, rid: int) -> Reply:
+        out = self._done.pop(rid)
+        if isinstance(out, CosimError):
+            raise out
+        return out
+
+
+def _wait(
+    clients: Iterable[SolverClient], wanted: Mapping[SolverClient, set[int]], deadline: float
+) -> None:
+    """Poll all clients' sockets until every wanted id is done or the deadline passes."""
+    poller = zmq.Poller()
+    owner: dict[Any, SolverClient] = {}
+    for c in clients:
+        for s in c._sockets():
+            poller.register(s, zmq.POLLIN)
+            owner[s] = c
+
+    def outstanding() -> bool:
+        return any(rid not in c._done for c, ids in wanted.items() for rid in ids)
+
+    while outstanding():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            return
+        for sock, _ in poller.poll(max(1, math.ceil(remaining * 1000))):
+            owner[sock]._service(sock)
+
+
+def _wait_clients(pending: Sequence[tuple[Endpoint, int]], timeout: float | None) -> float:
+    """Wait on every SolverClient in ``pending`` at once; returns the deadline used."""
+    clients: dict[SolverClient, set[int]] = {}
+    limits = []
+    for ep, rid in pending:
+        if isinstance(ep, SolverClient):
+            clients.setdefault(ep, set()).add(rid)
+            if rid in ep._pending:
+                limits.append(ep.timeouts.for_op(ep._pending[rid]))
+    limit = timeout if timeout is not None else max(limits, default=0.0)
+    if clients:
+        _wait(clients, clients, time.monotonic() + limit)
+        for c, ids in clients.items():
+            for rid in ids:
+                if rid in c._pending:
+                    c._expire(rid, limit)
+    return limit
+
+
+def gather(pending: Sequence[tuple[Endpoint, int]], timeout: float | None = None) -> list[Reply]:
+    """Replies to ``pending`` ``(endpoint, request_id)`` pairs, in order, under one deadline.
+
+    Waits until every reply is in, a server is lost or the deadline passes
+    (``timeout``, default: the largest per-op deadline of the pending
+    requests), then raises the first error in ``pending`` order, if any.
+    Endpoints that are not :class:`SolverClient` are received after the
+    sockets, one by one (a LocalEndpoint has its reply already).
+    """
+    _wait_clients(pending, timeout)
+    results: list[Reply | CosimError] = []
+    for ep, rid in pending:
+        try:
+            if isinstance(ep, SolverClient):
+                results.append(ep._take(rid))
+            else:
+                results.append(ep.receive(rid, timeout))
+        except CosimError as exc:
+            results.append(exc)
+    for r in results:
+        if isinstance(r, CosimError):
+            raise r
+    return [r for r in results if isinstance(r, Reply)]

@@ -1,0 +1,102 @@
+"""Test helpers: start a solver server subprocess on an ephemeral loopback port.
+
+:func:`spawn_server` runs a serve command (anything built with
+:func:`protocol.serve_cli.make_serve_command`) with ``--bind
+tcp://127.0.0.1:*`` and ``--ready-file``, waits until the endpoint is written
+and the server answers ``ping``, yields ``(endpoint, process)``, and kills and
+reaps the process on exit whatever happened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import tempfile
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+
+import zmq
+
+from .codec import decode_reply, encode_request
+from .transport import Heartbeat, make_dealer
+
+__all__ = ["ServerStartError", "ping_raw", "spawn_server"]
+
+
+class ServerStartError(RuntimeError):
+    """The server process did not come up; the message holds the end of its stderr."""
+
+
+def ping_raw(endpoint: str, timeout: float, context: zmq.Context | None = None) -> bool:
+    """True when a ``ping`` to ``endpoint`` is answered within ``timeout`` seconds."""
+    ctx = context or zmq.Context.instance()
+    sock = make_dealer(ctx, endpoint, heartbeat=Heartbeat())
+    try:
+        sock.send_multipart(encode_request(1, "ping"))
+        if not sock.poll(int(timeout * 1000)):
+            return False
+        return decode_reply(sock.recv_multipart()).ok
+    finally:
+        sock.close(0)
+
+
+def _tail(path: Path, n: int = 4000) -> str:
+    try:
+        return path.read_text(errors="replace")[-n:]
+    except OSError:
+        return ""
+
+
+@contextlib.contextmanager
+def spawn_server(
+    argv: Sequence[str],
+    timeout: float = 20.0,
+    *,
+    env: Mapping[str, str] | None = None,
+    cwd: str | Path | None = None,
+) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
+    """Start ``argv + [--bind tcp://127.0.0.1:*, --ready-file F]``; yield (endpoint, Popen).
+
+    ``timeout`` bounds the start (import time included). The server's stderr
+    goes to a temporary file whose tail is in the :class:`ServerStartError`
+    if it does not come up.
+    """
+    with tempfile.TemporaryDirectory(prefix="railcosim-srv-") as tmp:
+        ready = Path(tmp) / "endpoint"
+        errlog = Path(tmp) / "stderr.log"
+        cmd = [*argv, "--bind", "tcp://127.0.0.1:*", "--ready-file", str(ready)]
+        with open(errlog, "wb") as err:
+            proc = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=err,
+                env=None if env is None else dict(env),
+                cwd=cwd,
+            )
+        try:
+            endpoint = _wait_ready(proc, ready, errlog, timeout)
+            yield endpoint, proc
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=10)
+
+
+def _wait_ready(proc: subprocess.Popen[bytes], ready: Path, errlog: Path, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while not ready.exists():
+        if proc.poll() is not None:
+            raise ServerStartError(
+                f"server {proc.args!r} exited with {proc.returncode} before binding:\n"
+                f"{_tail(errlog)}"
+            )
+        if time.monotonic() > deadline:
+            raise ServerStartError(f"server did not bind within {timeout} s:\n{_tail(errlog)}")
+        time.sleep(0.02)
+    endpoint = ready.read_text().strip()
+    while not ping_raw(endpoint, timeout=max(0.1, min(1.0, deadline - time.monotonic()))):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise ServerStartError(f"server at {endpoint} does not answer ping:\n{_tail(errlog)}")
+    return endpoint

@@ -1,0 +1,109 @@
+"""ZeroMQ sockets for the protocol, created in one place.
+
+Both ends get ``linger = 0`` (closing never blocks on unsent messages) and
+ZMTP heartbeats (PROTOCOL.md §11): every ``ivl`` seconds each side sends a
+PING; if nothing arrives for ``timeout`` seconds the connection is dropped,
+which the client's socket monitor reports as a lost server. Heartbeats are
+answered by ZeroMQ's I/O thread, so a server busy in a long ``step`` keeps
+its connection alive; a hung step is caught by the client's deadline instead.
+
+``security`` is the hook for CurveZMQ: a callable applied to the socket after
+the standard options and before bind/connect (the only moment CURVE options
+take effect), e.g. one setting ``CURVE_SERVER``/``CURVE_SECRETKEY`` on the
+server and ``CURVE_SERVERKEY``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY`` on the
+client. Nothing else in the package creates protocol sockets.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import zmq
+
+__all__ = ["Heartbeat", "SocketSecurity", "make_dealer", "make_router"]
+
+#: Applied to a new socket before bind/connect (CURVE keys, ZAP domain, ...).
+SocketSecurity = Callable[[zmq.Socket], None]
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """ZMTP heartbeat settings in seconds (ZMQ_HEARTBEAT_IVL/TIMEOUT/TTL)."""
+
+    ivl: float = 0.5
+    timeout: float = 3.0
+    ttl: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not (self.ivl > 0 and self.timeout > 0 and self.ttl > 0):
+            raise ValueError(f"heartbeat times must be > 0, got {self}")
+
+    def apply(self, sock: zmq.Socket) -> None:
+        sock.setsockopt(zmq.HEARTBEAT_IVL, int(self.ivl * 1000))
+        sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, int(self.timeout * 1000))
+        # TTL travels in units of 100 ms on the wire; libzmq rounds it down.
+        sock.setsockopt(zmq.HEARTBEAT_TTL, int(self.ttl * 1000))
+
+    def to_wire(self) -> dict[str, float]:
+        return {"heartbeat_ivl": self.ivl, "heartbeat_timeout": self.timeout}
+
+
+def make_router(
+    context: zmq.Context,
+    bind: str,
+    *,
+    heartbeat: Heartbeat,
+    max_frame_bytes: int,
+    security: SocketSecurity | None = None,
+) -> zmq.Socket:
+    """The server's ROUTER, bound to ``bind`` (``tcp://127.0.0.1:*`` picks a free port).
+
+    ``max_frame_bytes`` is the hard cap (ZMQ_MAXMSGSIZE): a peer that sends a
+    larger frame is disconnected before the frame is buffered.
+    """
+    sock = context.socket(zmq.ROUTER)
+    sock.setsockopt(zmq.LINGER, 0)
+    # A reply to a peer that is gone raises (and is logged) instead of vanishing silently.
+    sock.setsockopt(zmq.ROUTER_MANDATORY, 1)
+    # A master reconnecting with the same routing id takes its session back.
+    sock.setsockopt(zmq.ROUTER_HANDOVER, 1)
+    sock.setsockopt(zmq.MAXMSGSIZE, int(max_frame_bytes))
+    heartbeat.apply(sock)
+    if security is not None:
+        security(sock)
+    try:
+        sock.bind(bind)
+    except zmq.ZMQError:
+        sock.close(0)
+        raise
+    return sock
+
+
+def make_dealer(
+    context: zmq.Context,
+    endpoint: str,
+    *,
+    heartbeat: Heartbeat,
+    routing_id: bytes | None = None,
+    security: SocketSecurity | None = None,
+) -> zmq.Socket:
+    """A DEALER connected to ``endpoint`` with a stable routing id.
+
+    The id is chosen here (random) rather than by the server so that a
+    reconnect after a network hiccup keeps the same identity, hence the same
+    session on the server.
+    """
+    sock = context.socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.ROUTING_ID, routing_id or b"rc" + os.urandom(14))
+    heartbeat.apply(sock)
+    if security is not None:
+        security(sock)
+    try:
+        sock.connect(endpoint)
+    except zmq.ZMQError:
+        sock.close(0)
+        raise
+    return sock
