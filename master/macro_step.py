@@ -15,6 +15,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from protocol.client import gather as client_gather
 from protocol.endpoint import Endpoint, Reply
 from protocol.errors import CosimError, RunError
 
@@ -30,31 +31,12 @@ log = logging.getLogger(__name__)
 def gather(endpoints: Mapping[str, Endpoint], pending: Mapping[str, int]) -> dict[str, Reply]:
     """Replies to several pending requests, waited for under one deadline.
 
-    Uses :func:`protocol.client.gather` for socket endpoints; endpoints that
-    are not :class:`protocol.client.SolverClient` (e.g. LocalEndpoint, which
-    answers at send time) are received one after the other.
+    :func:`protocol.client.gather` polls every socket endpoint at once and
+    receives other endpoints (LocalEndpoint, fakes) one after the other.
     """
-    try:
-        from protocol.client import SolverClient
-        from protocol.client import gather as client_gather
-    except ImportError:  # protocol without a socket client: sequential receive
-        SolverClient = None  # type: ignore[assignment,misc]
-        client_gather = None  # type: ignore[assignment]
-    replies: dict[str, Reply] = {}
-    remote = {
-        r: rid
-        for r, rid in pending.items()
-        if SolverClient is not None and isinstance(endpoints[r], SolverClient)
-    }
-    if len(remote) > 1 and client_gather is not None:
-        got = client_gather([(endpoints[r], rid) for r, rid in remote.items()])
-        replies.update(zip(remote, got, strict=True))
-    else:
-        remote = {}
-    for r, rid in pending.items():
-        if r not in remote:
-            replies[r] = endpoints[r].receive(rid)
-    return {r: replies[r] for r in pending}
+    roles = list(pending)
+    got = client_gather([(endpoints[r], pending[r]) for r in roles])
+    return dict(zip(roles, got, strict=True))
 
 
 class MacroStep:

@@ -84,14 +84,14 @@ def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, object]]
     Servers are shut down politely when the block ends normally and killed
     otherwise (spawn_server reaps them whatever happened).
     """
-    from protocol.client import SolverClient
+    from protocol.client import SolverClient, Timeouts
     from protocol.testing import spawn_server
 
     with contextlib.ExitStack() as stack:
         eps: dict[str, object] = {}
         for role, name in (("upper", "mass1"), ("lower", "mass2")):
             address, _proc = stack.enter_context(spawn_server(SERVER_ARGV))
-            client = SolverClient(address, name=name, step_timeout=step_timeout)
+            client = SolverClient(address, name, timeouts=Timeouts(step=step_timeout))
             stack.callback(client.close)
             eps[role] = client
         yield eps
