@@ -372,18 +372,21 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _peek(header: dict[str, Any]) -> dict[str, Any]:
+    """Best-effort request id and op of a header, for the error reply (0 and "" if unreadable)."""
+    rid: Any = header.get("id")
+    op: Any = header.get("op")
+    return {
+        "request_id": rid if _is_int(rid) and 0 <= rid <= MAX_ID else 0,
+        "op": op if isinstance(op, str) and len(op) <= MAX_OP_LEN else "",
+    }
+
+
 def _header_map(frames: Sequence[Any], limits: Limits) -> dict[str, Any]:
     if len(frames) < 2 or _nbytes(frames[0]) != 0:
         raise MalformedError(
             f"a message is [empty delimiter, header, *arrays]; got {len(frames)} frame(s)"
             + ("" if len(frames) < 2 else " with a non-empty first frame")
-        )
-    size = message_size(frames)
-    if size > limits.max_message_bytes:
-        raise TooLargeError(
-            f"message of {size} bytes exceeds max_message_bytes = {limits.max_message_bytes}",
-            size=size,
-            limit=limits.max_message_bytes,
         )
     hsize = _nbytes(frames[1])
     if hsize > limits.max_header_bytes:
@@ -395,6 +398,15 @@ def _header_map(frames: Sequence[Any], limits: Limits) -> dict[str, Any]:
     header = _unpack(frames[1], limits)
     if not isinstance(header, dict):
         raise BadHeaderError(f"header must be a msgpack map, got {type(header).__name__}")
+    # The header is small and already checked, so the oversize error can echo id and op.
+    size = message_size(frames)
+    if size > limits.max_message_bytes:
+        raise TooLargeError(
+            f"message of {size} bytes exceeds max_message_bytes = {limits.max_message_bytes}",
+            size=size,
+            limit=limits.max_message_bytes,
+            **_peek(header),
+        )
     return header
 
 
@@ -405,9 +417,7 @@ def _common_fields(
     min_id, min_op = (0, 0) if reply else (1, 1)
     rid: Any = header.get("id")
     op: Any = header.get("op")
-    known_id = rid if _is_int(rid) and 0 <= rid <= MAX_ID else 0
-    known_op = op if isinstance(op, str) and len(op) <= MAX_OP_LEN else ""
-    ctx: dict[str, Any] = {"request_id": known_id, "op": known_op}
+    ctx = _peek(header)
     v: Any = header.get("v")
     if not (isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x >= 0 for x in v)):
         raise BadHeaderError(

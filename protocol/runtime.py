@@ -251,19 +251,26 @@ class SolverRuntime:
         except SolverError as exc:
             log.info("rejected %s #%d from %s: %s", req.op, req.id, peer.hex(), exc.message)
             return self._error(req.id, req.op, exc)
-        record = self._peers.get(peer)
-        if record is not None and req.id == record.last_id:
-            log.info("repeated request id %d (%s): replaying cached reply", req.id, req.op)
-            return Outcome(list(record.frames), req.op, req.id, replayed=True)
-        if record is not None and req.id < record.last_id:
-            stale = StaleIdError(
-                f"request id {req.id} is older than the last answered id {record.last_id}",
-                last_id=record.last_id,
-            )
-            return self._error(req.id, req.op, stale)
+        cached = self._cached(req, peer)
+        if cached is not None:
+            return cached
         outcome = self._dispatch(req, peer)
         self._remember(peer, req.id, outcome.frames)
         return outcome
+
+    def _cached(self, req: Request, peer: bytes) -> Outcome | None:
+        """The cached reply to a repeated id, STALE_ID for an older one, None for a new one."""
+        record = self._peers.get(peer)
+        if record is None or req.id > record.last_id:
+            return None
+        if req.id == record.last_id:
+            log.info("repeated request id %d (%s): replaying cached reply", req.id, req.op)
+            return Outcome(list(record.frames), req.op, req.id, replayed=True)
+        stale = StaleIdError(
+            f"request id {req.id} is older than the last answered id {record.last_id}",
+            last_id=record.last_id,
+        )
+        return self._error(req.id, req.op, stale)
 
     # ---- admission: version, op, finiteness, ownership ------------------------
 
@@ -326,16 +333,21 @@ class SolverRuntime:
 
     # ---- dispatch -------------------------------------------------------------
 
-    def _dispatch(self, req: Request, peer: bytes) -> Outcome:
-        allowed = ALLOWED[req.op]
+    def _check_state(self, op: str) -> None:
+        allowed = ALLOWED[op]
         if self.state not in allowed:
-            err = StateError(
-                f"{req.op} not allowed in state {self.state.value}; allowed in "
+            raise StateError(
+                f"{op} not allowed in state {self.state.value}; allowed in "
                 f"{sorted(s.value for s in allowed)}",
                 state=self.state.value,
                 allowed=sorted(s.value for s in allowed),
             )
-            return self._error(req.id, req.op, err)
+
+    def _dispatch(self, req: Request, peer: bytes) -> Outcome:
+        try:
+            self._check_state(req.op)
+        except StateError as exc:
+            return self._error(req.id, req.op, exc)
         try:
             result, arrays = self._handlers[req.op](req, peer)
             frames = encode_reply(req.id, req.op, result, arrays)

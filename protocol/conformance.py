@@ -1,0 +1,819 @@
+"""The conformance kit: drive a live solver server through PROTOCOL.md, rule by rule.
+
+:func:`run_checks` talks to any server (any language) over a plain DEALER
+socket with hand-made frames, so it can send what a well-behaved client
+never would, and returns one :class:`RuleResult` per rule (PROTOCOL.md §13).
+``railcosim check ENDPOINT`` (:data:`check_command`) prints one line per rule
+and exits non-zero on any failure.
+
+The kit needs a valid ``configure`` payload for the server under test. It
+takes ``model`` and ``coupling`` from its arguments or, failing that, from
+the server's hello: a server MAY advertise a small example under
+``capabilities.extra.conformance``::
+
+    {"model": {...}, "coupling": CouplingSpec.to_wire(), "H": 0.001, "t0": 0.0,
+     "input_scale": {"ground_motion": 1e-6}}
+
+(``H``, ``t0`` and ``input_scale`` optional). Without one, the rules that
+need a configured session are reported as skipped.
+
+The kit expects a fresh server (state NEW) and leaves it FINALIZED. It
+sends an oversize message of ``max_message_bytes`` bytes; for servers that
+advertise more than 256 MiB that rule is skipped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import click
+import msgpack
+import numpy as np
+import zmq
+
+from .codec import PROTOCOL_VERSION, WireReply, decode_reply, encode_request
+from .errors import ErrorCode
+from .solver import COUPLING_ROLES, CouplingSpec
+from .transport import Heartbeat, make_dealer
+from .variables import VARIABLES, variable_shape
+
+__all__ = ["RULES", "RuleResult", "check_command", "report", "run_checks"]
+
+InputsFactory = Callable[[CouplingSpec, int, int], Mapping[str, np.ndarray]]
+
+#: Rule id -> title, in the order the kit runs them (PROTOCOL.md §13).
+RULES: dict[str, str] = {
+    "C1": "server answers ping in any state",
+    "S1": "ops before hello are refused with WRONG_STATE",
+    "V1": "a different major version is refused with VERSION; minor is negotiated",
+    "H1": "hello returns protocol, capabilities, limits and state GREETED",
+    "D1": "undecodable frames (bad msgpack, no delimiter) get MALFORMED",
+    "D2": "a header that is not a valid map gets BAD_HEADER",
+    "D3": "an unknown op gets UNKNOWN_OP",
+    "D4": "an array dtype outside the allow-list gets BAD_ARRAYS",
+    "D5": "array byte length, shape or frame count disagreeing with the header gets BAD_ARRAYS",
+    "D6": "a message over max_message_bytes gets TOO_LARGE",
+    "S2": "ops that need a configured session are refused in GREETED",
+    "N1": "configure returns n_points and every coupling output",
+    "S3": "ops that need initialize are refused in CONFIGURED",
+    "N2": "initialize returns every coupling output at t0",
+    "S4": "configure and initialize are refused in RUNNING",
+    "A1": "non-finite input gets NON_FINITE and the solver does not advance",
+    "A2": "input with the wrong per-sample shape gets BAD_SHAPE",
+    "A3": "input that is not float64 gets INVALID_ARGUMENT",
+    "N3": "step returns t+H, statistics and every coupling output; outputs repeats them",
+    "I1": "a repeated request id gets the cached reply without a second step",
+    "I2": "an older request id gets STALE_ID",
+    "R1": "save -> step -> restore -> step is bit-identical; unknown tag gets UNKNOWN_TAG",
+    "B1": "another peer is refused with BUSY while the session is owned",
+    "F1": "finalize returns a summary and moves to FINALIZED",
+    "S5": "ops of a finished session are refused in FINALIZED",
+    "N4": "configure from FINALIZED starts a new session",
+}
+
+_OVERSIZE_CAP = 256 * 2**20
+
+
+@dataclass(frozen=True)
+class RuleResult:
+    rule_id: str
+    title: str
+    passed: bool
+    reason: str
+    skipped: bool = False
+
+    def line(self) -> str:
+        tag = "SKIP" if self.skipped else ("PASS" if self.passed else "FAIL")
+        return f"{tag} {self.rule_id:<3} {self.title}" + (
+            f" -- {self.reason}" if self.reason else ""
+        )
+
+
+class RuleFailedError(Exception):
+    """A rule is broken; the message says why."""
+
+
+class RuleSkippedError(Exception):
+    """A rule cannot be checked against this server; the message says why."""
+
+
+def expect(cond: bool, reason: str) -> None:
+    if not cond:
+        raise RuleFailedError(reason)
+
+
+# ---- a raw peer -------------------------------------------------------------------
+
+
+class _Peer:
+    """A DEALER sending hand-made frames and waiting for the reply with a given id."""
+
+    def __init__(self, endpoint: str, timeout: float, context: zmq.Context):
+        self.sock = make_dealer(context, endpoint, heartbeat=Heartbeat())
+        self.timeout = timeout
+        self.next_id = 1
+
+    def new_id(self) -> int:
+        rid, self.next_id = self.next_id, self.next_id + 1
+        return rid
+
+    def frames(
+        self,
+        op: str,
+        args: Mapping[str, Any] | None = None,
+        arrays: Mapping[str, np.ndarray] | None = None,
+        *,
+        rid: int | None = None,
+        version: Sequence[int] = PROTOCOL_VERSION,
+    ) -> list[Any]:
+        return encode_request(
+            self.new_id() if rid is None else rid, op, args, arrays, version=version
+        )
+
+    def send_raw(self, frames: Sequence[Any], expect_id: int | None = None) -> WireReply:
+        self.sock.send_multipart(list(frames))
+        deadline = time.monotonic() + self.timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self.sock.poll(max(1, int(remaining * 1000))):
+                raise RuleFailedError(f"no reply within {self.timeout:g} s")
+            raw = self.sock.recv_multipart()
+            try:
+                rep = decode_reply(raw)
+            except Exception as exc:
+                raise RuleFailedError(f"reply does not decode: {exc}") from exc
+            if expect_id is None or rep.id == expect_id:
+                return rep
+
+    def call(
+        self,
+        op: str,
+        args: Mapping[str, Any] | None = None,
+        arrays: Mapping[str, np.ndarray] | None = None,
+        **kw: Any,
+    ) -> WireReply:
+        frames = self.frames(op, args, arrays, **kw)
+        return self.send_raw(frames, msgpack.unpackb(frames[1])["id"])
+
+    def close(self) -> None:
+        self.sock.close(0)
+
+
+def _code(rep: WireReply) -> int | None:
+    return None if rep.ok else int(rep.error.get("code", -1))
+
+
+def _describe(rep: WireReply) -> str:
+    if rep.ok:
+        return "ok"
+    e = rep.error
+    return f"error {e.get('code')} {e.get('name', '')}: {e.get('message', '')}"[:200]
+
+
+def _name(code: int) -> str:
+    try:
+        return f"{ErrorCode(code).name} ({code})"
+    except ValueError:
+        return str(code)
+
+
+# ---- the kit ------------------------------------------------------------------------
+
+
+class _Kit:
+    def __init__(
+        self,
+        endpoint: str,
+        model: Mapping[str, Any] | None,
+        coupling: CouplingSpec | Mapping[str, Any] | None,
+        inputs_factory: InputsFactory | None,
+        timeout: float,
+        context: zmq.Context,
+        payload: Mapping[str, Any] | None,
+    ):
+        self.endpoint = endpoint
+        self.context = context
+        self.timeout = timeout
+        self.peer = _Peer(endpoint, timeout, context)
+        self.model = model
+        self.coupling: CouplingSpec | None = (
+            CouplingSpec.from_wire(coupling) if isinstance(coupling, Mapping) else coupling
+        )
+        self.inputs_factory = inputs_factory
+        self.hello: dict[str, Any] = {}
+        self.payload: dict[str, Any] = {}
+        self.given_payload = dict(payload) if payload is not None else None
+        self.n_points = 0
+        self.t0 = 0.0
+        self.H = 1e-3
+        self.t = 0.0
+        self.step_index = 0
+        self.initial_state = ""
+        self.configured = False
+        self.running = False
+        self.finalized = False
+        self.last_step: tuple[WireReply, list[Any]] | None = None
+
+    # ---- helpers ----------------------------------------------------------------------
+
+    def ping(self, peer: _Peer | None = None) -> dict[str, Any]:
+        rep = (peer or self.peer).call("ping")
+        expect(rep.ok, f"ping refused: {_describe(rep)}")
+        return rep.result
+
+    def still_answers(self, what: str) -> None:
+        try:
+            self.ping()
+        except RuleFailedError as exc:
+            raise RuleFailedError(f"server stopped answering ping after {what}: {exc}") from None
+
+    def expect_error(self, rep: WireReply, code: ErrorCode, what: str) -> None:
+        got = _code(rep)
+        expect(got == int(code), f"{what}: expected {_name(code)}, got {_describe(rep)}")
+        msg = rep.error.get("message")
+        expect(isinstance(msg, str) and bool(msg), f"{what}: error reply without a message")
+
+    def inputs(self) -> dict[str, np.ndarray]:
+        cs = self.coupling
+        if cs is None:
+            raise RuleSkippedError("no coupling")
+        if self.inputs_factory is not None:
+            return {
+                k: np.asarray(v)
+                for k, v in self.inputs_factory(cs, self.n_points, self.step_index).items()
+            }
+        scales = self.payload.get("input_scale", {})
+        out = {}
+        for name in cs.inputs:
+            shape = (cs.input_order + 1, *variable_shape(name, self.n_points))
+            pattern = 1.0 + 0.25 * np.sin(np.arange(math.prod(shape)) + self.step_index)
+            out[name] = float(scales.get(name, 1e-6)) * pattern.reshape(shape)
+        return out
+
+    def step_args(self) -> dict[str, Any]:
+        order = self.coupling.input_order if self.coupling else 0
+        return {"t": self.t, "H": self.H, "order": order}
+
+    def need(self, flag: bool, what: str) -> None:
+        if not flag:
+            raise RuleSkippedError(f"needs {what}, which did not succeed")
+
+    def wrong_state_ops(self, ops: Sequence[str], state: str) -> None:
+        bad = []
+        for op in ops:
+            args, arrays = self.valid_request(op)
+            rep = self.peer.call(op, args, arrays)
+            if _code(rep) != ErrorCode.WRONG_STATE:
+                bad.append(f"{op} -> {_describe(rep)}")
+        expect(not bad, f"in {state}: " + "; ".join(bad))
+        got = self.ping().get("state")
+        expect(got == state, f"refused ops changed the state from {state} to {got!r}")
+
+    def valid_request(self, op: str) -> tuple[dict[str, Any], dict[str, np.ndarray] | None]:
+        """Arguments that would be valid for ``op`` in the right state."""
+        if op == "configure":
+            return (
+                {
+                    "model": dict(self.model or {}),
+                    "coupling": self.coupling.to_wire() if self.coupling else {},
+                },
+                None,
+            )
+        if op == "initialize":
+            return {"t0": self.t0}, None
+        if op == "step":
+            arrays = self.inputs() if (self.coupling and self.n_points) else {}
+            return self.step_args(), arrays
+        if op in ("save", "restore"):
+            return {"tag": "kit-state"}, None
+        return {}, None
+
+    def check_outputs(self, rep: WireReply, what: str) -> None:
+        cs = self.coupling
+        if cs is None:
+            return
+        for name in cs.outputs:
+            expect(name in rep.arrays, f"{what}: output {name!r} missing")
+            a = rep.arrays[name]
+            want = variable_shape(name, self.n_points)
+            expect(a.shape == want, f"{what}: {name} has shape {a.shape}, expected {want}")
+            expect(a.dtype == np.float64, f"{what}: {name} has dtype {a.dtype}, not float64")
+            expect(bool(np.isfinite(a).all()), f"{what}: {name} is not finite")
+
+    # ---- rules ---------------------------------------------------------------------
+
+    def rule_c1(self) -> str:
+        state = self.ping().get("state")
+        expect(isinstance(state, str), f"ping result.state must be a string, got {state!r}")
+        self.initial_state = str(state)
+        return f"state {state}"
+
+    def rule_s1(self) -> str:
+        if self.initial_state != "NEW":
+            raise RuleSkippedError(f"server is not fresh (state {self.initial_state})")
+        self.wrong_state_ops(["configure", "initialize", "step", "finalize"], "NEW")
+        return ""
+
+    def rule_v1(self) -> str:
+        rep = self.peer.call(
+            "hello", {"protocol": [99, 0], "client": "conformance"}, version=(99, 0)
+        )
+        self.expect_error(rep, ErrorCode.VERSION, "hello with v = [99, 0]")
+        rep = self.peer.call("hello", {"protocol": [99, 0], "client": "conformance"})
+        self.expect_error(rep, ErrorCode.VERSION, "hello with args.protocol = [99, 0]")
+        minor = PROTOCOL_VERSION[1] + 50
+        rep = self.peer.call(
+            "hello",
+            {"protocol": [PROTOCOL_VERSION[0], minor], "client": "conformance"},
+            version=(PROTOCOL_VERSION[0], minor),
+        )
+        expect(rep.ok, f"hello with a newer minor version refused: {_describe(rep)}")
+        proto = rep.result.get("protocol")
+        expect(
+            isinstance(proto, list)
+            and len(proto) == 2
+            and proto[0] == PROTOCOL_VERSION[0]
+            and isinstance(proto[1], int)
+            and proto[1] <= minor,
+            f"negotiated protocol must be [{PROTOCOL_VERSION[0]}, <= {minor}], got {proto!r}",
+        )
+        return f"negotiated {proto}"
+
+    def rule_h1(self) -> str:
+        rep = self.peer.call(
+            "hello", {"protocol": list(PROTOCOL_VERSION), "client": "railcosim-conformance"}
+        )
+        expect(rep.ok, f"hello refused: {_describe(rep)}")
+        r = rep.result
+        self.hello = r
+        proto = r.get("protocol")
+        expect(
+            isinstance(proto, list) and len(proto) == 2 and proto[0] == PROTOCOL_VERSION[0],
+            f"result.protocol must be [{PROTOCOL_VERSION[0]}, minor], got {proto!r}",
+        )
+        caps = r.get("capabilities")
+        if not isinstance(caps, dict):
+            raise RuleFailedError("result.capabilities must be a map")
+        for key, typ in (
+            ("name", str),
+            ("version", str),
+            ("coupling", dict),
+            ("input_orders", list),
+            ("rollback", bool),
+        ):
+            expect(
+                isinstance(caps.get(key), typ),
+                f"capabilities.{key} must be a {typ.__name__}, got {caps.get(key)!r}",
+            )
+        for ctype, roles in caps["coupling"].items():
+            expect(
+                isinstance(roles, list) and all(x in COUPLING_ROLES for x in roles),
+                f"capabilities.coupling[{ctype!r}] must list roles from {COUPLING_ROLES}",
+            )
+        expect(
+            all(o in (0, 1, 2) for o in caps["input_orders"]),
+            f"capabilities.input_orders must be within 0..2, got {caps['input_orders']}",
+        )
+        limits = r.get("limits")
+        expect(
+            isinstance(limits, dict)
+            and isinstance(limits.get("max_message_bytes"), int)
+            and limits["max_message_bytes"] > 0,
+            "result.limits.max_message_bytes must be a positive integer",
+        )
+        expect(
+            r.get("state") == "GREETED" or self.initial_state != "NEW",
+            f"state after hello must be GREETED, got {r.get('state')!r}",
+        )
+        self._resolve_payload(caps)
+        return f"{caps['name']} {caps['version']}"
+
+    def _resolve_payload(self, caps: Mapping[str, Any]) -> None:
+        extra = caps.get("extra")
+        advertised = extra.get("conformance") if isinstance(extra, dict) else None
+        if self.given_payload is not None:
+            self.payload = self.given_payload
+        elif isinstance(advertised, dict):
+            self.payload = advertised
+        if self.model is None and isinstance(self.payload.get("model"), dict):
+            self.model = self.payload["model"]
+        if self.coupling is None and isinstance(self.payload.get("coupling"), dict):
+            self.coupling = CouplingSpec.from_wire(self.payload["coupling"])
+        self.H = float(self.payload.get("H", self.H))
+        self.t0 = float(self.payload.get("t0", self.t0))
+        self.t = self.t0
+
+    def rule_d1(self) -> str:
+        for frames, what in (
+            ([b"", b"\xc1"], "header byte 0xc1"),
+            ([b"", b"\x93\x01"], "truncated msgpack"),
+            ([b"\xc1"], "no empty delimiter frame"),
+        ):
+            rep = self.peer.send_raw(frames)
+            self.expect_error(rep, ErrorCode.MALFORMED, what)
+            self.still_answers(what)
+        return ""
+
+    def rule_d2(self) -> str:
+        bad = [
+            ({"v": [1, 0], "op": "ping"}, "missing id"),
+            ({"v": [1, 0], "id": self.peer.new_id(), "op": 7}, "op not a string"),
+            ({"v": "1.0", "id": self.peer.new_id(), "op": "ping"}, "v not a list"),
+        ]
+        rep = self.peer.send_raw([b"", msgpack.packb([1, 2, 3])])
+        self.expect_error(rep, ErrorCode.BAD_HEADER, "header that is a list")
+        for header, what in bad:
+            rep = self.peer.send_raw([b"", msgpack.packb(header)])
+            self.expect_error(rep, ErrorCode.BAD_HEADER, what)
+        self.still_answers("bad headers")
+        return ""
+
+    def rule_d3(self) -> str:
+        rep = self.peer.call("teleport")
+        self.expect_error(rep, ErrorCode.UNKNOWN_OP, "op 'teleport'")
+        self.still_answers("an unknown op")
+        return ""
+
+    def _raw_step(self, descs: list[dict[str, Any]], payload: list[bytes]) -> WireReply:
+        rid = self.peer.new_id()
+        header = {
+            "v": list(PROTOCOL_VERSION),
+            "id": rid,
+            "op": "step",
+            "args": self.step_args(),
+            "arrays": descs,
+        }
+        return self.peer.send_raw([b"", msgpack.packb(header), *payload], rid)
+
+    def rule_d4(self) -> str:
+        for dtype in ("complex128", "float16", ">f8", "object"):
+            rep = self._raw_step([{"name": "x", "dtype": dtype, "shape": [2]}], [b"\0" * 16])
+            self.expect_error(rep, ErrorCode.BAD_ARRAYS, f"dtype {dtype!r}")
+        self.still_answers("bad dtypes")
+        return ""
+
+    def rule_d5(self) -> str:
+        d = {"name": "x", "dtype": "float64", "shape": [3]}
+        for descs, payload, what in (
+            ([d], [b"\0" * 23], "23 bytes for float64[3]"),
+            ([{**d, "shape": [2, 2]}], [b"\0" * 24], "24 bytes for float64[2, 2]"),
+            ([d], [], "descriptor without frame"),
+            ([d], [b"\0" * 24, b"\0" * 24], "extra frame"),
+            ([], [b"\0" * 8], "frame without descriptor"),
+        ):
+            rep = self._raw_step(descs, payload)
+            self.expect_error(rep, ErrorCode.BAD_ARRAYS, what)
+        self.still_answers("mismatched arrays")
+        return ""
+
+    def rule_d6(self) -> str:
+        limit = self.hello.get("limits", {}).get("max_message_bytes")
+        if not isinstance(limit, int):
+            raise RuleSkippedError("hello did not advertise max_message_bytes")
+        if limit > _OVERSIZE_CAP:
+            raise RuleSkippedError(f"max_message_bytes = {limit} is over the kit's 256 MiB cap")
+        n = limit // 8 + 1  # one frame of just over `limit` bytes, within 2x the limit
+        rep = self._raw_step([{"name": "x", "dtype": "float64", "shape": [n]}], [bytes(8 * n)])
+        self.expect_error(rep, ErrorCode.TOO_LARGE, f"a {8 * n}-byte message")
+        self.still_answers("an oversize message")
+        return f"limit {limit} bytes"
+
+    def rule_s2(self) -> str:
+        self.wrong_state_ops(
+            ["initialize", "step", "save", "restore", "outputs", "finalize"], "GREETED"
+        )
+        return ""
+
+    def rule_n1(self) -> str:
+        if self.model is None or self.coupling is None:
+            raise RuleSkippedError(
+                "no configure payload: pass model/coupling or advertise "
+                "capabilities.extra.conformance"
+            )
+        for name in (*self.coupling.inputs, *self.coupling.outputs):
+            if name not in VARIABLES:
+                raise RuleFailedError(f"coupling names unknown variable {name!r}")
+        args, _ = self.valid_request("configure")
+        rep = self.peer.call("configure", args)
+        expect(rep.ok, f"configure refused: {_describe(rep)}")
+        n = rep.result.get("n_points")
+        if not (isinstance(n, int) and n >= 1):
+            raise RuleFailedError(f"result.n_points must be an int >= 1, got {n!r}")
+        self.n_points = n
+        outs = rep.result.get("outputs")
+        if not isinstance(outs, dict):
+            raise RuleFailedError("result.outputs must be a map")
+        for name in self.coupling.outputs:
+            info = outs.get(name)
+            expect(
+                isinstance(info, dict)
+                and isinstance(info.get("unit"), str)
+                and isinstance(info.get("shape"), list),
+                f"result.outputs[{name!r}] must be {{shape: list, unit: str}}, got {info!r}",
+            )
+        if "point_positions" in rep.arrays:
+            pp = rep.arrays["point_positions"]
+            expect(
+                pp.shape == (self.n_points,) and pp.dtype == np.float64,
+                f"point_positions must be float64 ({self.n_points},), got {pp.dtype}{pp.shape}",
+            )
+        state = self.ping().get("state")
+        expect(state == "CONFIGURED", f"state after configure is {state!r}")
+        self.configured = True
+        return f"{self.n_points} coupling point(s)"
+
+    def rule_s3(self) -> str:
+        self.need(self.configured, "configure (N1)")
+        self.wrong_state_ops(["step", "save", "restore", "outputs"], "CONFIGURED")
+        return ""
+
+    def rule_n2(self) -> str:
+        self.need(self.configured, "configure (N1)")
+        rep = self.peer.call("initialize", {"t0": self.t0})
+        expect(rep.ok, f"initialize refused: {_describe(rep)}")
+        expect(rep.result.get("t") == self.t0, f"result.t = {rep.result.get('t')!r} != t0")
+        self.check_outputs(rep, "initialize")
+        state = self.ping().get("state")
+        expect(state == "RUNNING", f"state after initialize is {state!r}")
+        self.running = True
+        return ""
+
+    def rule_s4(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        self.wrong_state_ops(["configure", "initialize"], "RUNNING")
+        return ""
+
+    def _bad_step(
+        self, mutate: Callable[[dict[str, np.ndarray]], None], code: ErrorCode, what: str
+    ) -> None:
+        self.need(
+            self.running and bool(self.coupling and self.coupling.inputs),
+            "a running session with inputs",
+        )
+        inputs = self.inputs()
+        mutate(inputs)
+        rep = self.peer.call("step", self.step_args(), inputs)
+        self.expect_error(rep, code, what)
+        t = self.ping().get("t")
+        expect(t == self.t, f"after a refused step the solver is at t = {t!r}, not {self.t!r}")
+
+    def rule_a1(self) -> str:
+        def nan(inputs: dict[str, np.ndarray]) -> None:
+            name = next(iter(inputs))
+            a = inputs[name].copy()
+            a.flat[0] = np.nan
+            inputs[name] = a
+
+        self._bad_step(nan, ErrorCode.NON_FINITE, "a NaN input sample")
+        return ""
+
+    def rule_a2(self) -> str:
+        def extra_point(inputs: dict[str, np.ndarray]) -> None:
+            name = next(iter(inputs))
+            a = inputs[name]
+            inputs[name] = np.concatenate([a, a[:, :1]], axis=1)
+
+        self._bad_step(extra_point, ErrorCode.BAD_SHAPE, "one coupling point too many")
+        return ""
+
+    def rule_a3(self) -> str:
+        def single(inputs: dict[str, np.ndarray]) -> None:
+            name = next(iter(inputs))
+            inputs[name] = inputs[name].astype(np.float32)
+
+        self._bad_step(single, ErrorCode.INVALID_ARGUMENT, "float32 input")
+        return ""
+
+    def _step(self) -> tuple[WireReply, list[Any]]:
+        frames = self.peer.frames("step", self.step_args(), self.inputs())
+        rid = msgpack.unpackb(frames[1])["id"]
+        return self.peer.send_raw(frames, rid), frames
+
+    def rule_n3(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        rep, frames = self._step()
+        expect(rep.ok, f"step refused: {_describe(rep)}")
+        t_new = self.t + self.H
+        t = rep.result.get("t")
+        if not (isinstance(t, float) and math.isclose(t, t_new, rel_tol=1e-9, abs_tol=1e-12)):
+            raise RuleFailedError(f"result.t = {t!r}, expected t + H = {t_new!r}")
+        stats = rep.result.get("stats")
+        if not isinstance(stats, dict):
+            raise RuleFailedError("result.stats must be a map")
+        for key, typ in (
+            ("microsteps", int),
+            ("iterations", int),
+            ("wall_time", float),
+            ("wall_start", float),
+            ("wall_end", float),
+        ):
+            expect(
+                isinstance(stats.get(key), typ) and not isinstance(stats.get(key), bool),
+                f"stats.{key} must be {typ.__name__}, got {stats.get(key)!r}",
+            )
+        expect(stats["wall_start"] <= stats["wall_end"], "stats.wall_start > stats.wall_end")
+        self.check_outputs(rep, "step")
+        self.t = t
+        self.step_index += 1
+        self.last_step = (rep, frames)
+        out = self.peer.call("outputs")
+        expect(out.ok, f"outputs refused: {_describe(out)}")
+        for name, a in rep.arrays.items():
+            b = out.arrays.get(name)
+            expect(
+                b is not None and b.tobytes() == a.tobytes(),
+                f"outputs.{name} differs from the step reply",
+            )
+        return f"t = {self.t:.6g} s"
+
+    def rule_i1(self) -> str:
+        self.need(self.running and self.last_step is not None, "a step (N3)")
+        # Step once more, then send that very request again (same id, same frames): the
+        # reply cache must answer it without stepping a second time.
+        rep, frames = self._step()
+        expect(rep.ok, f"step refused: {_describe(rep)}")
+        self.t = float(rep.result["t"])
+        self.step_index += 1
+        again = self.peer.send_raw(frames, msgpack.unpackb(frames[1])["id"])
+        expect(again.ok, f"repeated id answered {_describe(again)} instead of the cached reply")
+        expect(
+            again.result == rep.result,
+            "repeated id answered with a different result (the step ran again?)",
+        )
+        for name, a in rep.arrays.items():
+            b = again.arrays.get(name)
+            expect(
+                b is not None and b.tobytes() == a.tobytes(),
+                f"repeated id answered with different {name}",
+            )
+        t = self.ping().get("t")
+        expect(
+            isinstance(t, float) and math.isclose(t, self.t, rel_tol=1e-12),
+            f"solver at t = {t!r} after a repeated id, expected {self.t!r} (stepped twice?)",
+        )
+        return ""
+
+    def rule_i2(self) -> str:
+        rep = self.peer.call("ping", rid=1)
+        self.expect_error(rep, ErrorCode.STALE_ID, "ping with id 1 after later ids")
+        return ""
+
+    def rule_r1(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        if not self.hello.get("capabilities", {}).get("rollback", False):
+            rep = self.peer.call("save", {"tag": "kit"})
+            self.expect_error(rep, ErrorCode.UNSUPPORTED, "save with rollback=False")
+            raise RuleSkippedError("rollback=False (save correctly refused with UNSUPPORTED)")
+        rep = self.peer.call("save", {"tag": "kit-a"})
+        expect(rep.ok, f"save refused: {_describe(rep)}")
+        expect(
+            rep.result.get("tag") == "kit-a" and rep.result.get("t") == self.t,
+            f"save result must be {{tag, t}} at t = {self.t}, got {rep.result}",
+        )
+        runs = []
+        for k in range(3):
+            step, _ = self._step()
+            expect(step.ok, f"step {k} after save refused: {_describe(step)}")
+            runs.append({n: a.tobytes() for n, a in step.arrays.items()})
+            back = self.peer.call("restore", {"tag": "kit-a"})
+            expect(back.ok, f"restore refused: {_describe(back)}")
+            expect(
+                back.result.get("t") == self.t,
+                f"restore put the solver at t = {back.result.get('t')!r}, not {self.t!r}",
+            )
+        for k in (1, 2):
+            diff = [n for n in runs[0] if runs[k].get(n) != runs[0][n]]
+            expect(not diff, f"repeat {k} after restore differs bitwise in {diff}")
+        rep = self.peer.call("restore", {"tag": "kit-never-saved"})
+        self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
+        return ""
+
+    def rule_b1(self) -> str:
+        self.need(self.configured, "a configured session (N1)")
+        other = _Peer(self.endpoint, self.timeout, self.context)
+        try:
+            self.ping(other)  # read-only ops are allowed to anyone
+            args, _ = self.valid_request("configure")
+            rep = other.call("configure", args)
+            self.expect_error(rep, ErrorCode.BUSY, "configure from a second peer")
+        finally:
+            other.close()
+        return ""
+
+    def rule_f1(self) -> str:
+        self.need(self.configured, "a configured session (N1)")
+        rep = self.peer.call("finalize")
+        expect(rep.ok, f"finalize refused: {_describe(rep)}")
+        expect(isinstance(rep.result.get("summary"), dict), "result.summary must be a map")
+        state = self.ping().get("state")
+        expect(state == "FINALIZED", f"state after finalize is {state!r}")
+        self.finalized = True
+        return ""
+
+    def rule_s5(self) -> str:
+        self.need(self.finalized, "finalize (F1)")
+        self.wrong_state_ops(
+            ["initialize", "step", "save", "restore", "outputs", "finalize"], "FINALIZED"
+        )
+        return ""
+
+    def rule_n4(self) -> str:
+        self.need(self.finalized, "finalize (F1)")
+        args, _ = self.valid_request("configure")
+        rep = self.peer.call("configure", args)
+        expect(rep.ok, f"configure from FINALIZED refused: {_describe(rep)}")
+        rep = self.peer.call("finalize")
+        expect(rep.ok, f"finalize of the new session refused: {_describe(rep)}")
+        return ""
+
+    def run(self) -> Iterator[RuleResult]:
+        for rule_id, title in RULES.items():
+            method: Callable[[], str] = getattr(self, f"rule_{rule_id.lower()}")
+            try:
+                reason = method()
+                yield RuleResult(rule_id, title, True, reason)
+            except RuleSkippedError as exc:
+                yield RuleResult(rule_id, title, True, str(exc), skipped=True)
+            except RuleFailedError as exc:
+                yield RuleResult(rule_id, title, False, str(exc))
+            except Exception as exc:  # a broken server may send anything; report, go on
+                yield RuleResult(rule_id, title, False, f"{type(exc).__name__}: {exc}")
+            if rule_id == "C1" and not self.initial_state:
+                for rid, t in list(RULES.items())[1:]:
+                    yield RuleResult(rid, t, False, "not run: the server does not answer")
+                return
+
+
+def run_checks(
+    endpoint_address: str,
+    *,
+    model: Mapping[str, Any] | None = None,
+    coupling: CouplingSpec | Mapping[str, Any] | None = None,
+    inputs_factory: InputsFactory | None = None,
+    timeout: float = 10.0,
+    context: zmq.Context | None = None,
+    payload: Mapping[str, Any] | None = None,
+) -> list[RuleResult]:
+    """Run every rule of :data:`RULES` against the server at ``endpoint_address``.
+
+    ``inputs_factory(coupling, n_points, step_index)`` returns the step
+    inputs, arrays of shape ``(order + 1, *variable_shape)``; the default is
+    a small deterministic pattern scaled by ``input_scale`` (default 1e-6).
+    ``timeout`` bounds each reply. ``payload`` replaces the server's advertised
+    ``capabilities.extra.conformance`` (same keys); ``model``/``coupling``
+    override both.
+    """
+    kit = _Kit(
+        endpoint_address,
+        model,
+        coupling,
+        inputs_factory,
+        timeout,
+        context or zmq.Context.instance(),
+        payload,
+    )
+    try:
+        return list(kit.run())
+    finally:
+        kit.peer.close()
+
+
+def report(results: Sequence[RuleResult], echo: Callable[[str], Any] = click.echo) -> int:
+    """Print one line per rule and a summary; return the exit code (1 if any rule failed)."""
+    for r in results:
+        echo(r.line())
+    failed = sum(not r.passed for r in results)
+    skipped = sum(r.skipped for r in results)
+    echo(f"{len(results) - failed - skipped} passed, {failed} failed, {skipped} skipped")
+    return 1 if failed else 0
+
+
+@click.command("check")
+@click.argument("endpoint")
+@click.option(
+    "--timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="Seconds to wait for each reply.",
+)
+@click.option(
+    "--payload",
+    type=click.File("r"),
+    default=None,
+    help="JSON file {model, coupling[, H, t0, input_scale]} for the configure "
+    "rules (default: the server's capabilities.extra.conformance).",
+)
+def check_command(endpoint: str, timeout: float, payload: Any) -> None:
+    """Check the solver server at ENDPOINT against PROTOCOL.md, one line per rule."""
+    import json
+
+    data = json.load(payload) if payload is not None else None
+    if data is not None and not isinstance(data, dict):
+        raise click.BadParameter("must hold a JSON object", param_hint="--payload")
+    results = run_checks(endpoint, timeout=timeout, payload=data)
+    click.get_current_context().exit(report(results))

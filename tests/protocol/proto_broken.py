@@ -1,0 +1,67 @@
+"""Deliberately broken servers: each breaks one protocol rule the kit must catch.
+
+Every one is the correct runtime or solver with one rule removed, so the
+failure the kit reports can only come from that rule.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+from proto_decay import DecaySolver
+
+from protocol.codec import Limits, Request
+from protocol.runtime import Outcome, SolverRuntime
+from protocol.server import SolverServer
+from protocol.solver import Solver
+
+
+class NoStateCheckRuntime(SolverRuntime):
+    """Leaves the state machine to the solver (which only knows 'configured/running')."""
+
+    def _check_state(self, op: str) -> None:
+        return None
+
+
+class NoReplyCacheRuntime(SolverRuntime):
+    """Runs every request, repeated ids included (a retried step would step twice)."""
+
+    def _cached(self, req: Request, peer: bytes) -> Outcome | None:
+        return None
+
+
+class NoOwnershipRuntime(SolverRuntime):
+    """Lets any peer take over a running session."""
+
+    def _check_owner(self, op: str, peer: bytes) -> None:
+        return None
+
+
+class InexactRestoreSolver(DecaySolver):
+    """Declares rollback=True but restore forgets the state of the points."""
+
+    def _restore_impl(self, state: Any) -> None:
+        self.steps_taken = state[1]  # x is left where the last step put it
+
+
+def server_class(runtime: type[SolverRuntime]) -> type[SolverServer]:
+    return type(f"{runtime.__name__}Server", (SolverServer,), {"runtime_class": runtime})
+
+
+@contextlib.contextmanager
+def threaded_server(
+    solver: Solver, runtime: type[SolverRuntime] = SolverRuntime, **kw: Any
+) -> Iterator[str]:
+    """A server in a thread of this process on an ephemeral loopback port; yields its endpoint."""
+    kw.setdefault("limits", Limits(max_message_bytes=65536))
+    srv = server_class(runtime)(solver, "tcp://127.0.0.1:*", **kw)
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield srv.endpoint
+    finally:
+        srv.close()
+        thread.join(timeout=5)

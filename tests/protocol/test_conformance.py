@@ -1,0 +1,119 @@
+"""The conformance kit passes on a correct server and fails, naming the rule, on broken ones."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from proto_broken import (
+    InexactRestoreSolver,
+    NoOwnershipRuntime,
+    NoReplyCacheRuntime,
+    NoStateCheckRuntime,
+    threaded_server,
+)
+from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
+
+from protocol.conformance import RULES, check_command, report, run_checks
+from protocol.solver import Capabilities
+from protocol.testing import spawn_server
+
+SERVER = [sys.executable, str(Path(__file__).with_name("proto_decay.py"))]
+
+
+def _by_id(results):
+    return {r.rule_id: r for r in results}
+
+
+def test_kit_passes_on_a_correct_server_process():
+    with spawn_server([*SERVER, "--max-message-bytes", "65536"]) as (ep, _proc):
+        results = run_checks(ep, timeout=5)
+    assert [r.rule_id for r in results] == list(RULES)
+    bad = [r.line() for r in results if not r.passed or r.skipped]
+    assert not bad, bad
+    lines = []
+    assert report(results, lines.append) == 0
+    assert len(lines) == len(RULES) + 1 and lines[-1] == f"{len(RULES)} passed, 0 failed, 0 skipped"
+
+
+@pytest.mark.parametrize(
+    ("solver", "runtime", "must_fail"),
+    [
+        # finalize in NEW succeeds, so the session is FINALIZED before hello: the later
+        # configure-dependent rules are then skipped or fail too (not asserted).
+        (DecaySolver, NoStateCheckRuntime, {"S1", "S2"}),
+        (DecaySolver, NoReplyCacheRuntime, {"I1", "I2"}),
+        (DecaySolver, NoOwnershipRuntime, {"B1"}),
+        (InexactRestoreSolver, None, {"R1"}),
+    ],
+    ids=["no-state-check", "no-reply-cache", "no-ownership", "inexact-restore"],
+)
+def test_kit_fails_naming_the_broken_rule(solver, runtime, must_fail):
+    kw = {} if runtime is None else {"runtime": runtime}
+    with threaded_server(solver(), **kw) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    failed = {rid for rid, r in results.items() if not r.passed}
+    assert must_fail <= failed, {rid: results[rid].line() for rid in must_fail}
+    # Otherwise the breakage is local: the handshake and the decode rules still pass.
+    for rid in (
+        ("C1", "V1", "D1", "D3", "D6")
+        if runtime is NoStateCheckRuntime
+        else ("C1", "H1", "D1", "D3", "D6", "N1", "N3")
+    ):
+        assert results[rid].passed and not results[rid].skipped, results[rid].line()
+    lines = []
+    assert report(list(results.values()), lines.append) == 1
+    for rid in must_fail:
+        assert any(line.startswith(f"FAIL {rid} ") for line in lines)
+
+
+def test_inexact_restore_reason_names_the_output():
+    with threaded_server(InexactRestoreSolver()) as ep:
+        r1 = _by_id(run_checks(ep, timeout=2))["R1"]
+    assert "differs bitwise" in r1.reason and "ground_motion" in r1.reason
+
+
+class _Silent(DecaySolver):
+    """Advertises no conformance payload."""
+
+    CAPABILITIES = Capabilities(name="silent", version="0", coupling={"x-t": ("lower",)})
+
+
+def test_payload_from_arguments_or_rules_skipped():
+    with threaded_server(_Silent()) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert results["N1"].skipped and "no configure payload" in results["N1"].reason
+    assert all(r.passed for r in results.values())  # skipped is not failed
+    with threaded_server(_Silent()) as ep:
+        results = run_checks(ep, model=CONFORMANCE_MODEL, coupling=CONFORMANCE_COUPLING, timeout=2)
+    assert all(r.passed and not r.skipped for r in results), [r.line() for r in results]
+
+
+def test_check_command_exit_codes(tmp_path):
+    runner = CliRunner()
+    with threaded_server(DecaySolver()) as ep:
+        res = runner.invoke(check_command, [ep, "--timeout", "2"])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("PASS ") == len(RULES)
+    with threaded_server(DecaySolver(), runtime=NoReplyCacheRuntime) as ep:
+        res = runner.invoke(check_command, [ep, "--timeout", "2"])
+    assert res.exit_code == 1 and "FAIL I1 " in res.output
+    payload = tmp_path / "payload.json"
+    payload.write_text(
+        json.dumps(
+            {"model": CONFORMANCE_MODEL, "coupling": CONFORMANCE_COUPLING.to_wire(), "H": 0.02}
+        )
+    )
+    with threaded_server(_Silent()) as ep:
+        res = runner.invoke(check_command, [ep, "--payload", str(payload), "--timeout", "2"])
+    assert res.exit_code == 0 and "SKIP" not in res.output, res.output
+    assert "t = 0.02 s" in res.output  # H came from the payload file
+
+
+def test_unreachable_endpoint_fails_every_rule_quickly():
+    results = run_checks("tcp://127.0.0.1:9", timeout=0.3)
+    assert len(results) == len(RULES) and not any(r.passed for r in results)
+    assert "no reply" in results[0].reason and "not run" in results[1].reason
