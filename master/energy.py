@@ -26,7 +26,6 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from protocol.signals import InputSignal
 from protocol.solver import COUPLING_ROLES
 
 from .couplings import CouplingType
@@ -54,8 +53,10 @@ class EnergyMonitor:
         """Add macro step [t, t+H]; returns the step's powers and the running works."""
         rec: dict[str, float] = {}
         for role in COUPLING_ROLES:
-            at_start = {v: InputSignal(t, H, s).evaluate(t) for v, s in inputs[role].items()}
-            at_end = {v: InputSignal(t, H, s).evaluate(t + H) for v, s in inputs[role].items()}
+            # sample_nodes puts the first sample at t and, for order >= 1, the
+            # last at t+H; order 0 holds its one sample over the step.
+            at_start = {v: s[0] for v, s in inputs[role].items()}
+            at_end = {v: s[-1] for v, s in inputs[role].items()}
             p0 = self.coupling.interface_power(role, at_start, outputs_start[role])
             p1 = self.coupling.interface_power(role, at_end, outputs_end[role])
             self.work[role] += 0.5 * H * (p0 + p1)

@@ -58,6 +58,11 @@ class Extrapolation:
 
     ORDER: ClassVar[int]
 
+    def __init__(self) -> None:
+        # Weights depend only on the node offsets in units of H: on the fixed
+        # macro grid a handful of patterns recur, so they are computed once.
+        self._weights: dict[tuple[float, ...], np.ndarray] = {}
+
     def samples(
         self, times: Sequence[float], values: Sequence[np.ndarray], t: float, H: float
     ) -> np.ndarray:
@@ -70,17 +75,21 @@ class Extrapolation:
             raise ValueError("extrapolation needs at least one history point")
         k = self.ORDER
         use = min(k + 1, len(times))
-        nodes = np.asarray(times[-use:], dtype=float)
+        if use == 1:  # a hold: no weights needed
+            y = np.asarray(values[-1], dtype=float)
+            return np.repeat(y[None], k + 1, axis=0)
+        offsets = tuple(round((x - t) / H, 9) for x in times[-use:])
+        W = self._weights.get(offsets)
+        if W is None:
+            W = self._weights_impl(np.array(offsets), sample_nodes(0.0, 1.0, k))
+            self._weights[offsets] = W
         ys = np.stack([np.asarray(v, dtype=float) for v in values[-use:]])
-        at = sample_nodes(t, H, k)
-        return self._samples_impl(nodes, ys, at)
+        out = W @ ys.reshape(use, -1)
+        return out.reshape((k + 1, *ys.shape[1:]))
 
-    def _samples_impl(self, nodes: np.ndarray, ys: np.ndarray, at: np.ndarray) -> np.ndarray:
-        if nodes.size == 1:  # hold: no need to form weights
-            return np.repeat(ys[:1], at.size, axis=0)
-        # Shift to the newest node so the weights are well conditioned in t.
-        W = lagrange_weights(nodes - nodes[-1], at - nodes[-1])
-        return np.tensordot(W, ys, axes=(1, 0))
+    def _weights_impl(self, nodes: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """W[j, i]: weight of history point i in sample j (nodes, at in units of H)."""
+        return lagrange_weights(nodes, at)
 
 
 class ZeroOrderHold(Extrapolation):

@@ -167,14 +167,22 @@ class CouplingType:
         self, role: str, arrays: Mapping[str, np.ndarray], n_points: int
     ) -> str | None:
         """None if ``arrays`` hold every required output of ``role`` in the right shape."""
-        for name in self.outputs(role):
-            if name not in arrays:
+        for name, want in self._expected_shapes(role, n_points):
+            a = arrays.get(name)
+            if a is None:
                 return f"reply lacks required output {name!r}"
-            want = variable_shape(name, n_points)
-            got = tuple(np.shape(arrays[name]))
+            got = np.shape(a)
             if got != want:
                 return f"output {name!r} has shape {got}, expected {want}"
         return None
+
+    def _expected_shapes(self, role: str, n_points: int) -> tuple[tuple[str, tuple], ...]:
+        # Called for every reply: computed once per (role, n_points).
+        cache = self.__dict__.setdefault("_shape_cache", {})
+        key = (role, n_points)
+        if key not in cache:
+            cache[key] = tuple((v, variable_shape(v, n_points)) for v in self.outputs(role))
+        return cache[key]
 
     # ---- energy monitor -----------------------------------------------------------
 
@@ -190,9 +198,9 @@ class CouplingType:
     ) -> float:
         term = self.POWER[role]
         src = {"input": inputs, "output": outputs}
-        f = np.asarray(src[term.force[1]][term.force[0]])
-        v = np.asarray(src[term.velocity[1]][term.velocity[0]])[..., 1]
-        return float(np.sum(f * v))
+        f = src[term.force[1]][term.force[0]]
+        v = src[term.velocity[1]][term.velocity[0]][..., 1]
+        return float((f * v).sum())
 
     # ---- hooks --------------------------------------------------------------------
 

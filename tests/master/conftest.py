@@ -1,6 +1,55 @@
+"""Fixtures for the master tests: solver servers in their own processes.
+
+The helper modules (master_fakes, the oscillator variants server) live beside
+the tests; there is no tests/__init__.py, because a package named "master"
+there would shadow the real one.
+"""
+
+from __future__ import annotations
+
+import contextlib
 import sys
 from pathlib import Path
 
-# The fakes module lives beside the tests (no tests/__init__.py: the package
-# name "master" must stay the real one).
-sys.path.insert(0, str(Path(__file__).parent))
+import pytest
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+
+OSCILLATOR_ARGV = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
+VARIANT_ARGV = [
+    sys.executable,
+    str(HERE / "oscillator_variants_server.py"),
+    "--log-level",
+    "WARNING",
+]
+
+
+@contextlib.contextmanager
+def server_pair(upper_argv, lower_argv, *, step_timeout=20.0, lower_step_timeout=None):
+    """Two servers in their own processes on ephemeral loopback ports, with clients.
+
+    Yields ({role: SolverClient}, {role: Popen}); the processes are killed and
+    reaped at the end whatever happened (protocol.testing.spawn_server).
+    """
+    from protocol.client import SolverClient, Timeouts
+    from protocol.testing import spawn_server
+
+    with contextlib.ExitStack() as stack:
+        eps, procs = {}, {}
+        for role, name, argv, limit in (
+            ("upper", "mass1", upper_argv, step_timeout),
+            ("lower", "mass2", lower_argv, lower_step_timeout or step_timeout),
+        ):
+            address, proc = stack.enter_context(spawn_server(argv, timeout=60.0))
+            client = SolverClient(address, name, timeouts=Timeouts(step=limit))
+            stack.callback(client.close)
+            eps[role], procs[role] = client, proc
+        yield eps, procs
+
+
+@pytest.fixture(scope="session")
+def oscillator_servers():
+    """Two healthy oscillator servers, shared by the socket tests of the session."""
+    with server_pair(OSCILLATOR_ARGV, OSCILLATOR_ARGV) as (eps, _):
+        yield eps

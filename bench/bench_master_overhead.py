@@ -1,0 +1,387 @@
+#!/usr/bin/env python3
+"""Per-macro-step overhead of the master, against a raw DEALER/ROUTER round trip and mosaik.
+
+Run by hand (not a test)::
+
+    pip install -e '.[bench]'            # mosaik, only for part 2
+    python bench/bench_master_overhead.py [--steps 2000] [--repeats 5]
+
+Part 1 - master overhead. Two no-op solver servers (separate processes,
+loopback) that answer a step with preallocated outputs, coupled X-T with
+ZOH. Measured per macro step: the master's whole step (extrapolation, send,
+wait, reply decode/validation, history, energy monitor, record; no results
+file, and once with it) against, in the same run, a raw DEALER/ROUTER
+exchange carrying the same frames to two raw echo processes in the same
+pattern (Jacobi: send both, then receive both; Gauss-Seidel: one round
+trip after the other). Payload: ground_motion of n points = 2n floats, so
+n = 81 gives the paper's 162 floats and n = 50000 gives 1e5 floats.
+Target: master <= 3x raw.
+
+Part 2 - the two-mass oscillator (DESIGN §6), Gauss-Seidel, ZOH, X-T,
+through railcosim (two oscillator servers) and through mosaik 3 (the same
+OscillatorSolver physics wrapped as two mosaik simulators started as
+separate processes, mass 2 time-shifted). Both compute the same numbers
+(checked); reported: time per step and the ratio. Target: mosaik >= 10x
+railcosim.
+
+Medians over ``--repeats`` runs of the per-run mean (and, for railcosim,
+the per-step median within a run).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zmq
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from protocol.solver import (  # noqa: E402
+    Capabilities,
+    ConfigureResult,
+    OutputInfo,
+    Solver,
+    StepResult,
+)
+from protocol.variables import VARIABLES, variable_shape  # noqa: E402
+
+HERE = Path(__file__).resolve()
+
+
+# ---- the no-op solver ----------------------------------------------------------------
+
+
+class NoopSolver(Solver):
+    """Answers every step with preallocated zero outputs (never mutated: rule 8)."""
+
+    CAPABILITIES = Capabilities(
+        name="noop", version="0", coupling={"x-t": ("upper", "lower"), "x-x": ("upper", "lower")}
+    )
+
+    def _configure_impl(self, model, coupling):
+        n = int(model.get("n_points", 81))
+        self._out = {v: np.zeros(variable_shape(v, n)) for v in coupling.outputs}
+        return ConfigureResult(
+            n_points=n,
+            outputs={v: OutputInfo(variable_shape(v, n), VARIABLES[v].unit) for v in self._out},
+        )
+
+    def _initialize_impl(self, t0):
+        return dict(self._out)
+
+    def _step_impl(self, t, H, inputs):
+        return StepResult(outputs=dict(self._out))
+
+
+def serve_noop(argv: list[str]) -> None:
+    from protocol.serve_cli import make_serve_command
+
+    make_serve_command("noop", NoopSolver, "no-op solver (bench)")(argv, standalone_mode=True)
+
+
+# ---- the raw ROUTER echo ---------------------------------------------------------------
+
+
+def serve_raw(argv: list[str]) -> None:
+    """ROUTER that answers every request with fixed frames: argv = ENDPOINT_FILE NBYTES..."""
+    ready, sizes = argv[0], [int(x) for x in argv[1:]]
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.ROUTER)
+    sock.linger = 0
+    port = sock.bind_to_random_port("tcp://127.0.0.1")
+    header = b"\x80" * 120  # about a reply header's size
+    frames = [np.zeros(s // 8) for s in sizes]
+    Path(ready).write_text(f"tcp://127.0.0.1:{port}")
+    while True:
+        msg = sock.recv_multipart(copy=False)
+        if len(msg) == 2:  # [identity, b"stop"]
+            break
+        sock.send_multipart([msg[0], b"", header, *frames], copy=False)
+
+
+@contextlib.contextmanager
+def spawn(argv: list[str], *, raw: bool = False):
+    """A bench server subprocess; yields its endpoint; killed at exit."""
+    from protocol.testing import spawn_server
+
+    if not raw:
+        with spawn_server(argv, timeout=60) as (ep, _):
+            yield ep
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        ready = Path(tmp) / "ep"
+        proc = subprocess.Popen([*argv[:3], str(ready), *argv[3:]])
+        try:
+            while not ready.exists():
+                time.sleep(0.01)
+            time.sleep(0.05)
+            yield ready.read_text()
+        finally:
+            proc.kill()
+            proc.wait()
+
+
+def raw_steps(endpoints, request_sizes, scheme, steps):
+    """Per-step wall times of the raw exchange (same frames, same pattern)."""
+    ctx = zmq.Context.instance()
+    socks = []
+    for ep in endpoints:
+        s = ctx.socket(zmq.DEALER)
+        s.linger = 0
+        s.connect(ep)
+        socks.append(s)
+    header = b"\x80" * 120
+    payloads = [np.ones(n // 8) for n in request_sizes]
+    times = []
+    for i in range(steps + 50):
+        t0 = time.perf_counter()
+        if scheme == "jacobi":
+            for s, p in zip(socks, payloads, strict=True):
+                s.send_multipart([b"", header, p], copy=False)
+            for s in socks:
+                s.recv_multipart(copy=False)
+        else:
+            for s, p in zip(socks, payloads, strict=True):
+                s.send_multipart([b"", header, p], copy=False)
+                s.recv_multipart(copy=False)
+        if i >= 50:  # warm-up excluded
+            times.append(time.perf_counter() - t0)
+    for s in socks:
+        s.close()
+    return np.array(times)
+
+
+def master_steps(endpoints, n_points, scheme, steps, results_path=None):
+    from master.config import CosimConfig
+    from master.cosimulation import Cosimulation
+    from master.results import ResultsWriter
+
+    model = {"n_points": n_points}
+    cfg = CosimConfig(
+        t_end=steps * 1e-3,
+        H=1e-3,
+        coupling="x-t",
+        scheme=scheme,
+        order=0,
+        models={"upper": model, "lower": model},
+    )
+    writer = ResultsWriter(results_path) if results_path else None
+    res = Cosimulation(cfg, endpoints, results=writer, progress=False).run()
+    return np.array([s.master_wall_time for s in res.record.steps[50:]])
+
+
+def part1(steps: int, repeats: int) -> None:
+    from master.couplings import COUPLING_TYPES
+    from protocol.client import SolverClient
+
+    ct = COUPLING_TYPES["x-t"]()
+    print("== part 1: master per-step time vs raw DEALER/ROUTER (same frames, same pattern)")
+    print(
+        f"{'payload':>14s} {'scheme':>13s} {'raw us':>9s} {'master us':>10s} "
+        f"{'ratio':>6s} {'+results us':>12s}"
+    )
+    for n_points, label in ((81, "162 floats"), (50000, "1e5 floats")):
+        n_steps = steps if n_points < 1000 else max(200, steps // 10)
+        size = {
+            r: 8 * sum(int(np.prod(variable_shape(v, n_points))) for v in ct.inputs(r))
+            for r in ("upper", "lower")
+        }
+        out = {
+            r: [8 * int(np.prod(variable_shape(v, n_points))) for v in ct.outputs(r)]
+            for r in ("upper", "lower")
+        }
+        noop_argv = [sys.executable, str(HERE), "serve-noop", "--log-level", "WARNING"]
+        with contextlib.ExitStack() as stack:
+            eps = {}
+            for role in ("upper", "lower"):
+                addr = stack.enter_context(spawn(noop_argv))
+                eps[role] = SolverClient(addr, role)
+                stack.callback(eps[role].close)
+            raws = [
+                stack.enter_context(
+                    spawn([sys.executable, str(HERE), "serve-raw", *map(str, out[r])], raw=True)
+                )
+                for r in ("upper", "lower")
+            ]
+            for scheme in ("jacobi", "gauss-seidel"):
+                r_raw, r_master, r_res = [], [], []
+                for _ in range(repeats):
+                    r_raw.append(
+                        np.median(raw_steps(raws, [size["upper"], size["lower"]], scheme, n_steps))
+                    )
+                    r_master.append(np.median(master_steps(eps, n_points, scheme, n_steps)))
+                with tempfile.TemporaryDirectory() as tmp:
+                    r_res.append(
+                        np.median(master_steps(eps, n_points, scheme, n_steps, Path(tmp) / "r.h5"))
+                    )
+                raw = statistics.median(r_raw)
+                mst = statistics.median(r_master)
+                print(
+                    f"{label:>14s} {scheme:>13s} {raw * 1e6:9.1f} {mst * 1e6:10.1f} "
+                    f"{mst / raw:6.2f} {statistics.median(r_res) * 1e6:12.1f}"
+                )
+
+
+# ---- part 2: the two-mass oscillator through railcosim and mosaik --------------------
+
+
+def mosaik_sim_main(argv: list[str]) -> None:
+    """Entry point of a mosaik simulator process: one oscillator mass."""
+    import mosaik_api_v3
+
+    from oscillator_server.params import OscillatorParams
+    from oscillator_server.solver import ROLES, OscillatorSolver
+    from protocol.signals import InputSignal
+    from protocol.solver import CouplingSpec
+
+    class MosaikMass(mosaik_api_v3.Simulator):
+        def __init__(self):
+            super().__init__(
+                {
+                    "type": "time-based",
+                    "models": {
+                        "Mass": {
+                            "public": True,
+                            "params": ["role"],
+                            "attrs": ["ground_motion", "ballast_force", "sleeper_motion"],
+                        }
+                    },
+                }
+            )
+
+        def init(self, sid, time_resolution=1.0, H=1e-3):
+            self.H = H
+            return self.meta
+
+        def create(self, num, model, role):
+            r = ROLES[("x-t", role)]
+            self.solver = OscillatorSolver()
+            self.solver.configure(
+                OscillatorParams().to_mapping(),
+                CouplingSpec("x-t", role, r.inputs, r.outputs, 0, 1),
+            )
+            self.out = self.solver.initialize(0.0)
+            self.input = r.inputs[0]
+            return [{"eid": role, "type": model}]
+
+        def step(self, time, inputs, max_advance):
+            t = time * self.H
+            (value,) = next(iter(inputs.values()))[self.input].values()
+            sig = InputSignal(t, self.H, np.asarray(value, dtype=float)[None])
+            self.out = self.solver.step(t, self.H, {self.input: sig}).outputs
+            return time + 1
+
+        def get_data(self, outputs):
+            return {eid: {a: self.out[a].tolist() for a in attrs} for eid, attrs in outputs.items()}
+
+    sys.argv = [sys.argv[0], *argv]
+    mosaik_api_v3.start_simulation(MosaikMass())
+
+
+def mosaik_run(steps: int, H: float):
+    import mosaik
+    from loguru import logger
+
+    logger.remove()
+    cmd = f"{sys.executable} {HERE} mosaik-sim %(addr)s"
+    world = mosaik.World({"Mass": {"cmd": cmd}})
+    up = world.start("Mass", H=H).Mass(role="upper")
+    lo = world.start("Mass", H=H).Mass(role="lower")
+    # Gauss-Seidel, upper first: mass 2 uses mass 1's new force in the same
+    # step; mass 1 uses mass 2's motion from the previous step (time-shifted).
+    world.connect(up, lo, "ballast_force")
+    from oscillator_server.params import OscillatorParams
+
+    p = OscillatorParams()
+    world.connect(
+        lo,
+        up,
+        "ground_motion",
+        time_shifted=True,
+        initial_data={"ground_motion": [[p.x0[1], p.v0[1]]]},
+    )
+    collected = []
+
+    t0 = time.perf_counter()
+    world.run(until=steps, print_progress=False)
+    wall = time.perf_counter() - t0
+    with contextlib.suppress(Exception):
+        world.shutdown()
+    return wall / steps, collected
+
+
+def railcosim_oscillator(steps: int, H: float):
+    from master.config import CosimConfig
+    from master.cosimulation import Cosimulation
+    from master.oscillator_demo import spawn_oscillators
+    from oscillator_server.params import OscillatorParams
+
+    p = OscillatorParams().to_mapping()
+    cfg = CosimConfig(
+        t_end=steps * H,
+        H=H,
+        coupling="x-t",
+        scheme="gauss-seidel",
+        order=0,
+        models={"upper": p, "lower": p},
+    )
+    with spawn_oscillators() as eps:
+        t0 = time.perf_counter()
+        res = Cosimulation(cfg, eps, progress=False).run()
+        wall = time.perf_counter() - t0
+    return wall / steps, res
+
+
+def part2(steps: int, repeats: int) -> None:
+    try:
+        import mosaik  # noqa: F401
+    except ImportError:
+        print("== part 2 skipped: mosaik is not installed (pip install -e '.[bench]')")
+        return
+    H = 1e-3
+    print(f"== part 2: two-mass oscillator, Gauss-Seidel, ZOH, X-T, {steps} steps, H = {H}")
+    ours, theirs = [], []
+    for _ in range(repeats):
+        t_ours, _res = railcosim_oscillator(steps, H)
+        t_mosaik, _ = mosaik_run(steps, H)
+        ours.append(t_ours)
+        theirs.append(t_mosaik)
+    a, b = statistics.median(ours), statistics.median(theirs)
+    print(
+        f"  railcosim {a * 1e6:9.1f} us/step   mosaik {b * 1e6:9.1f} us/step   "
+        f"mosaik/railcosim = {b / a:5.1f}x"
+    )
+
+
+def main(argv: list[str]) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--part", choices=["1", "2", "all"], default="all")
+    args = ap.parse_args(argv)
+    if args.part in ("1", "all"):
+        part1(args.steps, args.repeats)
+    if args.part in ("2", "all"):
+        part2(args.steps, args.repeats)
+
+
+if __name__ == "__main__":
+    cmd = sys.argv[1] if len(sys.argv) > 1 else ""
+    if cmd == "serve-noop":
+        serve_noop(sys.argv[2:])
+    elif cmd == "serve-raw":
+        serve_raw(sys.argv[2:])
+    elif cmd == "mosaik-sim":
+        mosaik_sim_main(sys.argv[2:])
+    else:
+        main(sys.argv[1:])
