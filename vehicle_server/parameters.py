@@ -1,0 +1,416 @@
+"""Parameters of the vehicle/track (upper) subsystem, parsed once at configure.
+
+Defaults are the paper's Tables 1-2 (DESIGN §3), SI units:
+
+=========  ===========================================  =====================
+section    parameter                                    default
+=========  ===========================================  =====================
+wheelset   mass m_v (kg), speed v0 (m/s), x0 (m)        10 000, 300/3.6, auto
+contact    k_hz (N/m^1.5), model                        92.86e9, "hertz"
+rail       A (m^2), I (m^4), E (Pa), rho (kg/m^3),      63.8e-4, 1987.8e-8,
+           elements_per_bay                             210e9, 7800, 2
+railpad    k (N/m), d (N s/m)                           180e6, 28e3
+sleeper    mass (kg), spacing L_s (m),                  90.84, 0.6,
+           n_start, n_coupling, n_end                   10, 81, 10
+ballast    k (N/m), d (N s/m)                           25.5e6, 40e3
+gravity    g (m/s^2)                                    9.81
+=========  ===========================================  =====================
+
+The 2D model carries one rail line; ``wheelset.mass`` is the mass acting on
+that line (the paper's Table 1 value is used as is). ``wheelset.x0`` defaults
+to 1 m after the first sleeper (x = -29 m for the paper's track: 5 m, about
+six decay lengths of the track, before the coupling zone, so the coupling
+zone sees no static load; the 0.7 s pass at 300 km/h then ends 0.67 m before
+the rail's end).
+
+Every parameter is checked here; a bad one raises
+:class:`~protocol.errors.InvalidArgument` naming it (``model.rail.E``) and its
+allowed range. Unknown keys are refused by name.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from protocol.errors import InvalidArgument
+
+__all__ = [
+    "CONTACT_MODELS",
+    "BallastParams",
+    "ContactParams",
+    "IntegratorParams",
+    "ProfileParams",
+    "RailParams",
+    "RailpadParams",
+    "SleeperParams",
+    "VehicleParams",
+    "WheelsetParams",
+]
+
+#: Contact laws: "hertz" is the paper's f = k_Hz * delta^1.5 (delta > 0);
+#: "moving_force" replaces the contact by the constant static wheel load
+#: m_v * g moving at the wheel speed (the moving-load problem of DESIGN §6).
+CONTACT_MODELS = ("hertz", "moving_force")
+
+
+# ---- scalar checks ----------------------------------------------------------------
+
+
+def _number(path: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InvalidArgument(path, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidArgument(path, f"must be finite, got {value!r}")
+    return v
+
+
+def _integer(path: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer | float):
+        raise InvalidArgument(path, f"must be an integer, got {value!r}")
+    if isinstance(value, float) and not value.is_integer():
+        raise InvalidArgument(path, f"must be an integer, got {value!r}")
+    return int(value)
+
+
+def _positive(path: str, value: float) -> None:
+    if not value > 0.0:
+        raise InvalidArgument(path, f"must be > 0 (allowed range (0, inf)), got {value!r}")
+
+
+def _non_negative(path: str, value: float) -> None:
+    if not value >= 0.0:
+        raise InvalidArgument(path, f"must be >= 0 (allowed range [0, inf)), got {value!r}")
+
+
+def _int_range(path: str, value: int, low: int, high: int) -> None:
+    if not low <= value <= high:
+        raise InvalidArgument(
+            path, f"must be an integer in [{low}, {high}], got {value!r}"
+        )
+
+
+def _section(cls: type, mapping: Any, path: str) -> Any:
+    """Build dataclass ``cls`` from ``mapping``; unknown keys refused by name."""
+    if not isinstance(mapping, Mapping):
+        raise InvalidArgument(path, f"must be a map, got {type(mapping).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    kw: dict[str, Any] = {}
+    for key, value in mapping.items():
+        if key not in known:
+            raise InvalidArgument(f"{path}.{key}", f"unknown parameter; known: {sorted(known)}")
+        kind = getattr(cls, "KINDS", {}).get(key, "float")
+        p = f"{path}.{key}"
+        if kind == "float":
+            kw[key] = _number(p, value)
+        elif kind == "int":
+            kw[key] = _integer(p, value)
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise InvalidArgument(p, f"must be true or false, got {value!r}")
+            kw[key] = value
+        elif kind == "str":
+            if not isinstance(value, str):
+                raise InvalidArgument(p, f"must be a string, got {value!r}")
+            kw[key] = value
+        elif kind == "optional_float":
+            kw[key] = None if value is None else _number(p, value)
+    return cls(**kw)
+
+
+def _as_mapping(obj: Any) -> dict[str, Any]:
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+# ---- sections ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WheelsetParams:
+    """Wheelset: mass m_v (kg), speed v0 (m/s, > 0, along +x), start x0 (m).
+
+    ``x0 = None`` means the default start (see the module docstring); the
+    position range is checked by :class:`VehicleParams` (it needs the track).
+    """
+
+    KINDS: ClassVar[dict[str, str]] = {"x0": "optional_float"}
+    mass: float = 10_000.0
+    speed: float = 300.0 / 3.6
+    x0: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive("model.wheelset.mass", self.mass)
+        _positive("model.wheelset.speed", self.speed)
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """Wheel/rail contact: Hertz constant k_hz (N/m^1.5) and the contact law."""
+
+    KINDS: ClassVar[dict[str, str]] = {"model": "str"}
+    k_hz: float = 92.86e9
+    model: str = "hertz"
+
+    def __post_init__(self) -> None:
+        _positive("model.contact.k_hz", self.k_hz)
+        if self.model not in CONTACT_MODELS:
+            raise InvalidArgument(
+                "model.contact.model", f"must be one of {list(CONTACT_MODELS)}, got {self.model!r}"
+            )
+
+
+@dataclass(frozen=True)
+class RailParams:
+    """Euler-Bernoulli rail: A (m^2), I (m^4), E (Pa), rho (kg/m^3), elements per bay."""
+
+    KINDS: ClassVar[dict[str, str]] = {"elements_per_bay": "int"}
+    A: float = 63.8e-4
+    I: float = 1987.8e-8
+    E: float = 210e9
+    rho: float = 7800.0
+    elements_per_bay: int = 2
+
+    def __post_init__(self) -> None:
+        for name in ("A", "I", "E", "rho"):
+            _positive(f"model.rail.{name}", getattr(self, name))
+        _int_range("model.rail.elements_per_bay", self.elements_per_bay, 1, 64)
+
+    @property
+    def EI(self) -> float:  # noqa: N802 (bending stiffness, the usual symbol)
+        return self.E * self.I
+
+    @property
+    def mass_per_length(self) -> float:
+        return self.rho * self.A
+
+
+@dataclass(frozen=True)
+class RailpadParams:
+    """Railpad spring-damper between a rail node and its sleeper: k (N/m), d (N s/m)."""
+
+    k: float = 180e6
+    d: float = 28e3
+
+    def __post_init__(self) -> None:
+        _positive("model.railpad.k", self.k)
+        _non_negative("model.railpad.d", self.d)
+
+
+@dataclass(frozen=True)
+class SleeperParams:
+    """Sleepers: lumped mass (kg), spacing L_s (m), counts in the three zones."""
+
+    KINDS: ClassVar[dict[str, str]] = {"n_start": "int", "n_coupling": "int", "n_end": "int"}
+    mass: float = 90.84
+    spacing: float = 0.6
+    n_start: int = 10
+    n_coupling: int = 81
+    n_end: int = 10
+
+    def __post_init__(self) -> None:
+        _positive("model.sleeper.mass", self.mass)
+        _positive("model.sleeper.spacing", self.spacing)
+        _int_range("model.sleeper.n_start", self.n_start, 0, 100_000)
+        _int_range("model.sleeper.n_end", self.n_end, 0, 100_000)
+        # At least one coupling sleeper: otherwise there is nothing to co-simulate.
+        _int_range("model.sleeper.n_coupling", self.n_coupling, 1, 100_000)
+        if self.count < 2:
+            raise InvalidArgument(
+                "model.sleeper.n_coupling",
+                "the track needs at least 2 sleepers in all (one rail bay); "
+                f"got n_start + n_coupling + n_end = {self.count}",
+            )
+
+    @property
+    def count(self) -> int:
+        return self.n_start + self.n_coupling + self.n_end
+
+    def positions(self) -> np.ndarray:
+        """x of every sleeper (m): coupling sleeper i at (i - (n_c - 1)/2) * L_s."""
+        k = np.arange(self.count, dtype=np.float64)
+        return (k - self.n_start - 0.5 * (self.n_coupling - 1)) * self.spacing
+
+
+@dataclass(frozen=True)
+class BallastParams:
+    """Ballast spring-damper between each sleeper and the ground: k (N/m), d (N s/m)."""
+
+    k: float = 25.5e6
+    d: float = 40e3
+
+    def __post_init__(self) -> None:
+        _positive("model.ballast.k", self.k)
+        _non_negative("model.ballast.d", self.d)
+
+
+@dataclass(frozen=True)
+class IntegratorParams:
+    """Newmark (beta = 1/4, gamma = 1/2) with an adaptive microstep h = H / 2^m.
+
+    ``tolerance`` (m): bound on the estimated local displacement error of one
+    microstep, e = h^2/12 * |a_{n+1} - a_n| (Zienkiewicz & Xie 1991, for
+    beta = 1/4), in the max norm over all DOFs with rotations scaled by the
+    rail element length. The level m runs over [min_halvings, max_halvings];
+    a step that needs more than max_halvings fails. ``adaptive = False``
+    fixes h = H / 2^min_halvings. The contact equation is solved by Newton
+    to a relative change of ``newton_tolerance`` in the compression, at most
+    ``newton_max_iterations`` iterations.
+    """
+
+    KINDS: ClassVar[dict[str, str]] = {
+        "max_halvings": "int",
+        "min_halvings": "int",
+        "newton_max_iterations": "int",
+        "adaptive": "bool",
+    }
+    tolerance: float = 1e-8
+    max_halvings: int = 14
+    min_halvings: int = 0
+    adaptive: bool = True
+    newton_tolerance: float = 1e-12
+    newton_max_iterations: int = 50
+
+    def __post_init__(self) -> None:
+        _positive("model.integrator.tolerance", self.tolerance)
+        _int_range("model.integrator.max_halvings", self.max_halvings, 0, 30)
+        _int_range("model.integrator.min_halvings", self.min_halvings, 0, self.max_halvings)
+        if not 0.0 < self.newton_tolerance < 1e-3:
+            raise InvalidArgument(
+                "model.integrator.newton_tolerance",
+                f"must be in (0, 1e-3), got {self.newton_tolerance!r}",
+            )
+        _int_range("model.integrator.newton_max_iterations", self.newton_max_iterations, 1, 1000)
+
+
+@dataclass(frozen=True)
+class ProfileParams:
+    """Rail vertical profile (irregularity) r(x), m, positive upward.
+
+    Samples ``x`` (strictly increasing, m) and ``r`` (m); r(x) between them is
+    the not-a-knot cubic spline, outside them the end value is held. A raised
+    rail head (r > 0) compresses the contact: delta = w(x) + r(x) - z_v.
+    """
+
+    x: tuple[float, ...]
+    r: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.x) != len(self.r):
+            raise InvalidArgument(
+                "model.profile.r", f"needs as many samples as x ({len(self.x)}), got {len(self.r)}"
+            )
+        if len(self.x) < 2:
+            raise InvalidArgument("model.profile.x", "needs at least 2 samples")
+        if not np.all(np.diff(np.asarray(self.x)) > 0.0):
+            raise InvalidArgument("model.profile.x", "must be strictly increasing")
+
+    @classmethod
+    def from_mapping(cls, mapping: Any, path: str = "model.profile") -> ProfileParams:
+        if not isinstance(mapping, Mapping):
+            raise InvalidArgument(path, f"must be a map {{x: [...], r: [...]}}, got {mapping!r}")
+        for key in mapping:
+            if key not in ("x", "r"):
+                raise InvalidArgument(f"{path}.{key}", "unknown parameter; known: ['r', 'x']")
+        out = {}
+        for key in ("x", "r"):
+            if key not in mapping:
+                raise InvalidArgument(f"{path}.{key}", "missing")
+            seq = mapping[key]
+            if isinstance(seq, np.ndarray):
+                seq = seq.tolist()
+            if not isinstance(seq, list | tuple):
+                raise InvalidArgument(f"{path}.{key}", f"must be a list of numbers, got {seq!r}")
+            out[key] = tuple(_number(f"{path}.{key}[{i}]", v) for i, v in enumerate(seq))
+        return cls(**out)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """The whole upper subsystem. Build from a configure ``model`` map with
+    :meth:`from_mapping`; :meth:`to_mapping` gives it back in wire form."""
+
+    wheelset: WheelsetParams = field(default_factory=WheelsetParams)
+    contact: ContactParams = field(default_factory=ContactParams)
+    rail: RailParams = field(default_factory=RailParams)
+    railpad: RailpadParams = field(default_factory=RailpadParams)
+    sleeper: SleeperParams = field(default_factory=SleeperParams)
+    ballast: BallastParams = field(default_factory=BallastParams)
+    integrator: IntegratorParams = field(default_factory=IntegratorParams)
+    gravity: float = 9.81
+    profile: ProfileParams | None = None
+
+    SECTIONS: ClassVar[dict[str, type]] = {
+        "wheelset": WheelsetParams,
+        "contact": ContactParams,
+        "rail": RailParams,
+        "railpad": RailpadParams,
+        "sleeper": SleeperParams,
+        "ballast": BallastParams,
+        "integrator": IntegratorParams,
+    }
+
+    def __post_init__(self) -> None:
+        _non_negative("model.gravity", self.gravity)
+        x_lo, x_hi = self.rail_extent
+        x0 = self.wheelset.x0
+        if x0 is not None and not x_lo <= x0 <= x_hi:
+            raise InvalidArgument(
+                "model.wheelset.x0",
+                f"wheel start must lie on the rail, allowed range [{x_lo:g}, {x_hi:g}] m, "
+                f"got {x0!r}",
+            )
+
+    # ---- derived geometry ----
+
+    @property
+    def rail_extent(self) -> tuple[float, float]:
+        """x of the rail's two ends (m): the first and the last sleeper."""
+        s = self.sleeper
+        first = -(s.n_start + 0.5 * (s.n_coupling - 1)) * s.spacing
+        return first, first + (s.count - 1) * s.spacing
+
+    @property
+    def start_position(self) -> float:
+        """The wheel's position at t0 (m): ``wheelset.x0`` or its default."""
+        if self.wheelset.x0 is not None:
+            return self.wheelset.x0
+        lo, hi = self.rail_extent
+        return lo + min(1.0, 0.5 * (hi - lo))
+
+    @property
+    def static_wheel_load(self) -> float:
+        """P = m_v * g (N)."""
+        return self.wheelset.mass * self.gravity
+
+    # ---- wire form ----
+
+    @classmethod
+    def from_mapping(cls, model: Any, prefix: str = "model") -> VehicleParams:
+        """Validate a configure ``model`` map; errors name the field (``model.rail.E``)."""
+        if not isinstance(model, Mapping):
+            raise InvalidArgument(prefix, f"must be a map, got {type(model).__name__}")
+        known = [*cls.SECTIONS, "gravity", "profile"]
+        kw: dict[str, Any] = {}
+        for key, value in model.items():
+            if key in cls.SECTIONS:
+                kw[key] = _section(cls.SECTIONS[key], value, f"{prefix}.{key}")
+            elif key == "gravity":
+                kw[key] = _number(f"{prefix}.gravity", value)
+            elif key == "profile":
+                kw[key] = None if value is None else ProfileParams.from_mapping(value)
+            else:
+                raise InvalidArgument(f"{prefix}.{key}", f"unknown section; known: {known}")
+        return cls(**kw)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The configure ``model`` map for these parameters (msgpack-friendly)."""
+        out: dict[str, Any] = {name: _as_mapping(getattr(self, name)) for name in self.SECTIONS}
+        out["gravity"] = self.gravity
+        if self.profile is not None:
+            out["profile"] = {"x": list(self.profile.x), "r": list(self.profile.r)}
+        return out

@@ -1,0 +1,316 @@
+"""The upper (vehicle/track) subsystem as a :class:`~protocol.solver.Solver`.
+
+Coupling (protocol.variables vocabulary; n = number of coupling sleepers):
+
+======  =====  ========================  ==========================================
+type    role   inputs                    outputs (always all of them)
+======  =====  ========================  ==========================================
+x-t     upper  ground_motion (n, 2)      ballast_force (n,), sleeper_motion (n, 2)
+x-x     upper  ground_motion (n, 2)      ballast_force (n,), sleeper_motion (n, 2)
+======  =====  ========================  ==========================================
+
+plus the monitored outputs of :data:`MONITORED` every step. The master uses
+ballast_force in X-T and sleeper_motion in X-X, and records both. With no
+input declared (``coupling.inputs = []``) the ground is rigid.
+
+Coupling outputs are the **dynamic parts relative to the static equilibrium
+of step 0** (vehicle and track under gravity, soil held fixed; paper §4):
+sleeper_motion = [q_s - q_s,static, q_s'], ballast_force (on the soil, down
++) = k_b (q_g - (q_s - q_s,static)) + d_b (q_g' - q_s'), with q_g, q_g' the
+ground motion input at the same time. So the soil never feels the static
+weight.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from importlib import metadata
+from typing import Any
+
+import numpy as np
+
+from protocol.errors import InvalidArgument, SolverFailure, Unsupported
+from protocol.signals import InputSignal
+from protocol.solver import (
+    Capabilities,
+    ConfigureResult,
+    CouplingSpec,
+    OutputInfo,
+    Solver,
+    StepResult,
+)
+from protocol.variables import VARIABLES
+
+from .integrator import (
+    F_T0,
+    S_ERRMAX,
+    S_FORCE,
+    S_HMAX,
+    S_HMIN,
+    S_ITER,
+    S_LOST,
+    S_MICRO,
+    S_REJ,
+    S_TFAIL,
+    S_XC,
+    STATUS_MESSAGES,
+    Newmark,
+    Status,
+)
+from .model import VehicleModel
+from .parameters import VehicleParams
+from .statics import StaticState, static_equilibrium
+
+__all__ = ["COUPLING_OUTPUTS", "MONITORED", "STATIC_STATEMENT", "VehicleSolver",
+           "example_configure"]
+
+log = logging.getLogger(__name__)
+
+STATIC_STATEMENT = (
+    "coupling outputs (ballast_force, sleeper_motion) are dynamic parts relative to the "
+    "static equilibrium of step 0 (vehicle and track under gravity, soil held fixed); "
+    "ground_motion inputs are read relative to that state too"
+)
+
+COUPLING_OUTPUTS = ("ballast_force", "sleeper_motion")
+
+#: Monitored outputs: name -> (unit, description); each of shape (1,).
+MONITORED: dict[str, tuple[str, str]] = {
+    "wheel_displacement": ("m", "wheel vertical displacement q_v, up +, relative to static"),
+    "wheel_displacement_absolute": ("m", "wheel vertical displacement, up +, from unloaded"),
+    "wheel_velocity": ("m/s", "wheel vertical velocity, up +"),
+    "contact_force": ("N", "wheel/rail Hertz contact force, compression +"),
+    "rail_deflection_under_wheel": ("m", "rail deflection w(x_c), up +, from unloaded"),
+    "loss_of_contact": ("1", "1 if the contact force was zero at any microstep of the step"),
+    "wheel_position": ("m", "x of the contact point"),
+}
+
+
+def _version() -> str:
+    try:
+        return metadata.version("railcosim")
+    except metadata.PackageNotFoundError:  # running from a source tree
+        return "0+unknown"
+
+
+def example_configure(coupling: str = "x-t", order: int = 1) -> dict[str, Any]:
+    """A small valid configure payload (wire form) for the conformance kit.
+
+    A short track (2 + 5 + 2 sleepers), the wheel starting near the first
+    sleeper: a few hundred macro steps of 1e-3 s fit on the rail.
+    """
+    model = {
+        "sleeper": {"n_start": 2, "n_coupling": 5, "n_end": 2},
+        "wheelset": {"speed": 1.0, "x0": -2.1},
+        "integrator": {"tolerance": 1e-7},
+    }
+    spec = CouplingSpec(coupling, "upper", ("ground_motion",), COUPLING_OUTPUTS, order, 5)
+    return {"model": model, "coupling": spec.to_wire()}
+
+
+class VehicleSolver(Solver):
+    """Wheelset + Hertz contact + rail + railpads + sleepers + ballast (paper §2, Fig. 2)."""
+
+    CAPABILITIES = Capabilities(
+        name="vehicle",
+        version=_version(),
+        coupling={"x-t": ("upper",), "x-x": ("upper",)},
+        input_orders=(0, 1, 2),
+        rollback=True,
+        description="2D vehicle/track (upper) subsystem: Newmark trapezoidal, adaptive "
+        "microstep, Hertz contact; " + STATIC_STATEMENT,
+        extra={"conformance": example_configure("x-t", 1), "static": STATIC_STATEMENT},
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.model: VehicleModel | None = None
+        self.static: StaticState | None = None
+        self._has_ground = False
+        self.integrator: Newmark | None = None
+        self._totals = {"rejected": 0, "lost_contact_steps": 0,
+                        "contact_force_min": np.inf, "contact_force_max": -np.inf}
+        self._rigid_ground = np.zeros((0, 2))
+
+    # ---- hooks ------------------------------------------------------------------
+
+    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        params = VehicleParams.from_mapping(model)
+        bad_in = [n for n in coupling.inputs if n != "ground_motion"]
+        if bad_in:
+            raise InvalidArgument(
+                "coupling.inputs",
+                f"the vehicle (upper) subsystem takes only ground_motion, got {bad_in}",
+            )
+        provided = (*COUPLING_OUTPUTS, *MONITORED)
+        bad_out = [n for n in coupling.outputs if n not in provided]
+        if bad_out:
+            raise Unsupported(
+                "coupling.outputs", f"the vehicle provides {list(provided)}, not {bad_out}"
+            )
+        self.model = VehicleModel(params)
+        n = len(self.model.dofs.coupling)
+        # allocates the hot loop's buffers now (Solver rule 2)
+        self.integrator = Newmark(self.model.kernel_data, n)
+        self._has_ground = "ground_motion" in coupling.inputs
+        self._rigid_ground = np.zeros((n, 2))
+        N = self.model.n_dof
+        outputs = {
+            name: OutputInfo((n, *VARIABLES[name].per_point), VARIABLES[name].unit,
+                             VARIABLES[name].sign)
+            for name in COUPLING_OUTPUTS
+        }
+        outputs.update({k: OutputInfo((1,), u, d) for k, (u, d) in MONITORED.items()})
+        dm = self.model.dofs
+        info = {
+            "dof": N,
+            "static_state": STATIC_STATEMENT,
+            "rail_elements": dm.n_elements,
+            "rail_end_conditions": "free ends at the first and the last sleeper",
+            "sleepers": int(params.sleeper.count),
+            "wheel_start": float(self.model.x0),
+            "speed": float(params.wheelset.speed),
+            "rail_extent": list(params.rail_extent),
+            "integrator": "Newmark beta=1/4 gamma=1/2, adaptive h = H/2^m, "
+            f"local displacement error <= {params.integrator.tolerance:g} m "
+            f"(m in [{params.integrator.min_halvings}, {params.integrator.max_halvings}], "
+            f"adaptive={params.integrator.adaptive})",
+            "contact": params.contact.model,
+            "half_bandwidth": int(self.model.track.kd),
+        }
+        log.info("vehicle configured: %d DOF, %d coupling sleepers", N, n)
+        return ConfigureResult(
+            n_points=n,
+            outputs=outputs,
+            point_positions=self.model.point_positions,
+            info=info,
+        )
+
+    def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]:
+        model = self._model()
+        self.static = static_equilibrium(model)
+        model.kernel_data.fpar[F_T0] = t0
+        self._integrator().set_state(self.static.q, level=model.params.integrator.min_halvings)
+        self._totals = {"rejected": 0, "lost_contact_steps": 0,
+                        "contact_force_min": self.static.contact_force,
+                        "contact_force_max": self.static.contact_force}
+        log.info(
+            "static equilibrium: contact force %.6g N, compression %.6g m, %d Newton iterations",
+            self.static.contact_force, self.static.compression, self.static.iterations,
+        )
+        ground = np.zeros((len(model.dofs.coupling), 2))
+        return self._outputs(t0, ground, self.static.contact_force, lost=False)
+
+    def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
+        integ = self._integrator()
+        signal = inputs.get("ground_motion") if self._has_ground else None
+        # The kernel evaluates the input polynomial at each microstep from its
+        # monomial coefficients (the same polynomial as signal.evaluate).
+        gcoef = signal.coefficients() if signal is not None else None
+        code, stats = integ.advance(t, H, gcoef)
+        if code != Status.OK:
+            self._fail(code, stats, t, H)  # raises; the state is as before the step
+        force = float(stats[S_FORCE])
+        lost = stats[S_LOST] != 0.0
+        tot = self._totals
+        tot["rejected"] += int(stats[S_REJ])
+        tot["lost_contact_steps"] += int(lost)
+        tot["contact_force_min"] = min(tot["contact_force_min"], force)
+        tot["contact_force_max"] = max(tot["contact_force_max"], force)
+        t_new = t + H
+        ground = signal.evaluate(t_new) if signal is not None else self._rigid_ground
+        outputs = self._outputs(t_new, ground, force, lost)
+        return StepResult(
+            outputs=outputs,
+            microsteps=int(stats[S_MICRO]),
+            iterations=int(stats[S_ITER]),
+            stats={
+                "rejected": int(stats[S_REJ]),
+                "h_min": float(stats[S_HMIN]),
+                "h_max": float(stats[S_HMAX]),
+                "error_max": float(stats[S_ERRMAX]),
+                "level": int(integ.level[0]),
+            },
+        )
+
+    def _fail(self, code: int, stats: np.ndarray, t: float, H: float) -> None:
+        p = self._model().params
+        reason = STATUS_MESSAGES.get(code, f"status {code}")
+        details: dict[str, Any] = {"reason": reason, "step_start": t, "H": H}
+        if code == Status.OFF_RAIL:
+            x_lo, x_hi = p.rail_extent
+            details["wheel_position"] = float(stats[S_XC])
+            reason += f" (x = {stats[S_XC]:.6g} m, rail on [{x_lo:g}, {x_hi:g}] m)"
+        elif code == Status.TOLERANCE:
+            details["error_ratio"] = float(stats[S_ERRMAX])
+            reason += (
+                f" (h = H/2^{p.integrator.max_halvings}, estimated local error "
+                f"{stats[S_ERRMAX]:.3g} x tolerance {p.integrator.tolerance:g} m)"
+            )
+        raise SolverFailure(f"vehicle step failed: {reason}", t=float(stats[S_TFAIL]), **details)
+
+    def _save_impl(self) -> Any:
+        return (self._integrator().save(), dict(self._totals))
+
+    def _restore_impl(self, state: Any) -> None:
+        inner, totals = state
+        self._integrator().restore(inner)
+        self._totals = dict(totals)
+
+    def _finalize_impl(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: (float(v) if isinstance(v, float) else v)
+                               for k, v in self._totals.items()}
+        if self.model is not None:
+            out["dof"] = self.model.n_dof
+        return out
+
+    # ---- helpers ----------------------------------------------------------------
+
+    def _integrator(self) -> Newmark:
+        if self.integrator is None:  # the base class checks the state; this is a bug guard
+            raise SolverFailure("vehicle solver used before configure")
+        return self.integrator
+
+    def _model(self) -> VehicleModel:
+        if self.model is None:  # the base class checks the state; this is a bug guard
+            raise SolverFailure("vehicle solver used before configure")
+        return self.model
+
+    def _outputs(self, t: float, ground: np.ndarray, force: float, lost: bool
+                 ) -> dict[str, np.ndarray]:
+        """Fresh output arrays at time t (never mutated after being returned)."""
+        model = self._model()
+        p = model.params
+        st = self.static
+        if st is None:
+            raise SolverFailure("vehicle outputs before initialize")
+        q, v = self._integrator().q, self._integrator().v
+        cd = model.dofs.coupling_dof
+        dq = q[cd] - st.q[cd]
+        vs = v[cd]
+        ballast = p.ballast.k * (ground[:, 0] - dq) + p.ballast.d * (ground[:, 1] - vs)
+        wheel = model.dofs.wheel
+        t0 = float(model.kernel_data.fpar[F_T0])
+        x = model.wheel_position(t, t0)
+        return {
+            "ballast_force": ballast,
+            "sleeper_motion": np.stack([dq, vs], axis=1),
+            "wheel_displacement": np.array([q[wheel] - st.q[wheel]]),
+            "wheel_displacement_absolute": np.array([q[wheel]]),
+            "wheel_velocity": np.array([v[wheel]]),
+            "contact_force": np.array([force]),
+            "rail_deflection_under_wheel": np.array([model.rail_deflection(q, x)]),
+            "loss_of_contact": np.array([1.0 if lost else 0.0]),
+            "wheel_position": np.array([x]),
+        }
+
+    @property
+    def state_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, v, a) now: absolute displacement, velocity, acceleration (copies).
+
+        ``a`` is the acceleration of the last microstep; each macro step
+        re-evaluates it from the equation of motion with its new inputs.
+        """
+        i = self._integrator()
+        return i.q.copy(), i.v.copy(), i.a.copy()
