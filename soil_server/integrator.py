@@ -1,0 +1,100 @@
+"""What both soil integrators share: the forcing interface, the step record, the base class.
+
+An integrator advances the semi-discrete system of :class:`~soil_server.system.SoilSystem`
+(plus, in X-X, a spring ``k_extra`` and damper ``d_extra`` on each rigid DOF: the
+soil's copy of the ballast element) from t to exactly t + H in equal
+microsteps, asking a :class:`Forcing` for the external vertical force on each
+rigid surface at every microstep time it needs.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from .parameters import IntegratorParameters
+from .system import SoilSystem
+
+__all__ = ["Forcing", "Integrator", "StepRecord"]
+
+
+class Forcing(Protocol):
+    """External force on the rigid surfaces as a function of time."""
+
+    def rigid_force(self, tau: float, out: np.ndarray) -> None:
+        """Write the upward force (N) on each rigid DOF at time ``tau`` into ``out`` (n,)."""
+
+
+@dataclass
+class StepRecord:
+    """What one macro step produced besides the state: microsteps and receiver samples."""
+
+    microsteps: int
+    receiver_times: np.ndarray
+    receiver_velocity: np.ndarray
+
+
+class Integrator(ABC):
+    """Base class: state buffers and their save/restore live in the subclass."""
+
+    kind: str = ""
+
+    def __init__(
+        self,
+        system: SoilSystem,
+        params: IntegratorParameters,
+        k_extra: np.ndarray,
+        d_extra: np.ndarray,
+    ):
+        self.system = system
+        self.params = params
+        self.k_extra = np.ascontiguousarray(k_extra, dtype=np.float64)
+        self.d_extra = np.ascontiguousarray(d_extra, dtype=np.float64)
+        self.sample_every = system.params.receivers.sample_every
+        self.count = 0  # microsteps since reset (receiver sampling phase)
+
+    @property
+    @abstractmethod
+    def dt(self) -> float:
+        """The microstep the integrator aims for (a macro step uses H / ceil(H / dt))."""
+
+    def microsteps(self, H: float) -> int:
+        return max(1, int(np.ceil(H / self.dt * (1.0 - 1e-12))))
+
+    def _sample_buffers(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        every = self.sample_every
+        n_samples = (self.count + n) // every - self.count // every
+        nrec = self.system.receivers.n
+        return np.empty(n_samples), np.empty((n_samples, nrec, 3))
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Back to rest (u = v = 0)."""
+
+    @abstractmethod
+    def advance(self, t: float, H: float, forcing: Forcing) -> StepRecord:
+        """Advance from t to t + H; on divergence raise Divergence with the state unchanged."""
+
+    @abstractmethod
+    def ground_motion(self, t: float, forcing: Forcing | None) -> np.ndarray:
+        """(n, 2) [q, dq/dt] of each rigid surface at the current time t."""
+
+    @abstractmethod
+    def displacement(self) -> np.ndarray:
+        """Full displacement field (3, nz, ny, nx) at the current time (a copy)."""
+
+    @abstractmethod
+    def velocity(self) -> np.ndarray:
+        """Full velocity field (3, nz, ny, nx) at the current time (a copy)."""
+
+    @abstractmethod
+    def save(self) -> Any: ...
+
+    @abstractmethod
+    def restore(self, state: Any) -> None: ...
+
+    def info(self) -> dict[str, Any]:
+        return {"integrator": self.kind, "microstep": self.dt}

@@ -1,0 +1,278 @@
+"""Numba kernels of the structured-grid soil: matrix-free K*w, the explicit update, CSR build.
+
+All kernels take nodal fields as (3, nz, ny, nx) float64 arrays and the
+per-node-type tables of :mod:`soil_server.assembly`. Parallel kernels split
+the grid into x-lines (one (k, j) pair each) over the cores with ``prange``;
+every output value is written by exactly one thread in a fixed order, so
+results are bit-identical from run to run (save/restore relies on it). The
+innermost loops run along x over contiguous memory with the 3x3 block
+coefficients held in registers, which lets LLVM vectorise them. Only FMA
+contraction is allowed (``fastmath={"contract"}``): no reassociation, NaN
+semantics kept. Nothing allocates per call except ``stencil_to_csr``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+log = logging.getLogger(__name__)
+
+# Numba's default pick on this platform is GNU OpenMP, whose spin-then-sleep wait
+# costs ~8 ms per parallel region on a shared 2-vCPU machine (measured: an empty
+# prange region 8.0 ms with omp, 0.02 ms with workqueue), which would dominate a
+# ~2 ms microstep. The soil server calls its kernels from one thread at a time, the
+# case the workqueue layer supports. An explicit NUMBA_THREADING_LAYER wins.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
+
+__all__ = [
+    "explicit_update",
+    "gather_receivers",
+    "rigid_update",
+    "stencil_apply",
+    "stencil_count",
+    "stencil_fill",
+]
+
+_FM = {"contract"}
+
+
+@njit(inline="always")
+def _type(i, n):
+    if i == 0:
+        return 0
+    if i == n - 1:
+        return 2
+    return 1
+
+
+@njit(parallel=True, fastmath=_FM, cache=True)
+def stencil_apply(w, out, S):  # pragma: no cover - compiled
+    """out = K w with the 27-point block stencil ``S[tk,tj,ti,dk+1,dj+1,di+1,a,b]``."""
+    nz, ny, nx = w.shape[1], w.shape[2], w.shape[3]
+    for line in prange(nz * ny):
+        k = line // ny
+        j = line - k * ny
+        tk = _type(k, nz)
+        tj = _type(j, ny)
+        o0 = out[0, k, j]
+        o1 = out[1, k, j]
+        o2 = out[2, k, j]
+        for i in range(nx):
+            o0[i] = 0.0
+            o1[i] = 0.0
+            o2[i] = 0.0
+        for dk in range(-1, 2):
+            kk = k + dk
+            if kk < 0 or kk >= nz:
+                continue
+            for dj in range(-1, 2):
+                jj = j + dj
+                if jj < 0 or jj >= ny:
+                    continue
+                w0 = w[0, kk, jj]
+                w1 = w[1, kk, jj]
+                w2 = w[2, kk, jj]
+                for di in range(-1, 2):
+                    s = S[tk, tj, 1, dk + 1, dj + 1, di + 1]
+                    c00, c01, c02 = s[0, 0], s[0, 1], s[0, 2]
+                    c10, c11, c12 = s[1, 0], s[1, 1], s[1, 2]
+                    c20, c21, c22 = s[2, 0], s[2, 1], s[2, 2]
+                    for i in range(1, nx - 1):
+                        x0 = w0[i + di]
+                        x1 = w1[i + di]
+                        x2 = w2[i + di]
+                        o0[i] += c00 * x0 + c01 * x1 + c02 * x2
+                        o1[i] += c10 * x0 + c11 * x1 + c12 * x2
+                        o2[i] += c20 * x0 + c21 * x1 + c22 * x2
+                # The two end nodes of the line (x faces): their own types, one-sided stencil.
+                for end in range(2):
+                    i = 0 if end == 0 else nx - 1
+                    ti = 0 if end == 0 else 2
+                    for di in range(-1, 2):
+                        ii = i + di
+                        if ii < 0 or ii >= nx:
+                            continue
+                        s = S[tk, tj, ti, dk + 1, dj + 1, di + 1]
+                        x0 = w0[ii]
+                        x1 = w1[ii]
+                        x2 = w2[ii]
+                        o0[i] += s[0, 0] * x0 + s[0, 1] * x1 + s[0, 2] * x2
+                        o1[i] += s[1, 0] * x0 + s[1, 1] * x1 + s[1, 2] * x2
+                        o2[i] += s[2, 0] * x0 + s[2, 1] * x1 + s[2, 2] * x2
+
+
+@njit(parallel=True, fastmath=_FM, cache=True)
+def explicit_update(Kw, v, w, A1, A2, beta, dt, vbound, bad):  # pragma: no cover - compiled
+    """Central-difference update of every node (rigid surfaces are fixed up afterwards).
+
+    v_{n+1/2} = A1 v_{n-1/2} - A2 (K w_n)   with A1 = (m - dt c/2)/(m + dt c/2),
+    A2 = dt/(m + dt c/2) (zero on constrained DOFs), c the dashpot;
+    w_{n+1} = u_{n+1} + beta v_{n+1/2} = w_n + dt v_{n+1/2} + beta (v_{n+1/2} - v_{n-1/2}).
+    ``bad[line]`` is set when |v| exceeds ``vbound`` or is not a number.
+    """
+    nz, ny, nx = w.shape[1], w.shape[2], w.shape[3]
+    for line in prange(nz * ny):
+        k = line // ny
+        j = line - k * ny
+        tk = _type(k, nz)
+        tj = _type(j, ny)
+        flag = False
+        for c in range(3):
+            kwl = Kw[c, k, j]
+            vl = v[c, k, j]
+            wl = w[c, k, j]
+            a1 = A1[tk, tj, 1, c]
+            a2 = A2[tk, tj, 1, c]
+            for i in range(1, nx - 1):
+                vo = vl[i]
+                vn = a1 * vo - a2 * kwl[i]
+                vl[i] = vn
+                wl[i] += dt * vn + beta * (vn - vo)
+                flag |= not (abs(vn) <= vbound)
+            for end in range(2):
+                i = 0 if end == 0 else nx - 1
+                ti = 0 if end == 0 else 2
+                vo = vl[i]
+                vn = A1[tk, tj, ti, c] * vo - A2[tk, tj, ti, c] * kwl[i]
+                vl[i] = vn
+                wl[i] += dt * vn + beta * (vn - vo)
+                flag |= not (abs(vn) <= vbound)
+        bad[line] = flag
+
+
+@njit(cache=True)
+def rigid_update(Kz, vz, wz, ptr, nodes, mass, k_x, d_x, f_up, q, vq, beta, dt):  # pragma: no cover
+    """Advance each rigid surface's vertical DOF and tie its footprint nodes to it.
+
+    The footprint z-DOFs are slaved, u_z = q (constraint elimination, T^T K T):
+    the rigid DOF's mass is the sum of their lumped masses, its elastic force
+    the sum of (K w)_z over them. ``k_x``/``d_x`` are extra spring/damper
+    coefficients on the rigid DOF (the X-X ballast element, no beta damping),
+    the damper integrated like the dashpots (trapezoidal in v).
+    """
+    for r in range(q.shape[0]):
+        s = 0.0
+        for p in range(ptr[r], ptr[r + 1]):
+            s += Kz[nodes[p]]
+        R = f_up[r] - k_x[r] * q[r] - s
+        h = 0.5 * dt * d_x[r]
+        vn = ((mass[r] - h) * vq[r] + dt * R) / (mass[r] + h)
+        q[r] += dt * vn
+        vq[r] = vn
+        wr = q[r] + beta * vn
+        for p in range(ptr[r], ptr[r + 1]):
+            vz[nodes[p]] = vn
+            wz[nodes[p]] = wr
+
+
+@njit(cache=True)
+def gather_receivers(vflat, dofs, out):  # pragma: no cover - compiled
+    """out[r, c] = vflat[dofs[r, c]] (receiver velocities, no allocation)."""
+    for r in range(dofs.shape[0]):
+        for c in range(3):
+            out[r, c] = vflat[dofs[r, c]]
+
+
+@njit(cache=True)
+def stencil_count(S, nx, ny, nz, tol):  # noqa: C901  (flat loops for numba)
+    """Non-zeros per row of K (DOF order c*N + node), entries with |s| <= tol dropped."""
+    N = nx * ny * nz
+    counts = np.zeros(3 * N, dtype=np.int64)
+    for a in range(3):
+        for k in range(nz):
+            tk = _type(k, nz)
+            for j in range(ny):
+                tj = _type(j, ny)
+                for i in range(nx):
+                    ti = _type(i, nx)
+                    cnt = 0
+                    for b in range(3):
+                        for dk in range(-1, 2):
+                            if k + dk < 0 or k + dk >= nz:
+                                continue
+                            for dj in range(-1, 2):
+                                if j + dj < 0 or j + dj >= ny:
+                                    continue
+                                for di in range(-1, 2):
+                                    if i + di < 0 or i + di >= nx:
+                                        continue
+                                    if abs(S[tk, tj, ti, dk + 1, dj + 1, di + 1, a, b]) > tol:
+                                        cnt += 1
+                    counts[a * N + (k * ny + j) * nx + i] = cnt
+    return counts
+
+
+@njit(parallel=True, cache=True)
+def stencil_fill(S, nx, ny, nz, tol, indptr, indices, data):  # pragma: no cover - compiled
+    """Fill CSR columns (sorted) and values row by row from the stencil."""
+    N = nx * ny * nz
+    for line in prange(3 * nz * ny):
+        a = line // (nz * ny)
+        rest = line - a * nz * ny
+        k = rest // ny
+        j = rest - k * ny
+        tk = _type(k, nz)
+        tj = _type(j, ny)
+        for i in range(nx):
+            ti = _type(i, nx)
+            row = a * N + (k * ny + j) * nx + i
+            p = indptr[row]
+            for b in range(3):
+                for dk in range(-1, 2):
+                    if k + dk < 0 or k + dk >= nz:
+                        continue
+                    for dj in range(-1, 2):
+                        if j + dj < 0 or j + dj >= ny:
+                            continue
+                        for di in range(-1, 2):
+                            if i + di < 0 or i + di >= nx:
+                                continue
+                            val = S[tk, tj, ti, dk + 1, dj + 1, di + 1, a, b]
+                            if abs(val) > tol:
+                                indices[p] = b * N + ((k + dk) * ny + j + dj) * nx + i + di
+                                data[p] = val
+                                p += 1
+
+
+def stencil_to_csr(
+    S: np.ndarray, nx: int, ny: int, nz: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CSR arrays (indptr, indices, data) of K from the stencil; int32 indices when they fit."""
+    tol = 1e-13 * float(np.abs(S).max())
+    counts = stencil_count(S, nx, ny, nz, tol)
+    nnz = int(counts.sum())
+    itype = np.int32 if max(nnz, 3 * nx * ny * nz) < 2**31 - 1 else np.int64
+    indptr = np.zeros(counts.shape[0] + 1, dtype=itype)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.empty(nnz, dtype=itype)
+    data = np.empty(nnz)
+    stencil_fill(S, nx, ny, nz, tol, indptr, indices, data)
+    return indptr, indices, data
+
+
+@njit(cache=True)
+def rigid_tentative(Kz, ptr, nodes, mass, k_x, d_x, f_up, q, vq, dt, out):  # pragma: no cover
+    """The rigid DOFs' next half-step velocity, without committing it (for outputs at t_n)."""
+    for r in range(q.shape[0]):
+        s = 0.0
+        for p in range(ptr[r], ptr[r + 1]):
+            s += Kz[nodes[p]]
+        R = f_up[r] - k_x[r] * q[r] - s
+        h = 0.5 * dt * d_x[r]
+        out[r] = ((mass[r] - h) * vq[r] + dt * R) / (mass[r] + h)
+
+
+@njit(parallel=True, cache=True)
+def csr_matvec(indptr, indices, data, x, out):  # pragma: no cover - compiled
+    """out = A x for CSR A, rows split over the cores, no allocation."""
+    for row in prange(out.shape[0]):
+        s = 0.0
+        for p in range(indptr[row], indptr[row + 1]):
+            s += data[p] * x[indices[p]]
+        out[row] = s

@@ -1,0 +1,148 @@
+"""Structured box mesh of 8-node hexahedra (uniform spacing per axis).
+
+Nodes sit on a tensor grid x_i = x0 + i*hx (i < nx), y_j = y0 + j*hy,
+z_k = z0 + k*hz, with k = nz-1 the ground surface z = 0 and k = 0 the bottom.
+Node number n = (k*ny + j)*nx + i; a nodal field is stored component-major as
+an array of shape (3, nz, ny, nx), so DOF number = c*n_nodes + n
+(c = 0, 1, 2 for x, y, z). Element (i, j, k) has the nodes (i+a, j+b, k+c),
+a, b, c in {0, 1}, in lexicographic order (a fastest).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from protocol.errors import InvalidArgument
+
+from .parameters import DEFAULT_ELEMENT_SIZE, Material, MeshParameters, TrackParameters
+
+__all__ = ["BoxMesh", "build_mesh", "element_size_for"]
+
+
+@dataclass(frozen=True)
+class BoxMesh:
+    """A structured hexahedral box: origin (x0, y0, z0), spacings h, node counts n."""
+
+    origin: tuple[float, float, float]
+    h: tuple[float, float, float]
+    n: tuple[int, int, int]
+
+    def __post_init__(self) -> None:
+        if any(int(v) < 3 for v in self.n):
+            raise InvalidArgument(
+                "model.mesh", f"the box needs at least 2 elements along each axis, got {self.n}"
+            )
+
+    @property
+    def nx(self) -> int:
+        return self.n[0]
+
+    @property
+    def ny(self) -> int:
+        return self.n[1]
+
+    @property
+    def nz(self) -> int:
+        return self.n[2]
+
+    @property
+    def n_nodes(self) -> int:
+        return self.n[0] * self.n[1] * self.n[2]
+
+    @property
+    def n_dofs(self) -> int:
+        return 3 * self.n_nodes
+
+    @property
+    def n_elements(self) -> int:
+        return (self.n[0] - 1) * (self.n[1] - 1) * (self.n[2] - 1)
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        """Shape of a nodal vector field: (3, nz, ny, nx)."""
+        return (3, self.n[2], self.n[1], self.n[0])
+
+    def axis(self, d: int) -> np.ndarray:
+        """Node coordinates along axis d (0 = x, 1 = y, 2 = z)."""
+        return self.origin[d] + self.h[d] * np.arange(self.n[d])
+
+    @property
+    def extent(self) -> tuple[tuple[float, float], ...]:
+        return tuple(
+            (self.origin[d], self.origin[d] + self.h[d] * (self.n[d] - 1)) for d in range(3)
+        )
+
+    def node(self, i: int, j: int, k: int) -> int:
+        return (k * self.n[1] + j) * self.n[0] + i
+
+    def coordinates(self) -> np.ndarray:
+        """(n_nodes, 3) node coordinates in node-number order."""
+        z, y, x = np.meshgrid(self.axis(2), self.axis(1), self.axis(0), indexing="ij")
+        return np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+
+    def element_nodes(self) -> np.ndarray:
+        """(n_elements, 8) node numbers of every element, local order a + 2b + 4c."""
+        nx, ny, nz = self.n
+        k, j, i = np.meshgrid(
+            np.arange(nz - 1), np.arange(ny - 1), np.arange(nx - 1), indexing="ij"
+        )
+        base = ((k * ny + j) * nx + i).ravel()
+        offs = np.array([(c * ny + b) * nx + a for c in (0, 1) for b in (0, 1) for a in (0, 1)])
+        return base[:, None] + offs[None, :]
+
+    def refined(self, factor: int = 2) -> BoxMesh:
+        """The same box with every element split ``factor`` times along each axis."""
+        return BoxMesh(
+            self.origin,
+            tuple(v / factor for v in self.h),
+            tuple((v - 1) * factor + 1 for v in self.n),
+        )
+
+
+def element_size_for(
+    material: Material, mesh: MeshParameters, track: TrackParameters
+) -> tuple[float, float, float]:
+    """Element size (hx, hy, hz) by the rule documented in :class:`MeshParameters`."""
+    if mesh.element_size is not None:
+        return mesh.element_size  # type: ignore[return-value]
+    if mesh.f_max is not None:
+        h = material.c_s / (mesh.elements_per_wavelength * mesh.f_max)
+        # Round down so the sleeper spacing is a whole number of elements: sleeper centres
+        # are then nodes and every footprint holds the same node pattern.
+        h = track.spacing / math.ceil(track.spacing / h - 1e-9)
+        return (h, h, h)
+    return (DEFAULT_ELEMENT_SIZE,) * 3
+
+
+def achievable_frequency(
+    material: Material, h: tuple[float, float, float], n_per_wl: float
+) -> float:
+    """Highest frequency resolved with ``n_per_wl`` elements per shear wavelength (Hz)."""
+    return material.c_s / (n_per_wl * max(h))
+
+
+def _count(length: float, h: float) -> int:
+    """Number of elements covering ``length`` with size ``h`` (rounded up, tolerant)."""
+    return max(2, math.ceil(length / h - 1e-9))
+
+
+def build_mesh(material: Material, mesh: MeshParameters, track: TrackParameters) -> BoxMesh:
+    """The box under the coupling zone (ARCHITECTURE: x = 0 at the mid-track sleeper).
+
+    Along x the box is snapped to the node grid through x = 0, so sleeper
+    centres that are multiples of hx are nodes.
+    """
+    hx, hy, hz = element_size_for(material, mesh, track)
+    half_zone = 0.5 * (track.n_coupling - 1) * track.spacing
+    x_hi = half_zone + 0.5 * track.footprint.length_x + mesh.margin_x
+    n_hi = _count(x_hi, hx)
+    if mesh.x_symmetry:
+        x0, nx = 0.0, n_hi + 1
+    else:
+        x0, nx = -n_hi * hx, 2 * n_hi + 1
+    ny = _count(mesh.half_width, hy) + 1
+    nz = _count(mesh.depth, hz) + 1
+    return BoxMesh((x0, 0.0, -(nz - 1) * hz), (hx, hy, hz), (nx, ny, nz))

@@ -1,0 +1,299 @@
+"""SoilSolver: the lower subsystem (paper §2 Eq. 2, Fig. 3; §3 Eqs. 3b, 5b) as a Solver.
+
+Coupling (role "lower" in both types, DESIGN §2):
+
+* X-T (ABAQUS UAMP analogue): input ``ballast_force`` (n,) — the force of each
+  coupling ballast element on its rigid surface, positive downward — applied
+  on the rigid surface's vertical DOF; output ``ground_motion`` (n, 2).
+* X-X (UDISP analogue): input ``sleeper_motion`` (n, 2) [q_s, dq_s/dt]; the
+  soil holds its own ballast spring-damper (``model.ballast`` k_b, d_b) between
+  an "unconnected" node moved as the input says and the rigid surface;
+  outputs ``ground_motion`` and ``soil_ballast_force`` =
+  k_b (q_g - q_s) + d_b (dq_g/dt - dq_s/dt) (on the soil, positive downward).
+
+Every step also returns ``receiver_velocity`` (n_samples, n_receivers, 3) and
+``receiver_times`` (n_samples,) (see :mod:`soil_server.receivers`); receiver
+names and positions are in configure's ``info``. The soil starts at rest: all
+quantities are the dynamic part relative to the static equilibrium of step 0.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from protocol.errors import InvalidArgument
+from protocol.signals import InputSignal
+from protocol.solver import (
+    Capabilities,
+    ConfigureResult,
+    CouplingSpec,
+    OutputInfo,
+    Solver,
+    StepResult,
+)
+
+from .explicit import ExplicitIntegrator
+from .hht import HHTIntegrator
+from .integrator import Integrator
+from .mesh import achievable_frequency
+from .parameters import SoilParameters
+from .snapshots import SurfaceSnapshots
+from .system import SoilSystem
+
+__all__ = ["INTEGRATORS", "SoilSolver"]
+
+log = logging.getLogger(__name__)
+
+#: Registry of the soil's time integrators (``model.integrator.kind``).
+INTEGRATORS: dict[str, type[Integrator]] = {"explicit": ExplicitIntegrator, "hht": HHTIntegrator}
+
+#: Input variable of each coupling type (the lower subsystem's side).
+_INPUTS = {"x-t": ("ballast_force",), "x-x": ("sleeper_motion",)}
+_OUTPUTS = {"x-t": ("ground_motion",), "x-x": ("ground_motion", "soil_ballast_force")}
+
+#: A small, quick model the conformance kit can configure (3 sleepers, ~1.3k DOF).
+CONFORMANCE_MODEL: dict[str, Any] = {
+    "material": "medium",
+    "mesh": {"element_size": 0.6, "margin_x": 1.2, "half_width": 2.4, "depth": 2.4},
+    "track": {"n_coupling": 3, "spacing": 0.6, "footprint": {"length_x": 0.3, "width_y": 1.3}},
+    "receivers": {"distances": [0.0, 1.2, 2.4]},
+}
+
+STATIC_STATEMENT = (
+    "soil starts at rest; inputs and outputs are the dynamic part relative to the "
+    "static equilibrium of step 0 (vehicle and track in equilibrium on fixed soil)"
+)
+
+
+class _BallastForceInput:
+    """X-T: upward force on each rigid DOF = -ballast_force (which is positive downward)."""
+
+    def __init__(self, signal: InputSignal):
+        self.signal = signal
+
+    def rigid_force(self, tau: float, out: np.ndarray) -> None:
+        self.signal.evaluate(tau, out)
+        np.negative(out, out=out)
+
+
+class _SleeperMotionInput:
+    """X-X: the imposed end of the ballast element pulls with k_b q_s + d_b dq_s/dt (upward)."""
+
+    def __init__(self, signal: InputSignal, k: float, d: float):
+        self.signal = signal
+        self.k = k
+        self.d = d
+        self.buf = np.empty(signal.shape)
+
+    def rigid_force(self, tau: float, out: np.ndarray) -> None:
+        self.signal.evaluate(tau, self.buf)
+        np.multiply(self.buf[:, 0], self.k, out=out)
+        out += self.d * self.buf[:, 1]
+
+
+class SoilSolver(Solver):
+    """3D FE soil (structured hexahedra, absorbing boundary, rigid surfaces, receivers)."""
+
+    CAPABILITIES = Capabilities(
+        name="soil",
+        version="0.1.0",
+        coupling={"x-t": ("lower",), "x-x": ("lower",)},
+        input_orders=(0, 1, 2),
+        rollback=True,
+        description="3D finite-element soil half model: 8-node hexahedra, Lysmer-Kuhlemeyer "
+        "dashpots, rigid sleeper footprints; explicit (matrix-free) or HHT-alpha",
+        extra={
+            "conformance": {
+                "model": CONFORMANCE_MODEL,
+                "coupling": CouplingSpec(
+                    "x-t", "lower", ("ballast_force",), ("ground_motion",)
+                ).to_wire(),
+                "H": 1e-3,
+                "t0": 0.0,
+                "input_scale": {"ballast_force": 1e3},
+            }
+        },
+    )
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.params: SoilParameters | None = None
+        self.system: SoilSystem | None = None
+        self.integrator: Integrator | None = None
+        self.snapshots: SurfaceSnapshots | None = None
+        self._type = "x-t"
+        self._steps = 0
+
+    # ---- configure -----------------------------------------------------------------
+
+    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        ctype = coupling.type
+        if tuple(coupling.inputs) != _INPUTS[ctype]:
+            raise InvalidArgument(
+                "coupling.inputs",
+                f"the soil (lower) in {ctype} takes inputs {list(_INPUTS[ctype])}, "
+                f"got {list(coupling.inputs)}",
+            )
+        extra_out = set(coupling.outputs) - set(_OUTPUTS[ctype])
+        if extra_out:
+            raise InvalidArgument(
+                "coupling.outputs",
+                f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, "
+                f"not {sorted(extra_out)}",
+            )
+        params = SoilParameters.from_mapping(model)
+        warnings = self._resolution_warnings(params)
+        # Drop the previous session's buffers before allocating the new ones.
+        self.system = self.integrator = self.snapshots = None
+        system = SoilSystem(params)
+        n = system.rigid.n
+        if ctype == "x-x":
+            k_x, d_x = np.full(n, params.ballast.k), np.full(n, params.ballast.d)
+        else:
+            k_x, d_x = np.zeros(n), np.zeros(n)
+        integrator = INTEGRATORS[params.integrator.kind](system, params.integrator, k_x, d_x)
+        if params.snapshots.every > 0:
+            self.snapshots = SurfaceSnapshots(
+                system.mesh, params.snapshots.directory, params.snapshots.every
+            )
+        self.params, self.system, self.integrator, self._type = params, system, integrator, ctype
+        nrec = system.receivers.n
+        outputs = {
+            "ground_motion": OutputInfo(
+                (n, 2), "m, m/s", "[q_g, dq_g/dt] of each rigid surface, positive upward"
+            ),
+            "receiver_velocity": OutputInfo(
+                (-1, nrec, 3), "m/s", "surface receiver velocities (vx, vy, vz) per sample"
+            ),
+            "receiver_times": OutputInfo((-1,), "s", "time of each receiver sample"),
+        }
+        if ctype == "x-x":
+            outputs["soil_ballast_force"] = OutputInfo(
+                (n,), "N", "the soil's own ballast force on the soil, positive downward"
+            )
+        h = system.mesh.h
+        info: dict[str, Any] = {
+            **system.info(),
+            **integrator.info(),
+            "achievable_frequency": achievable_frequency(
+                params.material, h, params.mesh.elements_per_wavelength
+            ),
+            "elements_per_wavelength": params.mesh.elements_per_wavelength,
+            "material": {
+                "E": params.material.E,
+                "nu": params.material.nu,
+                "rho": params.material.rho,
+                "beta": params.material.beta,
+                "c_s": params.material.c_s,
+                "c_p": params.material.c_p,
+            },
+            "ballast": {"k": params.ballast.k, "d": params.ballast.d, "owned": ctype == "x-x"},
+            "static_equilibrium": STATIC_STATEMENT,
+            "warnings": warnings,
+        }
+        log.info(
+            "soil configured: %d DOF, %s microstep %.3g s",
+            system.mesh.n_dofs,
+            params.integrator.kind,
+            integrator.dt,
+        )
+        return ConfigureResult(
+            n_points=n, outputs=outputs, point_positions=system.rigid.positions.copy(), info=info
+        )
+
+    @staticmethod
+    def _resolution_warnings(params: SoilParameters) -> list[str]:
+        mp = params.mesh
+        if mp.f_max is None or mp.element_size is None:
+            return []
+        f_ach = achievable_frequency(
+            params.material,
+            mp.element_size,  # type: ignore[arg-type]
+            mp.elements_per_wavelength,
+        )
+        if f_ach >= mp.f_max:
+            return []
+        msg = (
+            f"model.mesh.element_size {max(mp.element_size):g} m cannot resolve "  # type: ignore[arg-type]
+            f"f_max = {mp.f_max:g} Hz with {mp.elements_per_wavelength:g} elements per shear "
+            f"wavelength (c_s = {params.material.c_s:.4g} m/s): achievable frequency "
+            f"{f_ach:.4g} Hz"
+        )
+        log.warning(msg)
+        return [msg]
+
+    # ---- run -----------------------------------------------------------------------------
+
+    def _running(self) -> tuple[SoilSystem, Integrator, SoilParameters]:
+        if self.system is None or self.integrator is None or self.params is None:
+            raise InvalidArgument("state", "the soil model was released; configure again")
+        return self.system, self.integrator, self.params
+
+    def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]:
+        system, integ, _ = self._running()
+        integ.reset()
+        self._steps = 0
+        n = system.rigid.n
+        out = {
+            "ground_motion": np.zeros((n, 2)),
+            "receiver_velocity": np.zeros((0, system.receivers.n, 3)),
+            "receiver_times": np.zeros(0),
+        }
+        if self._type == "x-x":
+            out["soil_ballast_force"] = np.zeros(n)
+        return out
+
+    def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
+        system, integ, params = self._running()
+        if self._type == "x-x":
+            sig = inputs["sleeper_motion"]
+            forcing: Any = _SleeperMotionInput(sig, params.ballast.k, params.ballast.d)
+        else:
+            sig = inputs["ballast_force"]
+            forcing = _BallastForceInput(sig)
+        record = integ.advance(t, H, forcing)
+        t_end = t + H
+        gm = integ.ground_motion(t_end, forcing)
+        outputs = {
+            "ground_motion": gm,
+            "receiver_velocity": record.receiver_velocity,
+            "receiver_times": record.receiver_times,
+        }
+        if self._type == "x-x":
+            qs = sig.evaluate(t_end)
+            outputs["soil_ballast_force"] = params.ballast.k * (
+                gm[:, 0] - qs[:, 0]
+            ) + params.ballast.d * (gm[:, 1] - qs[:, 1])
+        self._steps += 1
+        if self.snapshots is not None:
+            self.snapshots.maybe_write(self._steps, t_end, integ.velocity())
+        return StepResult(
+            outputs,
+            microsteps=record.microsteps,
+            iterations=0,
+            stats={"microstep": H / record.microsteps, "dofs": system.mesh.n_dofs},
+        )
+
+    def _save_impl(self) -> Any:
+        _, integ, _ = self._running()
+        return (integ.save(), self._steps)
+
+    def _restore_impl(self, state: Any) -> None:
+        _, integ, _ = self._running()
+        inner, steps = state
+        integ.restore(inner)
+        self._steps = steps
+
+    def _finalize_impl(self) -> dict[str, Any]:
+        summary: dict[str, Any] = {}
+        if self.system is not None:
+            summary["n_dofs"] = self.system.mesh.n_dofs
+        if self.integrator is not None:
+            summary["integrator"] = self.integrator.kind
+        # Release the large buffers (Solver rule 9); configure builds them anew.
+        self.system = self.integrator = self.snapshots = None
+        return summary
