@@ -119,6 +119,9 @@ class SolverClient(EndpointMethods):
             self._context, endpoint, heartbeat=heartbeat or Heartbeat(), security=security
         )
         self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
+        self._poller = zmq.Poller()  # reused by every receive (gather builds its own)
+        self._poller.register(self._socket, zmq.POLLIN)
+        self._poller.register(self._monitor, zmq.POLLIN)
         self._next_id = 1
         self._pending: dict[int, str] = {}  # id -> op
         self._done: dict[int, Reply | CosimError] = {}
@@ -133,7 +136,8 @@ class SolverClient(EndpointMethods):
         ctx = self._context_kw(op)
         if self._closed:
             raise protocol_failure(op, "client is closed", **ctx)
-        self._drain_monitor()
+        # A disconnect not yet seen is caught while waiting for the reply (monitor socket),
+        # and a send with no connection left fails at once (NOBLOCK below).
         if self._lost is not None:
             raise ServerLost(self._lost, **ctx)
         rid = self._next_id
@@ -155,7 +159,7 @@ class SolverClient(EndpointMethods):
         if request_id not in self._done:
             op = self._pending[request_id]
             limit = self.timeouts.for_op(op) if timeout is None else timeout
-            _wait([self], {self: {request_id}}, time.monotonic() + limit)
+            self._wait_one(request_id, time.monotonic() + limit)
             if request_id not in self._done:
                 self._expire(request_id, limit)
         return self._take(request_id)
@@ -195,7 +199,9 @@ class SolverClient(EndpointMethods):
         }
 
     def _check_size(self, op: str, frames: Sequence[Any]) -> None:
-        limit = (self.server_hello or {}).get("limits", {}).get("max_message_bytes")
+        if self.server_hello is None:
+            return  # before hello the limit is unknown; the server still enforces it
+        limit = self.server_hello.get("limits", {}).get("max_message_bytes")
         size = message_size(frames)
         if isinstance(limit, int) and size > limit:
             raise protocol_failure(
@@ -207,12 +213,18 @@ class SolverClient(EndpointMethods):
                 code=int(ErrorCode.TOO_LARGE),
             )
 
+    def _wait_one(self, rid: int, deadline: float) -> None:
+        """receive's fast path: this client's own poller, no bookkeeping per call."""
+        poll = self._poller.poll
+        while rid not in self._done:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return
+            for sock, _ in poll(max(1, math.ceil(remaining * 1000))):
+                self._service(sock)
+
     def _sockets(self) -> tuple[zmq.Socket, zmq.Socket]:
         return self._socket, self._monitor
-
-    def _drain_monitor(self) -> None:
-        while self._monitor.poll(0):
-            self._on_monitor()
 
     def _on_monitor(self) -> None:
         event = recv_monitor_message(self._monitor, flags=zmq.NOBLOCK)

@@ -320,7 +320,12 @@ def encode_error(
 
 
 def _nbytes(frame: Any) -> int:
-    return memoryview(frame).nbytes
+    kind = type(frame)
+    if kind is bytes or kind is bytearray:
+        return len(frame)
+    if kind is memoryview:
+        return int(frame.nbytes)
+    return memoryview(frame).nbytes  # zmq.Frame and any other buffer
 
 
 def message_size(frames: Sequence[Any]) -> int:
@@ -335,7 +340,7 @@ def _reject_ext(code: int, data: bytes) -> Any:
 def _unpack(header: Any, limits: Limits) -> Any:
     try:
         return msgpack.unpackb(
-            memoryview(header),
+            header if type(header) is bytes else memoryview(header),
             raw=False,
             strict_map_key=True,
             use_list=True,
@@ -369,7 +374,7 @@ def _depth_ok(value: Any, max_depth: int) -> bool:
 
 
 def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+    return type(v) is int  # msgpack decodes integers to exactly int; excludes bool
 
 
 def _peek(header: dict[str, Any]) -> dict[str, Any]:

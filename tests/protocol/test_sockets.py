@@ -228,6 +228,20 @@ def test_server_killed_is_reported_within_a_second():
             c.ping()
 
 
+def test_server_killed_between_calls_is_reported_at_the_next_call():
+    with (
+        spawn_server(SERVER) as (ep, proc),
+        SolverClient(ep, "decay", timeouts=Timeouts(default=30)) as c,
+    ):
+        _session(c)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5)
+        t0 = time.monotonic()
+        with pytest.raises(ServerLost):
+            c.ping()
+        assert time.monotonic() - t0 < 1.0
+
+
 def test_hang_in_step_hits_the_deadline_and_late_reply_is_dropped():
     with (
         spawn_server(SERVER) as (ep, _proc),
