@@ -267,7 +267,7 @@ def third_octave_bands(f_lo: float, f_hi: float) -> tuple[np.ndarray, np.ndarray
     nominal = np.array(
         [_NOMINAL_DECADE[int(k) % 10] * 10.0 ** (3 + int(k) // 10) for k in x], dtype=np.float64
     )
-    edges = np.stack([exact * 10.0 ** (-0.05), exact * 10.0**0.05], axis=-1)
+    edges = np.stack([exact * 10.0 ** (-0.05), exact * 10.0 ** 0.05], axis=-1)
     return nominal, exact, edges
 
 
@@ -317,7 +317,9 @@ def band_levels(
         weight[-1] = 1.0  # the Nyquist bin has no mirror
     power *= weight.reshape((-1,) + (1,) * (a.ndim - 1))
     freqs = np.fft.rfftfreq(n, dt)
-    ms = np.stack([power[(freqs >= lo) & (freqs < hi)].sum(axis=0) for lo, hi in edges], axis=0)
+    ms = np.stack(
+        [power[(freqs >= lo) & (freqs < hi)].sum(axis=0) for lo, hi in edges], axis=0
+    )
     return BandLevels(nominal, exact, edges, np.sqrt(ms))
 
 
@@ -338,9 +340,8 @@ class PPVTable:
     def rows(self) -> list[tuple[float, float, float, float]]:
         return [
             (float(d), float(a), float(b), float(c))
-            for d, a, b, c in zip(
-                self.distance, self.ppv_z, self.ppv_tot, self.kb_fmax, strict=True
-            )
+            for d, a, b, c in zip(self.distance, self.ppv_z, self.ppv_tot, self.kb_fmax,
+                                  strict=True)
         ]
 
 
@@ -407,20 +408,13 @@ def write_bands_csv(path: str | Path, bands: BandLevels, names: Sequence[str]) -
         raise InvalidArgument("names", f"need {lv.shape[1]} receiver names, got {len(names)}")
     p = Path(path)
     with p.open("w", newline="", encoding="utf-8") as fh:
-        fh.write(
-            "# railcosim one-third-octave velocity levels L_v = 20 log10(v_rms / 1e-9 m/s), "
-            "dB; IEC 61260-1 base-10 bands (ideal FFT band sums)\n"
-        )
+        fh.write("# railcosim one-third-octave velocity levels L_v = 20 log10(v_rms / 1e-9 m/s), "
+                 "dB; IEC 61260-1 base-10 bands (ideal FFT band sums)\n")
         w = csv.writer(fh)
         w.writerow(["nominal_hz", "centre_hz", *names])
         for i in range(len(bands.centre)):
-            w.writerow(
-                [
-                    repr(float(bands.nominal[i])),
-                    repr(float(bands.centre[i])),
-                    *(repr(float(x)) for x in lv[i]),
-                ]
-            )
+            w.writerow([repr(float(bands.nominal[i])), repr(float(bands.centre[i])),
+                        *(repr(float(x)) for x in lv[i])])
     return p
 
 
@@ -429,5 +423,7 @@ def read_bands_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str],
     header, rows = _data_rows(path)
     if header[:2] != ["nominal_hz", "centre_hz"]:
         raise InvalidArgument(str(path), f"header {header[:2]} is not ['nominal_hz', 'centre_hz']")
-    a = np.array([[float(x) for x in r] for r in rows], dtype=np.float64).reshape(-1, len(header))
+    a = np.array([[float(x) for x in r] for r in rows], dtype=np.float64).reshape(
+        -1, len(header)
+    )
     return a[:, 0].copy(), a[:, 1].copy(), header[2:], a[:, 2:].copy()
