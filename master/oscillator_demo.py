@@ -23,7 +23,7 @@ from oscillator_server.params import OscillatorParams
 from oscillator_server.reference import exact_solution
 from protocol.errors import CosimError
 
-from .config import CosimConfig
+from .config import ConfigError, CosimConfig
 from .cosimulation import Cosimulation, RunResult
 from .couplings import COUPLING_TYPES
 from .extrapolation import EXTRAPOLATIONS
@@ -179,16 +179,19 @@ def oscillator_command(
     d1, dc, d2 = damping
     params = OscillatorParams(d1=d1, dc=dc, d2=d2)
     model = params.to_mapping()
-    cfg = CosimConfig(
-        t_end=t_end,
-        H=H,
-        coupling=coupling,
-        scheme=scheme,
-        order=int(order),
-        first=first,
-        startup=startup,
-        models={"upper": model, "lower": model},
-    )
+    try:
+        cfg = CosimConfig(
+            t_end=t_end,
+            H=H,
+            coupling=coupling,
+            scheme=scheme,
+            order=int(order),
+            first=first,
+            startup=startup,
+            models={"upper": model, "lower": model},
+        )
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc)) from exc
     path = output or Path("results") / f"oscillator-{coupling}-{scheme}-k{order}.h5"
     scenario = {
         "name": "two-mass oscillator",

@@ -1,0 +1,84 @@
+"""The railcosim command line: the group, lazy serve commands, the oscillator demo."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import h5py
+from click.testing import CliRunner
+
+from master import cli
+
+
+def test_group_lists_commands_and_serve_subcommands():
+    r = CliRunner().invoke(cli.main, ["--help"])
+    assert r.exit_code == 0, r.output
+    for name in ("serve", "check", "oscillator"):
+        assert name in r.output
+    r = CliRunner().invoke(cli.main, ["serve", "--help"])
+    assert r.exit_code == 0 and "oscillator" in r.output
+    r = CliRunner().invoke(cli.main, ["serve", "oscillator", "--help"])
+    assert r.exit_code == 0 and "--bind" in r.output and "--ready-file" in r.output
+
+
+def test_broken_solver_package_does_not_break_the_cli(monkeypatch):
+    monkeypatch.setitem(cli.SERVE_COMMANDS, "broken", "no_such_package.cli:serve_command")
+    r = CliRunner().invoke(cli.main, ["serve", "--help"])
+    assert r.exit_code == 0 and "broken" in r.output and "unavailable" in r.output
+    r = CliRunner().invoke(cli.main, ["serve", "broken", "--bind", "tcp://*:1"])
+    assert r.exit_code != 0
+    assert "no_such_package" in r.output
+    r = CliRunner().invoke(cli.main, ["serve", "oscillator", "--help"])
+    assert r.exit_code == 0
+
+
+def test_python_m_oscillator_server_help():
+    out = subprocess.run(
+        [sys.executable, "-m", "oscillator_server", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert "--bind" in out.stdout
+
+
+def test_oscillator_demo_end_to_end(tmp_path):
+    # The README's main job (scripts/main_job.py runs exactly this command):
+    # spawns both servers, co-simulates, prints the error vs exact, writes HDF5.
+    path = tmp_path / "demo.h5"
+    r = CliRunner().invoke(
+        cli.main,
+        [
+            "--log-level",
+            "WARNING",
+            "oscillator",
+            "--t-end",
+            "0.05",
+            "-H",
+            "1e-3",
+            "--scheme",
+            "jacobi",
+            "--order",
+            "2",
+            "--coupling",
+            "x-x",
+            "-o",
+            str(path),
+            "--no-progress",
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    assert "max error vs exact" in r.output and "50 macro steps" in r.output
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"] == "completed"
+        assert f["time"].shape == (51,)
+
+
+def test_oscillator_demo_rejects_bad_step(tmp_path):
+    r = CliRunner().invoke(
+        cli.main, ["oscillator", "--t-end", "0.05", "-H", "0.03", "-o", str(tmp_path / "x.h5")]
+    )
+    assert r.exit_code != 0
+    assert "integer multiple" in r.output
