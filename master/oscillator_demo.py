@@ -21,6 +21,7 @@ import numpy as np
 
 from oscillator_server.params import OscillatorParams
 from oscillator_server.reference import exact_solution
+from protocol.endpoint import Endpoint
 from protocol.errors import CosimError
 
 from .config import ConfigError, CosimConfig
@@ -63,22 +64,21 @@ def oscillator_errors(result: RunResult, params: OscillatorParams) -> Oscillator
     z = exact_solution(params, rec.times, t0=result.config.t0)
     m1 = rec.output("upper", "sleeper_motion")[:, 0, :]
     m2 = rec.output("lower", "ground_motion")[:, 0, :]
-    e = [
-        float(np.max(np.abs(a - b)))
-        for a, b in (
-            (m1[:, 0], z[:, 0]),
-            (m1[:, 1], z[:, 1]),
-            (m2[:, 0], z[:, 2]),
-            (m2[:, 1], z[:, 3]),
-        )
-    ]
+    def err(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.max(np.abs(a - b)))
+
     return OscillatorErrors(
-        *e, float(np.max(np.abs(z[:, [0, 2]]))), float(np.max(np.abs(z[:, [1, 3]])))
+        x1=err(m1[:, 0], z[:, 0]),
+        v1=err(m1[:, 1], z[:, 1]),
+        x2=err(m2[:, 0], z[:, 2]),
+        v2=err(m2[:, 1], z[:, 3]),
+        x_scale=float(np.max(np.abs(z[:, [0, 2]]))),
+        v_scale=float(np.max(np.abs(z[:, [1, 3]]))),
     )
 
 
 @contextlib.contextmanager
-def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, object]]:
+def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint]]:
     """Two oscillator servers on ephemeral ports; yields role -> connected endpoint.
 
     Servers are shut down politely when the block ends normally and killed
@@ -88,7 +88,7 @@ def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, object]]
     from protocol.testing import spawn_server
 
     with contextlib.ExitStack() as stack:
-        eps: dict[str, object] = {}
+        eps: dict[str, Endpoint] = {}
         for role, name in (("upper", "mass1"), ("lower", "mass2")):
             address, _proc = stack.enter_context(spawn_server(SERVER_ARGV))
             client = SolverClient(address, name, timeouts=Timeouts(step=step_timeout))
@@ -97,7 +97,7 @@ def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, object]]
         yield eps
         for ep in eps.values():
             with contextlib.suppress(CosimError):
-                ep.shutdown()  # type: ignore[attr-defined]
+                ep.shutdown()
 
 
 @click.command("oscillator")
