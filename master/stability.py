@@ -26,11 +26,23 @@ and the window is flagged when *all* of the following hold:
   slope that changes: a Gaussian onset decelerates, an algebraic approach
   1/r(t) accelerates; neither passes;
 * every envelope in the window is above the series' ``floors`` entry (absolute
-  amplitude below which growth is noise; default 0) and non-zero.
+  amplitude below which growth is noise; default 0) and non-zero;
+* and all that in ``persistence`` consecutive windows (each shifted by one
+  block). A transient rising out of a noise floor has an inflection where
+  the convex start (noise, then rise) meets the concave top of the bump: one
+  or two windows there can look straight. An instability stays straight.
 
 A decaying or bounded oscillation has sigma <= 0 (up to the scatter of the
 block maxima) and is never flagged; a block should span at least one period
-of the slowest oscillation of interest for the envelope to be one.
+of the slowest oscillation of interest for the envelope to be one. The
+slowest growth flagged is ln(growth_factor)/window: 23 1/s for the default
+0.2 s window at H = 1e-3 s (a longer window catches slower growth later).
+
+Limit (tested): within one window nothing tells a genuine exponential from
+the far tail of a bump whose rise time is comparable to the window — e.g.
+a Gaussian burst seen at less than ~1e-7 of its peak out of a quieter
+background. Series that start from exact rest and may see such onsets
+should get a ``floors`` entry (a physically negligible amplitude).
 
 **Interface energy.** Given the energy residual R (J; energy created by the
 coupling, ``master.energy``: R = W_upper - W_lower) and the cumulative work
@@ -76,38 +88,40 @@ class AlarmCriteria:
     window: float | None = None
     window_steps: int = 200
     blocks: int = 10
-    growth_factor: float = 10.0
+    growth_factor: float = 100.0
     min_rate: float = 0.0
     min_r2: float = 0.9
-    max_curvature: float = 0.35
+    max_curvature: float = 0.15
+    persistence: int = 3
     energy_bound: float = 0.5
     floors: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.window is not None and not (_finite(self.window) and self.window > 0.0):
-            raise ConfigError(f"alarm.window: must be > 0 s, got {self.window!r}")
-        if not (_int(self.blocks) and self.blocks >= 4):
-            raise ConfigError(f"alarm.blocks: must be an integer >= 4, got {self.blocks!r}")
-        if not (_int(self.window_steps) and self.window_steps >= self.blocks):
-            raise ConfigError(
-                f"alarm.window_steps: must be an integer >= blocks = {self.blocks}, "
-                f"got {self.window_steps!r}"
-            )
-        if not (_finite(self.growth_factor) and self.growth_factor > 1.0):
-            raise ConfigError(f"alarm.growth_factor: must be > 1, got {self.growth_factor!r}")
-        if not (_finite(self.min_rate) and self.min_rate >= 0.0):
-            raise ConfigError(f"alarm.min_rate: must be >= 0 1/s, got {self.min_rate!r}")
-        if not (_finite(self.min_r2) and 0.0 <= self.min_r2 <= 1.0):
-            raise ConfigError(f"alarm.min_r2: must be in [0, 1], got {self.min_r2!r}")
-        if not (_finite(self.max_curvature) and self.max_curvature >= 0.0):
-            raise ConfigError(f"alarm.max_curvature: must be >= 0, got {self.max_curvature!r}")
-        if not (_finite(self.energy_bound) and self.energy_bound > 0.0):
-            raise ConfigError(f"alarm.energy_bound: must be > 0, got {self.energy_bound!r}")
+        checks = (
+            ("window", self.window is None or (_finite(self.window) and self.window > 0.0),
+             "must be > 0 s"),
+            ("blocks", _int(self.blocks) and self.blocks >= 4, "must be an integer >= 4"),
+            ("window_steps", _int(self.window_steps) and self.window_steps >= self.blocks,
+             f"must be an integer >= blocks = {self.blocks}"),
+            ("growth_factor", _finite(self.growth_factor) and self.growth_factor > 1.0,
+             "must be > 1"),
+            ("min_rate", _finite(self.min_rate) and self.min_rate >= 0.0, "must be >= 0 1/s"),
+            ("min_r2", _finite(self.min_r2) and 0.0 <= self.min_r2 <= 1.0, "must be in [0, 1]"),
+            ("max_curvature", _finite(self.max_curvature) and self.max_curvature >= 0.0,
+             "must be >= 0"),
+            ("persistence", _int(self.persistence) and self.persistence >= 1,
+             "must be an integer >= 1"),
+            ("energy_bound", _finite(self.energy_bound) and self.energy_bound > 0.0,
+             "must be > 0"),
+        )
+        for name, ok, rule in checks:
+            if not ok:
+                raise ConfigError(f"alarm.{name}: {rule}, got {getattr(self, name)!r}")
         if not isinstance(self.floors, Mapping):
             raise ConfigError(f"alarm.floors: must be a map name -> amplitude, got {self.floors!r}")
-        for name, v in self.floors.items():
+        for key, v in self.floors.items():
             if not (_finite(v) and v >= 0.0):
-                raise ConfigError(f"alarm.floors.{name}: must be >= 0, got {v!r}")
+                raise ConfigError(f"alarm.floors.{key}: must be >= 0, got {v!r}")
         object.__setattr__(self, "floors", MappingProxyType(dict(self.floors)))
 
     def block_steps(self, H: float) -> int:
@@ -122,6 +136,8 @@ class Verdict:
 
     ``reason``: "growth" (a coupling variable or |R| grows exponentially),
     "energy" (R > energy_bound * exchanged energy) or "non-finite".
+    ``variable``: the series that grows (for "energy": the coupling variable
+    with the largest fitted rate, if any has a full window);
     ``rate``: growth rate sigma (1/s) of ``variable`` when measured;
     ``t_detected``: the time of the macro step that raised the alarm;
     ``evidence``: the numbers behind it (fit R^2, curvature, growth factor,
@@ -202,6 +218,7 @@ class _Series:
         self.count = 0
         self.best = (math.nan, -1.0)  # (time, amplitude) of the current block's maximum
         self.last_fit: GrowthFit | None = None
+        self.passed = 0  # consecutive windows that met every growth criterion
 
     def add(self, t: float, a: float, block_steps: int) -> bool:
         """Add amplitude ``a`` at ``t``; True when a block was completed."""
@@ -279,12 +296,12 @@ class InstabilityAlarm:
         for name, value in variables.items():
             a = np.asarray(value, dtype=np.float64)
             if not np.all(np.isfinite(a)):
-                return self._raise(Verdict(False, "non-finite", str(name), None, t))
+                return self._set(Verdict(False, "non-finite", str(name), None, t))
             amplitudes[str(name)] = float(np.max(np.abs(a))) if a.size else 0.0
         if energy_residual is not None:
             R = float(energy_residual)
             if not math.isfinite(R):
-                return self._raise(Verdict(False, "non-finite", "energy_residual", None, t))
+                return self._set(Verdict(False, "non-finite", "energy_residual", None, t))
             self.energy_residual = R
             amplitudes["energy_residual"] = abs(R)
         if interface_work is not None:
@@ -299,7 +316,7 @@ class InstabilityAlarm:
         verdict = self._growth(t, amplitudes)
         if verdict is None:
             verdict = self._energy(t)
-        return self._verdict if verdict is None else self._raise(verdict)
+        return self._verdict if verdict is None else self._set(verdict)
 
     # ---- the two tests ---------------------------------------------------------------
 
@@ -317,15 +334,18 @@ class InstabilityAlarm:
             floor = c.floors.get(name, 0.0)
             if np.any(env <= floor) or np.any(env <= 0.0):
                 s.last_fit = None
+                s.passed = 0
                 continue
             fit = fit_growth(tt, env)
             s.last_fit = fit
-            if (
+            growing = (
                 fit.rate > c.min_rate
                 and fit.growth >= c.growth_factor
                 and fit.r2 >= c.min_r2
                 and fit.curvature <= c.max_curvature
-            ):
+            )
+            s.passed = s.passed + 1 if growing else 0
+            if s.passed >= c.persistence:
                 return Verdict(
                     False,
                     "growth",
@@ -339,6 +359,8 @@ class InstabilityAlarm:
                         "window_start": fit.t_start,
                         "window_end": fit.t_end,
                         "amplitude": float(env[-1]),
+                        # |R| is quadratic in the amplitudes: it grows at twice their rate.
+                        "amplitude_rate": fit.rate / 2 if name == "energy_residual" else fit.rate,
                     },
                 )
         return None
@@ -351,22 +373,25 @@ class InstabilityAlarm:
         ratio = self.energy_residual / self.exchanged_energy
         if ratio <= c.energy_bound:
             return None
-        fit = self._series.get("energy_residual")
-        rate = fit.last_fit.rate if fit is not None and fit.last_fit is not None else None
-        return Verdict(
-            False,
-            "energy",
-            "energy_residual",
-            rate,
-            t,
-            {
-                "energy_ratio": ratio,
-                "energy_residual": self.energy_residual,
-                "exchanged_energy": self.exchanged_energy,
-            },
-        )
+        # Name the fastest-growing coupling variable as the likely culprit.
+        fits = {
+            k: v.last_fit
+            for k, v in self._series.items()
+            if v.last_fit is not None and k != "energy_residual"
+        }
+        name = max(fits, key=lambda k: fits[k].rate) if fits else None  # type: ignore[union-attr]
+        evidence = {
+            "energy_ratio": ratio,
+            "energy_residual": self.energy_residual,
+            "exchanged_energy": self.exchanged_energy,
+        }
+        rate = None
+        if name is not None:
+            rate = fits[name].rate  # type: ignore[union-attr]
+            evidence["amplitude_rate"] = rate
+        return Verdict(False, "energy", name, rate, t, evidence)
 
-    def _raise(self, verdict: Verdict) -> Verdict:
+    def _set(self, verdict: Verdict) -> Verdict:
         self._verdict = verdict
         return verdict
 
