@@ -51,7 +51,14 @@ class Factor:
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         if self.name == "pardiso":
-            return self._impl.solve(self._A, b)
+            impl = self._impl
+            if hasattr(impl, "_call_pardiso") and hasattr(impl, "set_phase"):
+                # Phase 33 (solve with the stored factor) directly: pypardiso's public solve
+                # first compares A with the factorised copy entry by entry, every call
+                # (measured 0.23 s vs 0.13 s per solve at 66k DOF).
+                impl.set_phase(33)
+                return impl._call_pardiso(self._A, np.asfortranarray(b))
+            return impl.solve(self._A, b)
         return self._impl.solve(b)
 
     @property
@@ -72,7 +79,7 @@ def factorize(A: sp.csr_matrix, kind: str = "auto") -> Factor:
         )
     try:
         return Factor(A.tocsr(), kind)
-    except (RuntimeError, MemoryError, ValueError) as exc:
+    except Exception as exc:  # pypardiso raises its own error type; SuperLU RuntimeError
         raise SolverFailure(
             f"factorisation of the HHT effective matrix failed ({kind}): {exc}"
         ) from exc

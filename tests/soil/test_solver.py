@@ -1,0 +1,256 @@
+"""SoilSolver through the Solver contract: configure facts, bad input, rollback, divergence."""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import pytest
+
+from protocol.errors import BadShape, Divergence, InvalidArgument, NonFinite
+from protocol.signals import InputSignal
+from protocol.solver import CouplingSpec
+from soil_server.parameters import SoilParameters
+from soil_server.solver import CONFORMANCE_MODEL, SoilSolver
+from soil_server.system import SoilSystem
+
+XT = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
+XX = CouplingSpec("x-x", "lower", ("sleeper_motion",), ("ground_motion", "soil_ballast_force"))
+H = 1e-3
+
+
+def model(**changes):
+    m = copy.deepcopy(CONFORMANCE_MODEL)
+    for path, value in changes.items():
+        d = m
+        keys = path.split("__")
+        for k in keys[:-1]:
+            if not isinstance(d.get(k), dict):
+                d[k] = {}
+            d = d[k]
+        d[keys[-1]] = value
+    return m
+
+
+def force(t, value=(0.0, 1e4, 0.0)):
+    return {"ballast_force": InputSignal(t, H, np.array([value]))}
+
+
+def run(solver, n, t0=0.0, value=(0.0, 1e4, 0.0)):
+    outs = []
+    t = t0
+    for _ in range(n):
+        outs.append(solver.step(t, H, force(t, value)).outputs)
+        t += H
+    return outs
+
+
+def test_configure_reports_the_model():
+    s = SoilSolver()
+    r = s.configure(model(), XT)
+    assert r.n_points == 3
+    np.testing.assert_allclose(r.point_positions, [-0.6, 0.0, 0.6])
+    info = r.info
+    for key in (
+        "n_dofs",
+        "n_nodes",
+        "microstep",
+        "achievable_frequency",
+        "receiver_positions",
+        "receiver_names",
+        "static_equilibrium",
+        "lambda_max_power",
+    ):
+        assert key in info
+    assert info["n_dofs"] == 3 * info["n_nodes"]
+    assert info["receiver_names"][-1] == "mid_sleeper"
+    np.testing.assert_allclose(info["receiver_positions"][1], [0.0, 1.2, 0.0])
+    assert set(r.outputs) == {"ground_motion", "receiver_velocity", "receiver_times"}
+    assert info["achievable_frequency"] == pytest.approx(info["material"]["c_s"] / (10 * 0.6))
+
+
+@pytest.mark.parametrize(
+    "changes,field",
+    [
+        ({"material": {"nu": 0.5}}, "model.material.nu"),
+        ({"material": {"E": 0.0}}, "model.material.E"),
+        ({"material": {"E": -1e6}}, "model.material.E"),
+        ({"material": {"rho": 0.0}}, "model.material.rho"),
+        ({"material": "granite"}, "model.material"),
+        ({"soil": {}}, "model.soil"),
+        ({"mesh__elementsize": 0.5}, "model.mesh.elementsize"),
+        ({"mesh__boundary": "sponge"}, "model.mesh.boundary"),
+        ({"track__footprint__width_y": 5.0}, "model.track.footprint.width_y"),
+        ({"track__footprint__length_x": 1.5}, "model.track.footprint"),  # neighbours overlap
+        ({"mesh__x_symmetry": True}, "model.track.footprint"),  # sleepers at x < 0 off the mesh
+        (
+            {"track__footprint__length_x": 0.1, "mesh__element_size": [0.5, 0.6, 0.6]},
+            "model.track.footprint",
+        ),  # no node within 5 cm of x = +-0.6
+        ({"receivers__distances": [0.0, 30.0]}, "model.receivers.distances"),
+        ({"integrator__kind": "rk4"}, "model.integrator.kind"),
+        ({"integrator__alpha": -0.5}, "model.integrator.alpha"),
+        ({"track__n_coupling": 0}, "model.track.n_coupling"),
+    ],
+)
+def test_bad_model_is_refused_by_name(changes, field):
+    if set(changes) & {"material", "soil"}:  # whole sections replaced
+        m = {**copy.deepcopy(CONFORMANCE_MODEL), **changes}
+    else:  # dotted leaves changed
+        m = model(**changes)
+    with pytest.raises(InvalidArgument) as info:
+        SoilSolver().configure(m, XT)
+    assert info.value.field == field, str(info.value)
+
+
+def test_too_large_mesh_refused_before_allocation():
+    s = SoilSolver()
+    t0 = time.perf_counter()
+    with pytest.raises(InvalidArgument) as info:
+        s.configure({"mesh": {"element_size": 0.02}}, XT)
+    assert time.perf_counter() - t0 < 5.0
+    assert info.value.field == "model.mesh"
+    assert "GiB" in str(info.value) and info.value.details["estimate_bytes"] > 1e11
+
+
+def test_under_resolved_element_size_warns_with_achievable_frequency():
+    r = SoilSolver().configure(model(mesh__f_max=100.0), XT)
+    (msg,) = r.info["warnings"]
+    assert "achievable frequency 33.44 Hz" in msg
+
+
+def test_f_max_derives_element_size():
+    r = SoilSolver().configure(
+        {**model(), "mesh": {"f_max": 30.0, "margin_x": 1.2, "half_width": 2.4, "depth": 2.4}}, XT
+    )
+    # h = c_s / (10 f_max) = 0.669 m, rounded down to a divisor of the 0.6 m spacing.
+    assert r.info["element_size"] == [0.6, 0.6, 0.6]
+    assert r.info["warnings"] == []
+
+
+def test_wrong_coupling_inputs_refused():
+    bad = CouplingSpec("x-t", "lower", ("sleeper_motion",), ("ground_motion",))
+    with pytest.raises(InvalidArgument) as info:
+        SoilSolver().configure(model(), bad)
+    assert info.value.field == "coupling.inputs"
+
+
+def test_bad_inputs_refused_without_advancing():
+    s = SoilSolver()
+    s.configure(model(), XT)
+    s.initialize(0.0)
+    with pytest.raises(BadShape):
+        s.step(0.0, H, {"ballast_force": InputSignal(0.0, H, np.zeros((1, 4)))})
+    with pytest.raises(NonFinite):
+        s.step(0.0, H, {"ballast_force": InputSignal(0.0, H, np.array([[0.0, np.nan, 0.0]]))})
+    assert s.time == 0.0
+    run(s, 1)
+    assert s.time == pytest.approx(H)
+
+
+def test_divergence_names_the_time_and_keeps_the_state():
+    s = SoilSolver()
+    s.configure(model(integrator__max_velocity=1e-4), XT)
+    s.initialize(0.0)
+    run(s, 2, value=(0.0, 1.0, 0.0))  # tiny force: stays below the bound
+    before = s.save()
+    with pytest.raises(Divergence) as info:
+        run(s, 1, t0=2 * H, value=(0.0, 1e6, 0.0))
+    assert "at t = " in str(info.value) and 2 * H < info.value.details["t"] <= 3 * H + 1e-12
+    assert s.time == pytest.approx(2 * H)
+    # The failed step left the state as it was: repeating the good path is bit-identical.
+    after_fail = run(s, 1, t0=2 * H, value=(0.0, 1.0, 0.0))
+    s.restore(before)
+    again = run(s, 1, t0=2 * H, value=(0.0, 1.0, 0.0))
+    np.testing.assert_array_equal(after_fail[0]["ground_motion"], again[0]["ground_motion"])
+
+
+@pytest.mark.parametrize("kind", ["explicit", "hht"])
+@pytest.mark.parametrize("coupling", [XT, XX])
+def test_save_restore_bit_identical(kind, coupling):
+    s = SoilSolver()
+    s.configure(model(integrator__kind=kind), coupling)
+    s.initialize(0.0)
+    name = coupling.inputs[0]
+
+    def inputs(t, k):
+        base = (
+            np.array([0.0, 1e4 * (1 + k), -3e3])
+            if name == "ballast_force"
+            else np.array([[0.0, 0.0], [-1e-4 * (1 + k), -1e-2], [2e-5, 0.0]])
+        )
+        return {name: InputSignal(t, H, np.stack([base, 1.1 * base, 0.9 * base]))}  # order 2
+
+    t = 0.0
+    for k in range(3):
+        s.step(t, H, inputs(t, k))
+        t += H
+    state = s.save()
+    first = [s.step(t + j * H, H, inputs(t + j * H, j)).outputs for j in range(3)]
+    s.restore(state)
+    second = [s.step(t + j * H, H, inputs(t + j * H, j)).outputs for j in range(3)]
+    for a, b in zip(first, second, strict=True):
+        assert a.keys() == b.keys()
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    assert np.abs(first[-1]["ground_motion"]).max() > 0
+
+
+@pytest.mark.parametrize("kind", ["explicit", "hht"])
+def test_microsteps_land_on_the_macro_step_and_receivers_sample_them(kind):
+    s = SoilSolver()
+    s.configure(model(integrator__kind=kind), XT)
+    s.initialize(0.0)
+    Hs = 2.5e-3
+    res = s.step(0.0, Hs, {"ballast_force": InputSignal(0.0, Hs, np.array([[0.0, 1e4, 0.0]]))})
+    n = res.microsteps
+    dt = Hs / n
+    assert dt <= s.integrator.dt * (1 + 1e-12) and n >= 2
+    times = res.outputs["receiver_times"]
+    v = res.outputs["receiver_velocity"]
+    assert v.shape == (n, 4, 3) and times.shape == (n,)
+    offset = 0.5 * dt if kind == "explicit" else dt
+    np.testing.assert_allclose(times, offset + dt * np.arange(n), rtol=0, atol=1e-15)
+    assert times[-1] <= Hs + 1e-15
+    # The mid-sleeper receiver's vertical velocity is the rigid surface's own.
+    assert np.abs(v[-1, -1, 2]) > 0
+
+
+def test_sample_every_thins_receiver_samples():
+    s = SoilSolver()
+    s.configure(model(receivers__sample_every=3, integrator__kind="hht", integrator__dt=2.5e-4), XT)
+    s.initialize(0.0)
+    counts = [s.step(k * H, H, force(k * H)).outputs["receiver_times"].size for k in range(3)]
+    assert sum(counts) == 12 // 3 and counts == [1, 1, 2]
+
+
+def test_order_of_an_exactly_linear_input_does_not_matter():
+    outs = []
+    for order in (1, 2):
+        s = SoilSolver()
+        s.configure(model(), XT)
+        s.initialize(0.0)
+        t, y = 0.0, None
+        for k in range(4):
+            a, b = 1e4 * k, 1e4 * (k + 1)
+            samples = np.linspace(a, b, order + 1)[:, None] * np.array([[0.0, 1.0, 0.5]])
+            y = s.step(t, H, {"ballast_force": InputSignal(t, H, samples)}).outputs
+            t += H
+        outs.append(y["ground_motion"])
+    np.testing.assert_allclose(outs[0], outs[1], rtol=1e-12, atol=1e-20)
+
+
+def test_reduced_matrices_for_a_monolithic_reference():
+    system = SoilSystem(SoilParameters.from_mapping(model()))
+    red = system.reduced_matrices()
+    n = red.n
+    assert red.M.shape == red.C.shape == red.K.shape == (n, n)
+    assert abs(red.K - red.K.T).max() <= 1e-12 * abs(red.K).max()
+    np.testing.assert_allclose(red.M.diagonal()[red.rigid_dofs], system.rigid_mass)
+    assert np.all(red.M.diagonal() > 0)
+    # u_full = T u_red ties every footprint node's u_z to its rigid DOF.
+    u = np.zeros(n)
+    u[red.rigid_dofs[1]] = 1.0
+    full = (red.T @ u).reshape(3, -1)
+    assert set(np.nonzero(full[2])[0]) == set(system.rigid.nodes_of(1).tolist())
