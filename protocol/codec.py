@@ -33,7 +33,6 @@ Solver rule 8: outputs are never mutated after being returned).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -201,8 +200,15 @@ class WireReply:
 # ---- encoding -----------------------------------------------------------------
 
 
+#: Exact wire dtypes -> descriptor names (the fast path of the encoder).
+_WIRE_NAMES: dict[np.dtype[Any], str] = {dt: name for name, dt in DTYPES.items()}
+
+
 def _wire_dtype_name(dtype: np.dtype[Any]) -> str:
-    for name, wire in DTYPES.items():
+    name = _WIRE_NAMES.get(dtype)
+    if name is not None:
+        return name
+    for name, wire in DTYPES.items():  # same kind and size, other byte order
         if dtype.kind == wire.kind and dtype.itemsize == wire.itemsize:
             return name
     raise EncodeError(f"dtype {dtype} is not allowed on the wire; allowed: {sorted(DTYPES)}")
@@ -213,7 +219,9 @@ def _array_frames(
 ) -> tuple[list[dict[str, Any]], list[Frame]]:
     descs: list[dict[str, Any]] = []
     frames: list[Frame] = []
-    for name, value in (arrays or {}).items():
+    if not arrays:
+        return descs, frames
+    for name, value in arrays.items():
         a = np.asarray(value)
         dname = _wire_dtype_name(a.dtype)
         wire = DTYPES[dname]
@@ -222,7 +230,8 @@ def _array_frames(
         if not a.flags.c_contiguous:  # (np.ascontiguousarray would turn 0-d into 1-d)
             a = a.copy(order="C")
         descs.append({"name": str(name), "dtype": dname, "shape": list(a.shape)})
-        frames.append(a.reshape(-1).view(np.uint8).data)
+        # A flat byte view on the array's memory (no copy); empty arrays have no buffer to view.
+        frames.append(memoryview(a).cast("B") if a.size else b"")  # type: ignore[arg-type]
     return descs, frames
 
 
@@ -439,41 +448,57 @@ def _common_fields(
     return (v[0], v[1]), rid, op
 
 
+def _shape_bytes(
+    name: str, shape: Any, dtype: np.dtype[Any], limits: Limits, ctx: dict[str, Any]
+) -> int:
+    """Bytes an array of ``shape`` needs, after checking the shape is a list of ints >= 0."""
+    if type(shape) is not list:
+        raise BadArraysError(f"array {name!r}: shape must be a list of non-negative ints", **ctx)
+    if len(shape) > limits.max_ndim:
+        raise BadArraysError(
+            f"array {name!r}: {len(shape)} dimensions exceed {limits.max_ndim}", **ctx
+        )
+    count = 1
+    for n in shape:
+        if type(n) is not int or n < 0:
+            raise BadArraysError(
+                f"array {name!r}: shape must be a list of non-negative ints", **ctx
+            )
+        count *= n  # Python ints: no overflow
+    nbytes = count * dtype.itemsize
+    if nbytes > limits.max_message_bytes:
+        raise TooLargeError(f"array {name!r}: shape {shape} needs {nbytes} bytes", **ctx)
+    return nbytes
+
+
 def _descriptors(
     header: dict[str, Any], limits: Limits, ctx: dict[str, Any]
 ) -> list[tuple[str, np.dtype[Any], tuple[int, ...], int]]:
     descs = header.get("arrays", [])
-    if not isinstance(descs, list):
+    if type(descs) is not list:
         raise BadHeaderError(f"header.arrays must be a list, got {type(descs).__name__}", **ctx)
     if len(descs) > limits.max_arrays:
         raise BadArraysError(f"{len(descs)} arrays exceed max_arrays = {limits.max_arrays}", **ctx)
     out = []
     seen: set[str] = set()
     for i, d in enumerate(descs):
-        where = f"header.arrays[{i}]"
-        if not isinstance(d, dict):
-            raise BadHeaderError(f"{where} must be a map {{name, dtype, shape}}", **ctx)
-        name, dname, shape = d.get("name"), d.get("dtype"), d.get("shape")
-        if not (isinstance(name, str) and 1 <= len(name) <= MAX_NAME_LEN):
-            raise BadHeaderError(f"{where}.name must be a string of 1..{MAX_NAME_LEN} chars", **ctx)
-        where = f"array {name!r}"
+        if type(d) is not dict:
+            raise BadHeaderError(f"header.arrays[{i}] must be a map {{name, dtype, shape}}", **ctx)
+        name, dname = d.get("name"), d.get("dtype")
+        shape: Any = d.get("shape")
+        if not (type(name) is str and 1 <= len(name) <= MAX_NAME_LEN):
+            raise BadHeaderError(
+                f"header.arrays[{i}].name must be a string of 1..{MAX_NAME_LEN} chars", **ctx
+            )
         if name in seen:
-            raise BadHeaderError(f"{where} appears twice", **ctx)
+            raise BadHeaderError(f"array {name!r} appears twice", **ctx)
         seen.add(name)
-        if dname not in DTYPES:
+        dtype = DTYPES.get(dname) if type(dname) is str else None
+        if dtype is None:
             raise BadArraysError(
-                f"{where}: dtype {dname!r} not allowed; allowed: {sorted(DTYPES)}", **ctx
+                f"array {name!r}: dtype {dname!r} not allowed; allowed: {sorted(DTYPES)}", **ctx
             )
-        if not (isinstance(shape, list) and all(_is_int(n) and n >= 0 for n in shape)):
-            raise BadArraysError(f"{where}: shape must be a list of non-negative ints", **ctx)
-        if len(shape) > limits.max_ndim:
-            raise BadArraysError(
-                f"{where}: {len(shape)} dimensions exceed {limits.max_ndim}", **ctx
-            )
-        dtype = DTYPES[dname]
-        nbytes = math.prod(shape) * dtype.itemsize  # Python ints: no overflow
-        if nbytes > limits.max_message_bytes:
-            raise TooLargeError(f"{where}: shape {shape} needs {nbytes} bytes", **ctx)
+        nbytes = _shape_bytes(name, shape, dtype, limits, ctx)
         out.append((name, dtype, tuple(shape), nbytes))
     return out
 

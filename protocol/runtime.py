@@ -294,6 +294,8 @@ class SolverRuntime:
             if s.owner == peer:
                 s.last_seen = now
             return
+        if op in _READ_ONLY_OPS:  # anyone may look; looking never takes a session over
+            return
         idle = now - s.last_seen
         if idle > self.idle_timeout:
             log.warning(
@@ -306,8 +308,6 @@ class SolverRuntime:
                 peer.hex(),
             )
             self._drop_session()
-            return
-        if op in _READ_ONLY_OPS:
             return
         raise BusyError(
             f"another master holds the session (state {self.state.value}, idle {idle:.1f} s; "
@@ -323,7 +323,8 @@ class SolverRuntime:
         except Exception:
             log.exception("finalize of a dropped session failed (ignored)")
         self._session = _Session()
-        self.state = State.NEW
+        # The newcomer has typically sent hello already (it saw the old state there).
+        self.state = State.GREETED
 
     def _remember(self, peer: bytes, request_id: int, frames: list[Frame]) -> None:
         self._peers[peer] = _PeerRecord(request_id, frames)

@@ -183,6 +183,8 @@ def _arr(name="a", dtype="float64", shape=(2,)):
     [
         ([_arr(dtype="complex128")], [b"\0" * 32], "dtype 'complex128' not allowed"),
         ([_arr(dtype=">f8")], [b"\0" * 16], "not allowed"),
+        ([_arr(dtype=["float64"])], [b"\0" * 16], "not allowed"),  # unhashable: no crash
+        ([{"name": "a", "shape": [2]}], [b"\0" * 16], "dtype None not allowed"),
         ([_arr()], [b"\0" * 15], "frame has 15 bytes"),
         ([_arr(shape=(3,))], [b"\0" * 16], "needs 24"),
         ([_arr()], [], "1 array.s. but 0 array frame"),

@@ -209,7 +209,7 @@ def test_ids_are_per_peer():
     assert b("ping").ok  # id 1 from another peer is not stale
 
 
-def test_session_owner_busy_and_idle_drop():
+def test_session_owner_busy_and_idle_drop(caplog):
     now = [0.0]
     rt = SolverRuntime(DecaySolver(), idle_timeout=10.0, clock=lambda: now[0])
     a, b = Raw(rt, b"A"), Raw(rt, b"B")
@@ -227,10 +227,15 @@ def test_session_owner_busy_and_idle_drop():
     assert a("ping").ok  # the owner's activity resets its idle clock
     now[0] = 23.0
     assert b("configure", *OP_ARGS["configure"]).error["code"] == ErrorCode.BUSY
-    now[0] = 24.5  # owner idle 10.5 s > 10 s: dropped, B starts from NEW
-    rep = b("configure", *OP_ARGS["configure"])
-    assert rep.error["code"] == ErrorCode.WRONG_STATE and rep.error["details"]["state"] == "NEW"
-    assert b("hello", {"protocol": [1, 0]}).ok and b("configure", *OP_ARGS["configure"]).ok
+    now[0] = 40.0  # owner idle 26 s: looking (hello, ping) still takes nothing over
+    assert b("ping").result["state"] == "RUNNING" and rt.owner == b"A"
+    assert b("hello", {"protocol": [1, 0]}).ok and rt.owner == b"A"
+    # A real request from B: A's session is finalized and dropped, B's configure proceeds.
+    with caplog.at_level("WARNING", logger="protocol.runtime"):
+        rep = b("configure", *OP_ARGS["configure"])
+    assert rep.ok, rep.error
+    assert rt.state is State.CONFIGURED
+    assert "idle for 26.0 s" in caplog.text and "dropped" in caplog.text
     assert rt.owner == b"B"
     assert a("step", *OP_ARGS["step"]).error["code"] == ErrorCode.BUSY
     # finalize frees the session for anyone.
