@@ -126,7 +126,7 @@ class SolverClient(EndpointMethods):
         self._pending: dict[int, str] = {}  # id -> op
         self._done: dict[int, Reply | CosimError] = {}
         self._lost: str | None = None  # why the connection is gone
-        self._auth_failed = False
+        #: True once the monitor has seen the connection come up (informative).
         self.connected = False
         self._closed = False
 
@@ -234,7 +234,6 @@ class SolverClient(EndpointMethods):
         elif kind == zmq.EVENT_DISCONNECTED:
             self._lose("connection to the server closed (process died or network down)")
         elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
-            self._auth_failed = True
             self._lose("authentication with the server failed")
         elif kind & (zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL):
             self._lose(f"ZMTP handshake with the server failed (event {kind})")
