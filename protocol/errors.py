@@ -100,7 +100,7 @@ class SolverError(Exception):
         }
 
 
-class InvalidArgument(SolverError):
+class InvalidArgument(SolverError):  # noqa: N818 (public contract name)
     """A parameter or input is wrong. ``field`` names it (dotted path)."""
 
     code = ErrorCode.INVALID_ARGUMENT
@@ -128,11 +128,11 @@ class StateError(SolverError):
     code = ErrorCode.WRONG_STATE
 
 
-class UnknownTag(StateError):
+class UnknownTag(StateError):  # noqa: N818 (public contract name)
     code = ErrorCode.UNKNOWN_TAG
 
 
-class SolverFailure(SolverError):
+class SolverFailure(SolverError):  # noqa: N818 (public contract name)
     """The solver could not advance; the state is left as before the step."""
 
     code = ErrorCode.SOLVER_FAILURE
@@ -224,7 +224,7 @@ class RunError(CosimError):
     """Failure during the macro-step loop."""
 
 
-class CapabilityMismatch(SetupError):
+class CapabilityMismatch(SetupError):  # noqa: N818 (public contract name)
     """Two solvers, or a solver and the scenario, cannot be coupled as asked."""
 
 
@@ -240,15 +240,15 @@ class RemoteRunError(RunError, RemoteError):
     pass
 
 
-class ServerLost(RunError):
+class ServerLost(RunError):  # noqa: N818 (public contract name)
     """The server's process died or its link went down (socket monitor / heartbeat)."""
 
 
-class DeadlineExceeded(RunError):
+class DeadlineExceeded(RunError):  # noqa: N818 (public contract name)
     """No reply within the per-call deadline."""
 
 
-class ServerUnreachable(SetupError):
+class ServerUnreachable(SetupError):  # noqa: N818 (public contract name)
     """No reply to the handshake: down, wrong address, or CURVE authentication failed."""
 
 
