@@ -421,8 +421,8 @@ class Newmark:
         trial = self._trial
         trial[:] = self._rows
         level = self.level.copy()
-        code = macro_step(
-            t, H, trial[0], trial[1], trial[2], level, d.Mb, d.Cb, d.Kb, d.Mfac, d.f_gravity,
+        code = macro_step(  # float(): one compiled signature, whatever the caller passes
+            float(t), float(H), trial[0], trial[1], trial[2], level, d.Mb, d.Cb, d.Kb, d.Mfac, d.f_gravity,
             d.rail_dofs, d.coupling_dofs, d.err_weight, g, d.prof_x, d.prof_c, d.fpar, d.ipar,
             d.lfac, d.lfac_h, d.work, self.stats,
         )

@@ -1,0 +1,112 @@
+"""Step 0 (static equilibrium) against the Winkler beam and the Hertz law.
+
+Winkler reference (DESIGN §6, Zimmermann): a point load P on an infinite
+beam on a continuous elastic foundation of modulus k (N/m^2) deflects as
+
+    w(x) = -P lam/(2k) e^{-lam|x|} (cos lam x + sin lam|x|),  lam = (k / 4EI)^(1/4),
+
+with the discrete support smeared: pad and ballast in series over one
+sleeper spacing, k = (k_p k_b / (k_p + k_b)) / L_s. For the paper's track
+lam L_s = 0.73: the discrete supports make the deflection under the load
+vary along a bay (stiffer over a sleeper, softer mid-span) around the
+continuous value; here that difference is 0.3-0.5 %. Tolerances: the
+issue's 2 % at the peak, 1 % of the peak for the whole deflection line
+within 3 m (3.7 decay lengths), 3 % on the first zero crossing
+3 pi / (4 lam) (the decay length; discreteness moves it by ~1.5 %). A wrong
+foundation (pad and ballast in parallel: k x 8) or a factor error in the
+beam or the load spreading fails all three by far.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+from scipy.sparse.linalg import spsolve
+
+from vehicle_server.contact import compression_root, hertz_static_compression
+from vehicle_server.model import VehicleModel
+from vehicle_server.statics import static_equilibrium
+
+
+def _weights_only(m: VehicleModel) -> np.ndarray:
+    """Track deflection under its own weight (no wheel), to isolate the wheel's part."""
+    q = np.zeros(m.n_dof)
+    q[:-1] = spsolve(m.K.tocsc()[:-1, :-1], m.f_gravity[:-1])
+    return q
+
+
+@pytest.mark.parametrize("x0", [0.0, 0.3, 0.15], ids=["on-sleeper", "mid-span", "quarter"])
+def test_static_rail_deflection_matches_winkler(x0):
+    m = VehicleModel.from_mapping({"wheelset": {"x0": x0}})
+    p = m.params
+    st = static_equilibrium(m)
+    q = st.q - _weights_only(m)  # the track is linear: superpose
+    P = p.static_wheel_load
+    k = p.railpad.k * p.ballast.k / (p.railpad.k + p.ballast.k) / p.sleeper.spacing
+    lam = (k / (4 * p.rail.EI)) ** 0.25
+    x = m.dofs.node_x - x0
+    w = q[m.dofs.rail_w]
+    w_ref = -P * lam / (2 * k) * np.exp(-lam * abs(x)) * (np.cos(lam * x) + np.sin(lam * abs(x)))
+    peak = m.rail_deflection(q, x0)
+    assert peak == pytest.approx(-P * lam / (2 * k), rel=0.02)
+    near = abs(x) < 3.0  # 3.7 decay lengths; the rail ends are 30 m away
+    assert np.max(abs(w - w_ref)[near]) < 0.01 * P * lam / (2 * k)
+    # decay length: the first zero crossing on each side at 3 pi / (4 lam)
+    for side in (1.0, -1.0):
+        sel = (side * x > 0) & (side * x < 4.0)
+        xs, ws = side * x[sel], w[sel]
+        order = np.argsort(xs)
+        xs, ws = xs[order], ws[order]
+        i = int(np.nonzero(np.diff(np.sign(ws)))[0][0])
+        xz = xs[i] - ws[i] * (xs[i + 1] - xs[i]) / (ws[i + 1] - ws[i])
+        assert xz == pytest.approx(3 * math.pi / (4 * lam), rel=0.03)
+
+
+def test_static_state_carries_the_wheel_by_the_hertz_compression():
+    """Static contact force = m_v g and compression delta = (P / k_Hz)^(2/3)."""
+    m = VehicleModel.from_mapping({"sleeper": {"n_start": 3, "n_coupling": 11, "n_end": 3},
+                                   "wheelset": {"x0": -0.4}})
+    p = m.params
+    st = static_equilibrium(m)
+    P = p.wheelset.mass * p.gravity
+    assert st.contact_force == pytest.approx(P, rel=1e-12)
+    assert st.compression == pytest.approx((P / p.contact.k_hz) ** (2 / 3), rel=1e-10)
+    assert hertz_static_compression(P, p.contact.k_hz) == pytest.approx(1.0372741e-4, rel=1e-6)
+    # the compression is what separates the wheel from the rail under it
+    z = st.q[m.dofs.wheel]
+    assert m.rail_deflection(st.q, st.x0) - z == pytest.approx(st.compression, rel=1e-10)
+    # Newton from the documented initial guess: one correction, then a check
+    assert st.iterations <= 2
+    assert st.residual < 1e-12
+    # every ballast spring carries its share: sum of ballast forces = total weight
+    ballast = -p.ballast.k * st.q[m.dofs.sleeper]
+    assert ballast.sum() == pytest.approx(-(m.f_gravity.sum()), rel=1e-10)
+
+
+def test_a_rail_profile_at_the_start_lifts_the_wheel_only():
+    flat = VehicleModel.from_mapping({"sleeper": {"n_start": 3, "n_coupling": 11, "n_end": 3}})
+    r0 = 2.5e-4
+    bumped = VehicleModel.from_mapping({
+        "sleeper": {"n_start": 3, "n_coupling": 11, "n_end": 3},
+        "profile": {"x": [-6.0, -2.0, 2.0, 6.0], "r": [r0, r0, r0, r0]},
+    })
+    a, b = static_equilibrium(flat), static_equilibrium(bumped)
+    w = flat.dofs.wheel
+    assert b.q[w] - a.q[w] == pytest.approx(r0, rel=1e-9)
+    assert np.allclose(np.delete(b.q, w), np.delete(a.q, w), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_compression_root_matches_a_bracketing_solver(seed):
+    rng = np.random.default_rng(seed)
+    k = 92.86e9
+    c = 10 ** rng.uniform(-11, -7)  # g.K_eff^-1.g of realistic microsteps
+    d0 = 10 ** rng.uniform(-7, -3)
+    d, it = compression_root(d0, c, k, 1e-12, 50)
+    ref = so.brentq(lambda x: x + c * k * x**1.5 - d0, 0.0, d0, xtol=1e-22, rtol=1e-15)
+    assert 0 < it <= 50
+    assert d == pytest.approx(ref, rel=1e-11)
+    assert compression_root(-d0, c, k, 1e-12, 50) == (-d0, 0)  # out of contact: no Newton
