@@ -242,6 +242,30 @@ def test_server_killed_between_calls_is_reported_at_the_next_call():
         assert time.monotonic() - t0 < 1.0
 
 
+FAST_HEARTBEAT = Heartbeat(ivl=0.1, timeout=0.4, ttl=0.4)
+
+
+def test_heartbeats_keep_a_slow_step_alive_and_detect_a_frozen_server():
+    with (
+        spawn_server(SERVER) as (ep, proc),
+        SolverClient(ep, "decay", heartbeat=FAST_HEARTBEAT, timeouts=Timeouts(default=30)) as c,
+    ):
+        # A step 3x longer than the heartbeat timeout: ZeroMQ's I/O thread keeps answering.
+        _session(c, step_sleep=1.2)
+        assert c.step(0.0, H, _u()).result["t"] == pytest.approx(H)
+        # A frozen process (SIGSTOP: as if its host vanished) answers no heartbeat.
+        os.kill(proc.pid, signal.SIGSTOP)
+        try:
+            t0 = time.monotonic()
+            with pytest.raises(ServerLost):
+                c.ping()
+            # Heartbeat timeout 0.4 s; 2.5 s leaves room for a loaded CI machine and is
+            # still far below the 30 s deadline, so it was the heartbeat that fired.
+            assert time.monotonic() - t0 < 2.5
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+
+
 def test_hang_in_step_hits_the_deadline_and_late_reply_is_dropped():
     with (
         spawn_server(SERVER) as (ep, _proc),
