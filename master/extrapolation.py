@@ -76,7 +76,9 @@ class Extrapolation:
         k = self.ORDER
         use = min(k + 1, len(times))
         if use == 1:  # a hold: no weights needed
-            y = np.asarray(values[-1], dtype=float)
+            y = np.ascontiguousarray(values[-1], dtype=float)
+            if k == 0:  # a view, not a copy: history arrays are never mutated
+                return y.reshape((1, *y.shape))
             return np.repeat(y[None], k + 1, axis=0)
         offsets = tuple(round((x - t) / H, 9) for x in times[-use:])
         W = self._weights.get(offsets)

@@ -32,8 +32,9 @@ def ensure_env(extras: str = "") -> Path:
         _say(f"creating {VENV}")
         venv.EnvBuilder(with_pip=True, clear=True).create(VENV)
     spec = f".[{extras}]" if extras else "."
-    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + spec.encode()).hexdigest()
-    stamp = VENV / ".railcosim-installed"
+    digest = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    # One stamp per extras set: main_job and run_tests do not undo each other.
+    stamp = VENV / f".railcosim-installed-{extras or 'base'}"
     if not stamp.exists() or stamp.read_text().strip() != digest:
         _say(f"installing {spec} into {VENV} (a few minutes the first time)")
         subprocess.run([str(PYTHON), "-m", "pip", "install", "--quiet", "--upgrade", "pip"],

@@ -198,9 +198,10 @@ class CouplingType:
     ) -> float:
         term = self.POWER[role]
         src = {"input": inputs, "output": outputs}
-        f = src[term.force[1]][term.force[0]]
-        v = src[term.velocity[1]][term.velocity[0]][..., 1]
-        return float((f * v).sum())
+        f = np.asarray(src[term.force[1]][term.force[0]]).reshape(-1)
+        v = np.asarray(src[term.velocity[1]][term.velocity[0]])[..., 1].reshape(-1)
+        # dot reads the strided rate column in place: no temporary of n points
+        return float(np.dot(f, v))
 
     # ---- hooks --------------------------------------------------------------------
 
