@@ -9,7 +9,7 @@ reference)::
     M, C, K = m.M, m.C, m.K            # scipy.sparse CSR, n_dof x n_dof
     f_g = m.f_gravity                   # weights (N), downward negative
     m.dofs.coupling_dof                 # DOF of each coupling sleeper (n_c,)
-    m.dofs.coupling_x                   # (via m.point_positions) their x (m)
+    m.point_positions                   # their x (m)
     m.ground_k, m.ground_d              # n_dof x n_c: ballast load of the ground motion
     idx, val = m.contact_vector(t)      # g at time t: delta = val . q[idx] + r(x_c)
     m.hertz_force(delta)                # f = k_Hz delta^1.5 (0 if delta <= 0)
