@@ -24,6 +24,11 @@ separate processes, mass 2 time-shifted). Both compute the same numbers
 (checked); reported: time per step and the ratio. Target: mosaik >= 10x
 railcosim.
 
+A breakdown without sockets follows part 1: the master alone (endpoints
+that answer at once) and the master plus the protocol's codec and runtime
+in-process (LocalEndpoint + no-op solver), so the remainder of part 1 is
+the sockets and the server loop.
+
 Medians over ``--repeats`` runs of the per-run mean (and, for railcosim,
 the per-step median within a run).
 """
@@ -230,6 +235,61 @@ def part1(steps: int, repeats: int) -> None:
                 )
 
 
+def breakdown(steps: int) -> None:
+    """Where a master step's time goes, without sockets (per macro step, medians)."""
+    from master.config import CosimConfig
+    from master.cosimulation import Cosimulation
+    from master.couplings import COUPLING_TYPES
+    from protocol.endpoint import Reply
+    from protocol.local import LocalEndpoint
+
+    ct = COUPLING_TYPES["x-t"]()
+
+    class NullEndpoint:
+        """Answers at once with preallocated outputs: only the master's own work is timed."""
+
+        def __init__(self, role: str, n: int):
+            self.name, self.address, self.macro_step = role, "null", None
+            self.out = {v: np.zeros(variable_shape(v, n)) for v in ct.outputs(role)}
+            self.n, self.t = n, 0.0
+
+        def hello(self):
+            caps = {"name": "null", "coupling": {"x-t": ["upper", "lower"]},
+                    "input_orders": [0, 1, 2], "rollback": True}
+            return Reply("hello", 0, {"capabilities": caps}, {})
+
+        def configure(self, model, spec):
+            return Reply("configure", 0, {"n_points": self.n}, {})
+
+        def initialize(self, t0):
+            return Reply("initialize", 0, {"t": t0}, self.out)
+
+        def send(self, op, args, arrays):
+            self.t = args["t"] + args["H"]
+            return 1
+
+        def receive(self, rid, timeout=None):
+            return Reply("step", rid, {"t": self.t, "stats": {}}, self.out)
+
+        def finalize(self):
+            return Reply("finalize", 0, {"summary": {}}, {})
+
+    print("== breakdown, no sockets (us per macro step, medians)")
+    print(f"{'payload':>14s} {'scheme':>13s} {'master only':>12s} {'+codec/runtime':>15s}")
+    for n_points, label in ((81, "162 floats"), (50000, "1e5 floats")):
+        n_steps = steps if n_points < 1000 else max(200, steps // 10)
+        model = {"n_points": n_points}
+        for scheme in ("jacobi", "gauss-seidel"):
+            cfg = CosimConfig(t_end=n_steps * 1e-3, H=1e-3, coupling="x-t", scheme=scheme,
+                              order=0, models={"upper": model, "lower": model})
+            row = []
+            for eps in ({r: NullEndpoint(r, n_points) for r in ("upper", "lower")},
+                        {r: LocalEndpoint(NoopSolver(), r) for r in ("upper", "lower")}):
+                rec = Cosimulation(cfg, eps, progress=False).run().record
+                row.append(np.median([s.master_wall_time for s in rec.steps[50:]]) * 1e6)
+            print(f"{label:>14s} {scheme:>13s} {row[0]:12.1f} {row[1]:15.1f}")
+
+
 # ---- part 2: the two-mass oscillator through railcosim and mosaik --------------------
 
 
@@ -371,6 +431,7 @@ def main(argv: list[str]) -> None:
     args = ap.parse_args(argv)
     if args.part in ("1", "all"):
         part1(args.steps, args.repeats)
+        breakdown(args.steps)
     if args.part in ("2", "all"):
         part2(args.steps, args.repeats)
 

@@ -200,8 +200,9 @@ class CouplingType:
         src = {"input": inputs, "output": outputs}
         f = np.asarray(src[term.force[1]][term.force[0]]).reshape(-1)
         v = np.asarray(src[term.velocity[1]][term.velocity[0]])[..., 1].reshape(-1)
-        # dot reads the strided rate column in place: no temporary of n points
-        return float(np.dot(f, v))
+        # einsum reads the strided rate column in place (no temporary of n points)
+        # and, unlike np.dot, does not go through BLAS threads for one dot product.
+        return float(np.einsum("i,i->", f, v))
 
     # ---- hooks --------------------------------------------------------------------
 
