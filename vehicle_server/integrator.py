@@ -206,8 +206,11 @@ def _factor(level, H, Mb, Cb, Kb, lfac, lfac_h):
 
 @numba.njit(cache=True)
 def _trial(h, s_new, t_new, q, v, a, q1, v1, a1, L, Mb, Cb, Kb, f_gravity, rail_dofs,
-           coupling_dofs, gcoef, prof_x, prof_c, fpar, ipar, work, nvec, dofs, out):
-    """One Newmark microstep from (q, v, a) into (q1, v1, a1); out = [f, delta, x_c, iters].
+           coupling_dofs, err_weight, gcoef, prof_x, prof_c, fpar, ipar, work, nvec, dofs, out):
+    """One Newmark microstep from (q, v, a) into (q1, v1, a1).
+
+    out = [f, delta, x_c, iterations, max_j w_j |a1_j - a_j|] (the last for
+    the error estimate, computed in the same pass).
 
     Incremental form (solving for dq = q1 - q keeps the rounding error of
     small microsteps at the level of dq, not of 4/h^2 M q):
@@ -255,26 +258,27 @@ def _trial(h, s_new, t_new, q, v, a, q1, v1, a1, L, Mb, Cb, Kb, f_gravity, rail_
             delta = delta0 - _gdot(nvec, dofs, y) * f
         for i in range(n):
             dq[i] -= y[i] * f
+    da = 0.0
     for i in range(n):
         q1[i] = q[i] + dq[i]
-        a1[i] = c0 * dq[i] - c1 * v[i] - a[i]
+        ai = c0 * dq[i] - c1 * v[i] - a[i]
+        a1[i] = ai
         v1[i] = c2 * dq[i] - v[i]
+        d = err_weight[i] * abs(ai - a[i])
+        if d > da:
+            da = d
     out[0] = f
     out[1] = delta
     out[2] = x
     out[3] = iters
+    out[4] = da
     return 0
 
 
 @numba.njit(cache=True)
-def _error(h, a, a1, w, tol):
-    """max_j w_j h^2/12 |a1_j - a_j| / tol (Zienkiewicz-Xie estimate for beta = 1/4)."""
-    e = 0.0
-    for j in range(a.shape[0]):
-        d = w[j] * abs(a1[j] - a[j])
-        if d > e:
-            e = d
-    e *= h * h / (12.0 * tol)
+def _error(h, da, tol):
+    """h^2/12 max_j w_j |a1_j - a_j| / tol (Zienkiewicz-Xie estimate for beta = 1/4)."""
+    e = da * h * h / (12.0 * tol)
     if not math.isfinite(e):
         return math.inf
     return e
@@ -309,10 +313,12 @@ def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs
     stats[S_HMIN] = math.inf
     nvec = np.empty(4)
     dofs = np.empty(5, dtype=np.int64)
-    out = np.zeros(4)
+    out = np.zeros(5)
+    # the trial state; accepted steps swap it with the current one instead of copying
     q1 = work[6]
     v1 = work[7]
     a1 = work[1]  # free during the trial (equilibrium_acceleration is done by then)
+    swapped = False
     equilibrium_acceleration(t_n, t_n, q, v, a, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs,
                              coupling_dofs, gcoef, prof_x, prof_c, fpar, ipar, work)
     level = level_io[0]
@@ -331,14 +337,14 @@ def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs
             stats[S_TFAIL] = t_new
             return 4  # Status.NOT_SPD
         code = _trial(h, s_new, t_new, q, v, a, q1, v1, a1, lfac[level], Mb, Cb, Kb, f_gravity,
-                      rail_dofs, coupling_dofs, gcoef, prof_x, prof_c, fpar, ipar, work,
-                      nvec, dofs, out)
+                      rail_dofs, coupling_dofs, err_weight, gcoef, prof_x, prof_c, fpar, ipar,
+                      work, nvec, dofs, out)
         stats[S_ITER] += out[3]
         if code != 0:
             stats[S_TFAIL] = t_new
             stats[S_XC] = out[2]
             return code
-        err = _error(h, a, a1, err_weight, fpar[F_TOL])
+        err = _error(h, out[4], fpar[F_TOL])
         if adaptive and err > 1.0:
             stats[S_REJ] += 1
             if level >= M:
@@ -350,9 +356,10 @@ def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs
         if not (math.isfinite(out[0]) and math.isfinite(q1[0])):
             stats[S_TFAIL] = t_new
             return 5  # Status.NON_FINITE
-        q[:] = q1
-        v[:] = v1
-        a[:] = a1
+        q, q1 = q1, q
+        v, v1 = v1, v
+        a, a1 = a1, a
+        swapped = not swapped
         p += inc
         stats[S_MICRO] += 1
         stats[S_HMIN] = min(stats[S_HMIN], h)
@@ -362,6 +369,10 @@ def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs
             stats[S_LOST] = 1.0
         if adaptive and err < 1.0 / 16.0 and level > mmin and p % (2 * inc) == 0:
             level -= 1
+    if swapped:  # the result must end in the caller's arrays, now q1, v1, a1
+        q1[:] = q
+        v1[:] = v
+        a1[:] = a
     stats[S_FORCE] = out[0]
     stats[S_DELTA] = out[1]
     stats[S_XC] = out[2]
@@ -422,9 +433,9 @@ class Newmark:
         trial[:] = self._rows
         level = self.level.copy()
         code = macro_step(  # float(): one compiled signature, whatever the caller passes
-            float(t), float(H), trial[0], trial[1], trial[2], level, d.Mb, d.Cb, d.Kb, d.Mfac, d.f_gravity,
-            d.rail_dofs, d.coupling_dofs, d.err_weight, g, d.prof_x, d.prof_c, d.fpar, d.ipar,
-            d.lfac, d.lfac_h, d.work, self.stats,
+            float(t), float(H), trial[0], trial[1], trial[2], level, d.Mb, d.Cb, d.Kb, d.Mfac,
+            d.f_gravity, d.rail_dofs, d.coupling_dofs, d.err_weight, g, d.prof_x, d.prof_c,
+            d.fpar, d.ipar, d.lfac, d.lfac_h, d.work, self.stats,
         )
         if code == Status.OK:
             self._rows, self._trial = trial, self._rows
