@@ -17,5 +17,5 @@ def test_oscillator_server_is_conformant():
         r = CliRunner().invoke(main, ["check", endpoint])
     assert r.exit_code == 0, r.output
     # every rule ran (the advertised example payload was used) and passed
-    assert " 0 FAILED, 0 SKIPPED" in r.output, r.output
+    assert " 0 failed, 0 skipped" in r.output, r.output
     assert not [ln for ln in r.output.splitlines() if ln.startswith(("FAIL", "SKIP"))]
