@@ -263,6 +263,9 @@ class VehicleSolver(Solver):
                                for k, v in self._totals.items()}
         if self.model is not None:
             out["dof"] = self.model.n_dof
+        # release the model and the kernel buffers (Solver rule 9); configure rebuilds them
+        self.model = None
+        self.integrator = None
         return out
 
     # ---- helpers ----------------------------------------------------------------

@@ -196,12 +196,17 @@ def test_rigid_ground_without_inputs_equals_zero_ground_motion():
 
 
 def test_finalize_summary():
-    s, _ = make_solver(START)
+    s, res = make_solver(START)
     run(s, 3, 1e-3)
     summary = s.finalize()
     assert summary["steps"] == 3 and summary["microsteps"] >= 3
-    assert summary["dof"] == s.model.n_dof
+    assert summary["dof"] == res.info["dof"]
     assert summary["contact_force_min"] <= summary["contact_force_max"]
+    assert s.model is None and s.integrator is None  # buffers released (Solver rule 9)
+    # a new session configures afresh and runs again
+    s.configure(dict(START), s.coupling)
+    s.initialize(0.0)
+    step(s, 0.0, 1e-3)
 
 
 def test_the_physics_does_not_import_zmq():

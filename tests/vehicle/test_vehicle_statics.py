@@ -24,10 +24,13 @@ import math
 import numpy as np
 import pytest
 import scipy.optimize as so
+from scipy.interpolate import CubicSpline
 from scipy.sparse.linalg import spsolve
 
 from vehicle_server.contact import compression_root, hertz_static_compression
 from vehicle_server.model import VehicleModel
+from vehicle_server.parameters import ProfileParams
+from vehicle_server.profile import profile_table, profile_value
 from vehicle_server.statics import static_equilibrium
 
 
@@ -110,3 +113,15 @@ def test_compression_root_matches_a_bracketing_solver(seed):
     assert 0 < it <= 50
     assert d == pytest.approx(ref, rel=1e-11)
     assert compression_root(-d0, c, k, 1e-12, 50) == (-d0, 0)  # out of contact: no Newton
+
+
+def test_profile_is_the_cubic_spline_of_its_samples_held_outside():
+    xs = np.linspace(-1.0, 1.0, 9)
+    rs = 1e-4 * np.sin(3 * xs)
+    table = profile_table(ProfileParams(tuple(xs), tuple(rs)))
+    spline = CubicSpline(xs, rs)  # scipy's not-a-knot spline is the reference
+    for x in np.linspace(-0.99, 0.99, 23):
+        assert profile_value(x, *table) == pytest.approx(float(spline(x)), abs=1e-18)
+    assert profile_value(-5.0, *table) == pytest.approx(rs[0], abs=1e-18)
+    assert profile_value(5.0, *table) == pytest.approx(rs[-1], abs=1e-18)
+    assert profile_value(0.3, *profile_table(None)) == 0.0
