@@ -13,6 +13,7 @@ import contextlib
 import logging
 import sys
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,16 +82,29 @@ def oscillator_errors(result: RunResult, params: OscillatorParams) -> Oscillator
 def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint]]:
     """Two oscillator servers on ephemeral ports; yields role -> connected endpoint.
 
+    Both processes start at the same time (their imports dominate the start).
     Servers are shut down politely when the block ends normally and killed
-    otherwise (spawn_server reaps them whatever happened).
+    otherwise (spawn_server kills and reaps them whatever happened).
     """
     from protocol.client import SolverClient, Timeouts
     from protocol.testing import spawn_server
 
+    roles = (("upper", "mass1"), ("lower", "mass2"))
     with contextlib.ExitStack() as stack:
+        starts = [spawn_server(SERVER_ARGV) for _ in roles]
+        with ThreadPoolExecutor(len(starts)) as pool:
+            futures = [pool.submit(cm.__enter__) for cm in starts]
+            addresses, failure = [], None
+            for cm, fut in zip(starts, futures, strict=True):
+                try:
+                    addresses.append(fut.result()[0])
+                    stack.push(cm)  # entered: exit (kill + reap) with the stack
+                except Exception as exc:  # the other one is still cleaned up
+                    failure = failure or exc
+            if failure is not None:
+                raise failure
         eps: dict[str, Endpoint] = {}
-        for role, name in (("upper", "mass1"), ("lower", "mass2")):
-            address, _proc = stack.enter_context(spawn_server(SERVER_ARGV))
+        for (role, name), address in zip(roles, addresses, strict=True):
             client = SolverClient(address, name, timeouts=Timeouts(step=step_timeout))
             stack.callback(client.close)
             eps[role] = client
