@@ -25,8 +25,8 @@ order.
 The master reaches the solvers only through :class:`protocol.endpoint.Endpoint`.
 Every :class:`~protocol.errors.CosimError` raised in the loop is completed
 with the macro step, the results file is closed with status
-``"failed: <message>"`` holding every completed step, and the error is
-re-raised.
+``"failed: <message>"`` holding every completed step, the other solver's
+session is finalized (best effort), and the error is re-raised.
 """
 
 from __future__ import annotations
@@ -157,6 +157,7 @@ class Cosimulation:
         except CosimError as exc:
             if self.results is not None:
                 self.results.fail(str(exc))
+            self._finalize_survivors(exc)
             raise
         except KeyboardInterrupt:
             if self.results is not None:
@@ -282,6 +283,19 @@ class Cosimulation:
     def _n_points(self) -> int:
         n = self.solvers["upper"].n_points
         return 0 if n is None else n
+
+    def _finalize_survivors(self, exc: CosimError) -> None:
+        """Best effort: end the session of every solver but the one that failed,
+        so a long-lived server can take the next run at once."""
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            if ep.name == exc.server:
+                continue
+            try:
+                ep.macro_step = None
+                ep.finalize()
+            except CosimError as again:  # it may be in a state without a session
+                log.debug("finalize of %s after the failure did not succeed: %s", ep.name, again)
 
     def _write_solvers(self) -> None:
         if self.results is None:

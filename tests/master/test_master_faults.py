@@ -98,6 +98,5 @@ def test_fault_is_typed_named_and_results_keep_completed_steps(
         assert f["outputs/upper/sleeper_motion"].shape[0] == AT_STEP + 1
         assert f["outputs/lower/ground_motion"].shape[0] == AT_STEP + 1
         assert f["stats/lower/wall_end"].shape == (AT_STEP,)
-    # leave the healthy server ready for the next test's session
-    healthy_upper.macro_step = None
-    healthy_upper.finalize()
+    # the master finalized the surviving server's session: ready for the next run
+    assert healthy_upper.ping().result["state"] == "FINALIZED"
