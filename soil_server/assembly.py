@@ -24,7 +24,7 @@ import scipy.sparse as sp
 
 from .boundary import Faces, constrained_mask, dashpot_diagonal
 from .element import hex_lumped_mass, hex_stiffness
-from .kernels import stencil_to_csr
+from .kernels import interior_zero_pattern_holds, stencil_to_csr
 from .mesh import BoxMesh
 from .parameters import Material
 
@@ -62,13 +62,15 @@ class TypeTables:
 
     ``stencil[tk, tj, ti, dk+1, dj+1, di+1, a, b]``: coefficient of u_b at the
     neighbour (i+di, j+dj, k+dk) in (K u)_a at the node; ``mass[tk, tj, ti]``;
-    ``dashpot[tk, tj, ti, a]`` and ``constrained[tk, tj, ti, a]``.
+    ``dashpot[tk, tj, ti, a]`` and ``constrained[tk, tj, ti, a]``; ``sparse_interior``:
+    the interior stencil has the zero blocks the fast kernel path skips.
     """
 
     stencil: np.ndarray
     mass: np.ndarray
     dashpot: np.ndarray
     constrained: np.ndarray
+    sparse_interior: bool = False
 
 
 def type_tables(h: tuple[float, float, float], material: Material, faces: Faces) -> TypeTables:
@@ -92,7 +94,13 @@ def type_tables(h: tuple[float, float, float], material: Material, faces: Faces)
     mass = lumped_mass(tiny, material)[0]
     dash = np.moveaxis(dashpot_diagonal(tiny, faces, material), 0, -1)
     cons = np.moveaxis(constrained_mask(tiny, faces), 0, -1)
-    return TypeTables(S, mass.copy(), np.ascontiguousarray(dash), np.ascontiguousarray(cons))
+    return TypeTables(
+        S,
+        mass.copy(),
+        np.ascontiguousarray(dash),
+        np.ascontiguousarray(cons),
+        interior_zero_pattern_holds(S),
+    )
 
 
 def axis_types(n: int) -> np.ndarray:

@@ -136,6 +136,7 @@ class ExplicitIntegrator(Integrator):
         self._keep()
         rig = self.system.rigid
         S = self.system.tables.stencil
+        sparse = self.system.tables.sparse_interior
         rec = self.system.receivers.dofs
         every = self.sample_every
         s = 0
@@ -166,7 +167,7 @@ class ExplicitIntegrator(Integrator):
                     t=tau + dt,
                     bound=self.vbound,
                 )
-            stencil_apply(self.w, self.Kw, S)
+            stencil_apply(self.w, self.Kw, S, sparse)
             self.count += 1
             if self.count % every == 0:
                 gather_receivers(self._vflat, rec, vel[s])

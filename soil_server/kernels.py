@@ -51,9 +51,148 @@ def _type(i, n):
     return 1
 
 
+@njit(inline="always")
+def _interior_line(w, o0, o1, o2, S, k, j, nx):  # pragma: no cover - compiled
+    """K w on an interior x-line (tj = tk = 1) with the interior stencil's zero blocks skipped.
+
+    For one homogeneous isotropic material on a uniform grid the interior 27-point
+    stencil couples u_a to u_b (a != b) only through neighbours offset along both
+    axes a and b (the 1D matrix g has a zero diagonal inside the grid): the centre
+    block and the four axis neighbours are diagonal, edge neighbours couple one pair,
+    corner neighbours are full — 153 of the 243 coefficients, 37 % fewer operations.
+    :func:`interior_zero_pattern_holds` checks the pattern before this path is used.
+    """
+    for dk in range(-1, 2):
+        for dj in range(-1, 2):
+            w0 = w[0, k + dk, j + dj]
+            w1 = w[1, k + dk, j + dj]
+            w2 = w[2, k + dk, j + dj]
+            a = S[1, 1, 1, dk + 1, dj + 1, 0]
+            b = S[1, 1, 1, dk + 1, dj + 1, 1]
+            c = S[1, 1, 1, dk + 1, dj + 1, 2]
+            if dk == 0 and dj == 0:
+                a00, a11, a22 = a[0, 0], a[1, 1], a[2, 2]
+                b00, b11, b22 = b[0, 0], b[1, 1], b[2, 2]
+                c00, c11, c22 = c[0, 0], c[1, 1], c[2, 2]
+                for i in range(1, nx - 1):
+                    o0[i] += a00 * w0[i - 1] + b00 * w0[i] + c00 * w0[i + 1]
+                    o1[i] += a11 * w1[i - 1] + b11 * w1[i] + c11 * w1[i + 1]
+                    o2[i] += a22 * w2[i - 1] + b22 * w2[i] + c22 * w2[i + 1]
+            elif dk == 0:
+                a00, a01, a10, a11, a22 = a[0, 0], a[0, 1], a[1, 0], a[1, 1], a[2, 2]
+                c00, c01, c10, c11, c22 = c[0, 0], c[0, 1], c[1, 0], c[1, 1], c[2, 2]
+                b00, b11, b22 = b[0, 0], b[1, 1], b[2, 2]
+                for i in range(1, nx - 1):
+                    xm0 = w0[i - 1]
+                    xm1 = w1[i - 1]
+                    xp0 = w0[i + 1]
+                    xp1 = w1[i + 1]
+                    o0[i] += a00 * xm0 + a01 * xm1 + b00 * w0[i] + c00 * xp0 + c01 * xp1
+                    o1[i] += a10 * xm0 + a11 * xm1 + b11 * w1[i] + c10 * xp0 + c11 * xp1
+                    o2[i] += a22 * w2[i - 1] + b22 * w2[i] + c22 * w2[i + 1]
+            elif dj == 0:
+                a00, a02, a20, a22, a11 = a[0, 0], a[0, 2], a[2, 0], a[2, 2], a[1, 1]
+                c00, c02, c20, c22, c11 = c[0, 0], c[0, 2], c[2, 0], c[2, 2], c[1, 1]
+                b00, b11, b22 = b[0, 0], b[1, 1], b[2, 2]
+                for i in range(1, nx - 1):
+                    xm0 = w0[i - 1]
+                    xm2 = w2[i - 1]
+                    xp0 = w0[i + 1]
+                    xp2 = w2[i + 1]
+                    o0[i] += a00 * xm0 + a02 * xm2 + b00 * w0[i] + c00 * xp0 + c02 * xp2
+                    o1[i] += a11 * w1[i - 1] + b11 * w1[i] + c11 * w1[i + 1]
+                    o2[i] += a20 * xm0 + a22 * xm2 + b22 * w2[i] + c20 * xp0 + c22 * xp2
+            else:
+                a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
+                a10, a11, a12 = a[1, 0], a[1, 1], a[1, 2]
+                a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
+                c00, c01, c02 = c[0, 0], c[0, 1], c[0, 2]
+                c10, c11, c12 = c[1, 0], c[1, 1], c[1, 2]
+                c20, c21, c22 = c[2, 0], c[2, 1], c[2, 2]
+                b00, b11, b12, b21, b22 = b[0, 0], b[1, 1], b[1, 2], b[2, 1], b[2, 2]
+                for i in range(1, nx - 1):
+                    xm0 = w0[i - 1]
+                    xm1 = w1[i - 1]
+                    xm2 = w2[i - 1]
+                    x1 = w1[i]
+                    x2 = w2[i]
+                    xp0 = w0[i + 1]
+                    xp1 = w1[i + 1]
+                    xp2 = w2[i + 1]
+                    o0[i] += (
+                        a00 * xm0
+                        + a01 * xm1
+                        + a02 * xm2
+                        + b00 * w0[i]
+                        + c00 * xp0
+                        + c01 * xp1
+                        + c02 * xp2
+                    )
+                    o1[i] += (
+                        a10 * xm0
+                        + a11 * xm1
+                        + a12 * xm2
+                        + b11 * x1
+                        + b12 * x2
+                        + c10 * xp0
+                        + c11 * xp1
+                        + c12 * xp2
+                    )
+                    o2[i] += (
+                        a20 * xm0
+                        + a21 * xm1
+                        + a22 * xm2
+                        + b21 * x1
+                        + b22 * x2
+                        + c20 * xp0
+                        + c21 * xp1
+                        + c22 * xp2
+                    )
+
+
+@njit(inline="always")
+def _end_nodes(w0, w1, w2, o0, o1, o2, s_lo, s_hi, nx):  # pragma: no cover - compiled
+    """The two end nodes of an x-line (x faces): their own types, one-sided stencils."""
+    for end in range(2):
+        i = 0 if end == 0 else nx - 1
+        sl = s_lo if end == 0 else s_hi
+        for di in range(-1, 2):
+            ii = i + di
+            if ii < 0 or ii >= nx:
+                continue
+            s = sl[di + 1]
+            x0 = w0[ii]
+            x1 = w1[ii]
+            x2 = w2[ii]
+            o0[i] += s[0, 0] * x0 + s[0, 1] * x1 + s[0, 2] * x2
+            o1[i] += s[1, 0] * x0 + s[1, 1] * x1 + s[1, 2] * x2
+            o2[i] += s[2, 0] * x0 + s[2, 1] * x1 + s[2, 2] * x2
+
+
+@njit(inline="always")
+def _general_interior(w0, w1, w2, o0, o1, o2, s_mid, nx):  # pragma: no cover - compiled
+    """Interior nodes of an x-line from one neighbour line, full 3x3 blocks."""
+    for di in range(-1, 2):
+        s = s_mid[di + 1]
+        c00, c01, c02 = s[0, 0], s[0, 1], s[0, 2]
+        c10, c11, c12 = s[1, 0], s[1, 1], s[1, 2]
+        c20, c21, c22 = s[2, 0], s[2, 1], s[2, 2]
+        for i in range(1, nx - 1):
+            x0 = w0[i + di]
+            x1 = w1[i + di]
+            x2 = w2[i + di]
+            o0[i] += c00 * x0 + c01 * x1 + c02 * x2
+            o1[i] += c10 * x0 + c11 * x1 + c12 * x2
+            o2[i] += c20 * x0 + c21 * x1 + c22 * x2
+
+
 @njit(parallel=True, fastmath=_FM, cache=True)
-def stencil_apply(w, out, S):  # pragma: no cover - compiled
-    """out = K w with the 27-point block stencil ``S[tk,tj,ti,dk+1,dj+1,di+1,a,b]``."""
+def stencil_apply(w, out, S, sparse_interior):  # pragma: no cover - compiled
+    """out = K w with the 27-point block stencil ``S[tk,tj,ti,dk+1,dj+1,di+1,a,b]``.
+
+    ``sparse_interior``: use :func:`_interior_line` (zero blocks skipped) on the
+    interior lines; only valid when :func:`interior_zero_pattern_holds` (S).
+    """
     nz, ny, nx = w.shape[1], w.shape[2], w.shape[3]
     for line in prange(nz * ny):
         k = line // ny
@@ -63,48 +202,21 @@ def stencil_apply(w, out, S):  # pragma: no cover - compiled
         o0 = out[0, k, j]
         o1 = out[1, k, j]
         o2 = out[2, k, j]
-        for i in range(nx):
-            o0[i] = 0.0
-            o1[i] = 0.0
-            o2[i] = 0.0
-        for dk in range(-1, 2):
-            kk = k + dk
-            if kk < 0 or kk >= nz:
-                continue
-            for dj in range(-1, 2):
-                jj = j + dj
-                if jj < 0 or jj >= ny:
-                    continue
-                w0 = w[0, kk, jj]
-                w1 = w[1, kk, jj]
-                w2 = w[2, kk, jj]
-                for di in range(-1, 2):
-                    s = S[tk, tj, 1, dk + 1, dj + 1, di + 1]
-                    c00, c01, c02 = s[0, 0], s[0, 1], s[0, 2]
-                    c10, c11, c12 = s[1, 0], s[1, 1], s[1, 2]
-                    c20, c21, c22 = s[2, 0], s[2, 1], s[2, 2]
-                    for i in range(1, nx - 1):
-                        x0 = w0[i + di]
-                        x1 = w1[i + di]
-                        x2 = w2[i + di]
-                        o0[i] += c00 * x0 + c01 * x1 + c02 * x2
-                        o1[i] += c10 * x0 + c11 * x1 + c12 * x2
-                        o2[i] += c20 * x0 + c21 * x1 + c22 * x2
-                # The two end nodes of the line (x faces): their own types, one-sided stencil.
-                for end in range(2):
-                    i = 0 if end == 0 else nx - 1
-                    ti = 0 if end == 0 else 2
-                    for di in range(-1, 2):
-                        ii = i + di
-                        if ii < 0 or ii >= nx:
-                            continue
-                        s = S[tk, tj, ti, dk + 1, dj + 1, di + 1]
-                        x0 = w0[ii]
-                        x1 = w1[ii]
-                        x2 = w2[ii]
-                        o0[i] += s[0, 0] * x0 + s[0, 1] * x1 + s[0, 2] * x2
-                        o1[i] += s[1, 0] * x0 + s[1, 1] * x1 + s[1, 2] * x2
-                        o2[i] += s[2, 0] * x0 + s[2, 1] * x1 + s[2, 2] * x2
+        o0[:] = 0.0
+        o1[:] = 0.0
+        o2[:] = 0.0
+        fast = sparse_interior and tk == 1 and tj == 1
+        if fast:
+            _interior_line(w, o0, o1, o2, S, k, j, nx)
+        for dk in range(max(-1, -k), min(2, nz - k)):
+            for dj in range(max(-1, -j), min(2, ny - j)):
+                w0 = w[0, k + dk, j + dj]
+                w1 = w[1, k + dk, j + dj]
+                w2 = w[2, k + dk, j + dj]
+                st = S[tk, tj]
+                if not fast:
+                    _general_interior(w0, w1, w2, o0, o1, o2, st[1, dk + 1, dj + 1], nx)
+                _end_nodes(w0, w1, w2, o0, o1, o2, st[0, dk + 1, dj + 1], st[2, dk + 1, dj + 1], nx)
 
 
 @njit(parallel=True, fastmath=_FM, cache=True)
@@ -276,3 +388,19 @@ def csr_matvec(indptr, indices, data, x, out):  # pragma: no cover - compiled
         for p in range(indptr[row], indptr[row + 1]):
             s += data[p] * x[indices[p]]
         out[row] = s
+
+
+def interior_zero_pattern_holds(S: np.ndarray) -> bool:
+    """True when the interior stencil has the zero blocks :func:`_interior_line` skips."""
+    tol = 1e-12 * float(np.abs(S).max())
+    inner = S[1, 1, 1]
+    for dk in range(3):
+        for dj in range(3):
+            for di in range(3):
+                off = (di != 1, dj != 1, dk != 1)  # offset along x, y, z
+                blk = inner[dk, dj, di]
+                for a in range(3):
+                    for b in range(3):
+                        if a != b and not (off[a] and off[b]) and abs(blk[a, b]) > tol:
+                            return False
+    return True

@@ -177,7 +177,7 @@ class SoilSystem:
         y = np.empty_like(x)
         lam = 0.0
         for _ in range(iterations):
-            stencil_apply(x, y, self.tables.stencil)
+            stencil_apply(x, y, self.tables.stencil, self.tables.sparse_interior)
             lam = float(np.vdot(x, y) / np.vdot(x, m * x))
             np.multiply(y, minv, out=x)
             x /= math.sqrt(float(np.vdot(x, m * x)))

@@ -91,7 +91,7 @@ def test_matrix_free_equals_element_assembly(n, h):
     tables = type_tables(mesh.h, MAT, Faces())
     u = np.random.default_rng(1).standard_normal(mesh.shape)
     out = np.empty_like(u)
-    stencil_apply(u, out, tables.stencil)
+    stencil_apply(u, out, tables.stencil, tables.sparse_interior)
     ref = (K @ u.ravel()).reshape(mesh.shape)
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
     Kc = stiffness_csr(mesh, tables)
@@ -100,5 +100,16 @@ def test_matrix_free_equals_element_assembly(n, h):
     assert abs(Kc - Kc.T).max() <= 1e-13 * abs(K).max()
     t = np.zeros(mesh.shape)
     t[2] = 1.0
-    stencil_apply(t, out, tables.stencil)
+    stencil_apply(t, out, tables.stencil, tables.sparse_interior)
     assert np.abs(out).max() < 1e-9 * np.abs(ref).max()
+
+
+def test_sparse_interior_path_equals_general_path():
+    mesh = BoxMesh((0.0, 0.0, -2.0), (0.3, 0.25, 0.2), (9, 7, 8))
+    tables = type_tables(mesh.h, MAT, Faces())
+    assert tables.sparse_interior  # isotropic, homogeneous, uniform: the zero blocks exist
+    u = np.random.default_rng(2).standard_normal(mesh.shape)
+    fast, general = np.empty_like(u), np.empty_like(u)
+    stencil_apply(u, fast, tables.stencil, True)
+    stencil_apply(u, general, tables.stencil, False)
+    np.testing.assert_allclose(fast, general, rtol=0, atol=1e-14 * np.abs(general).max())

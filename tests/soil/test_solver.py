@@ -254,3 +254,29 @@ def test_reduced_matrices_for_a_monolithic_reference():
     u[red.rigid_dofs[1]] = 1.0
     full = (red.T @ u).reshape(3, -1)
     assert set(np.nonzero(full[2])[0]) == set(system.rigid.nodes_of(1).tolist())
+
+
+def test_superlu_fallback_matches_pardiso():
+    pytest.importorskip("pypardiso")
+    outs = []
+    for solver in ("pardiso", "superlu"):
+        s = SoilSolver()
+        s.configure(model(integrator__kind="hht", integrator__linear_solver=solver), XT)
+        s.initialize(0.0)
+        outs.append(run(s, 3)[-1]["ground_motion"])
+    np.testing.assert_allclose(outs[0], outs[1], rtol=1e-9, atol=1e-18)
+
+
+def test_surface_snapshots_for_paraview(tmp_path):
+    meshio = pytest.importorskip("meshio")
+    s = SoilSolver()
+    s.configure(model(snapshots__every=2, snapshots__directory=str(tmp_path)), XT)
+    s.initialize(0.0)
+    run(s, 4)
+    files = sorted(p.name for p in tmp_path.glob("*.vtu"))
+    assert files == ["surface_000002.vtu", "surface_000004.vtu"]
+    assert "surface_000004.vtu" in (tmp_path / "surface.pvd").read_text()
+    m = meshio.read(tmp_path / "surface_000004.vtu")
+    v = s.integrator.velocity()[:, -1].reshape(3, -1).T
+    np.testing.assert_allclose(m.point_data["velocity"], v)
+    np.testing.assert_allclose(m.points[:, 2], 0.0)
