@@ -1,0 +1,870 @@
+"""Scenario files: TOML parsed once, at the edge, into frozen dataclasses (STYLE rule 8).
+
+A scenario names everything one run (or one study) needs; SI units throughout
+(s, m, kg, N, Pa), stated again in the shipped files' comments::
+
+    [run]        coupling "x-t" | "x-x", scheme "jacobi" | "gauss-seidel",
+                 order 0..2 (input extrapolation; 0 = the paper's ZOH),
+                 macro_step H (s), t_end (s), t0 (s, default 0),
+                 first "vehicle" | "soil" (Gauss-Seidel order), startup
+    [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
+                 locally), connect_timeout, step_timeout (s)
+    [vehicle]    the vehicle server's configure ``model`` map, sections as in
+                 vehicle_server.parameters: wheelset, contact, rail, railpad,
+                 sleeper, ballast, integrator (+ gravity, profile); paper
+                 Tables 1-2 defaults
+    [soil]       material: a preset "soft" | "medium" | "hard" (Table 3) or a
+                 table {E, nu, rho, beta}; mesh; footprint; integrator
+                 {kind "explicit" | "hht", ...}; snapshots
+                 (soil_server.parameters)
+    [outputs]    results (HDF5 path template), receiver_distances (m),
+                 receiver_x (m), receiver_sample_every (soil microsteps),
+                 ppv_csv, bands_csv, figures (optional paths)
+    [alarm]      optional: the instability alarm (master.stability.AlarmCriteria
+                 fields, plus enabled and keep_going)
+    [study]      optional: the matrix of ``railcosim study`` (StudySpec)
+
+What is shared by both solvers is written once: the soil's coupling-zone
+sleepers (count, spacing) and its X-X ballast copy come from
+``[vehicle.sleeper]`` and ``[vehicle.ballast]``, its receivers from
+``[outputs]``; writing them under ``[soil]`` is refused with a pointer.
+
+Every error is a :class:`ScenarioError` (a :class:`master.config.ConfigError`,
+hence a :class:`protocol.errors.SetupError`) that names the key in the
+file's dotted form and, where the key or its table appears in the file, the
+line: ``paper.toml:12: run.macro_step: must be > 0 s, got -0.001``.
+tomllib gives no positions, so lines come from a scan of the source for
+``[table]`` headers and ``key =`` lines (inline tables: the line of the
+key holding them). The vehicle and soil sections are validated by the
+servers' own parsers (``VehicleParams.from_mapping``,
+``SoilParameters.from_mapping``) plus the soil's geometric checks (mesh,
+footprints, receivers), so a bad solver parameter is reported here, before
+any process starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import itertools
+import math
+import re
+import string
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, ClassVar
+
+from protocol.errors import InvalidArgument
+
+from .config import ConfigError, CosimConfig
+
+__all__ = [
+    "AlarmSection",
+    "EndpointsSection",
+    "OutputsSection",
+    "RunCase",
+    "RunSection",
+    "Scenario",
+    "ScenarioError",
+    "StudySpec",
+    "load_scenario",
+    "parse_scenario",
+]
+
+COUPLINGS = ("x-t", "x-x")
+SCHEMES = ("jacobi", "gauss-seidel")
+ORDERS = (0, 1, 2)
+FIRST = {"vehicle": "upper", "soil": "lower"}
+STARTUP = ("iterate", "reduced")
+SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; soil_server.parameters.PRESETS
+
+# Placeholders allowed in output path templates.
+PATH_FIELDS = ("scenario", "name", "coupling", "scheme", "macro_step", "soil", "order")
+
+
+class ScenarioError(ConfigError):
+    """A scenario value is missing, unknown, of the wrong type or impossible.
+
+    ``key`` is the dotted key (``run.macro_step``), ``file`` and ``line``
+    where it was found (None when unknown), ``reason`` the bare message.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        key: str | None = None,
+        file: str | None = None,
+        line: int | None = None,
+        **kw: Any,
+    ):
+        self.key = key
+        self.file = file
+        self.line = line
+        self.reason = message
+        where = ""
+        if file is not None:
+            where = f"{file}:{line}: " if line is not None else f"{file}: "
+        text = f"{where}{key}: {message}" if key is not None else f"{where}{message}"
+        super().__init__(text, **kw)
+
+    def located(self, file: str | None, line: int | None) -> ScenarioError:
+        """The same error with the file and line filled in."""
+        return ScenarioError(
+            self.reason,
+            key=self.key,
+            file=self.file if self.file is not None else file,
+            line=self.line if self.line is not None else line,
+        )
+
+
+def _fail(key: str, message: str) -> ScenarioError:
+    return ScenarioError(message, key=key)
+
+
+# ---- where keys are in the source ------------------------------------------------
+
+_KEY = r"(?:[A-Za-z0-9_-]+|\"[^\"]*\"|'[^']*')"
+_DOTTED = rf"{_KEY}(?:\s*\.\s*{_KEY})*"
+_HEADER_RE = re.compile(rf"^\s*\[\[?\s*({_DOTTED})\s*\]\]?\s*(?:#.*)?$")
+_KEYLINE_RE = re.compile(rf"^\s*({_DOTTED})\s*=\s*(.*)$")
+_INLINE_KEY_RE = re.compile(rf"[{{,]\s*({_DOTTED})\s*=")
+
+
+def _split_dotted(text: str) -> list[str]:
+    return [p.strip().strip("\"'") for p in re.findall(_KEY, text)]
+
+
+class LineIndex:
+    """Line numbers (1-based) of the tables and keys of a TOML source text."""
+
+    def __init__(self, text: str):
+        self.lines: dict[str, int] = {}
+        table: list[str] = []
+        in_string: str | None = None
+        for no, raw in enumerate(text.splitlines(), start=1):
+            if in_string is not None:  # inside a multi-line string: no keys here
+                if raw.count(in_string) % 2 == 1:
+                    in_string = None
+                continue
+            m = _HEADER_RE.match(raw)
+            if m:
+                table = _split_dotted(m.group(1))
+                self.lines.setdefault(".".join(table), no)
+                continue
+            m = _KEYLINE_RE.match(raw)
+            if not m:
+                continue
+            path = table + _split_dotted(m.group(1))
+            self.lines.setdefault(".".join(path), no)
+            rest = m.group(2)
+            for quote in ('"""', "'''"):
+                if rest.count(quote) % 2 == 1:
+                    in_string = quote
+            if rest.lstrip().startswith("{"):  # inline table: its keys are on this line
+                for sub in _INLINE_KEY_RE.finditer(rest):
+                    self.lines.setdefault(".".join(path + _split_dotted(sub.group(1))), no)
+
+    def find(self, key: str) -> int | None:
+        """Line of ``key``, else of the nearest enclosing table or key that is in the file.
+
+        Array items (``study.soils[1]``) are found at their array's key.
+        """
+        parts = re.sub(r"\[\d+\]", "", key).split(".")
+        while parts:
+            line = self.lines.get(".".join(parts))
+            if line is not None:
+                return line
+            parts.pop()
+        return None
+
+
+# ---- typed conversion of TOML values ------------------------------------------------
+
+
+def _type_name(v: Any) -> str:
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, int | float):
+        return "a number"
+    if isinstance(v, str):
+        return f"the string {v!r}"
+    if isinstance(v, list):
+        return "an array"
+    if isinstance(v, dict):
+        return "a table"
+    return type(v).__name__
+
+
+def _unit(cls: type, name: str) -> str:
+    u = getattr(cls, "UNITS", {}).get(name)
+    return f" in {u}" if u else ""
+
+
+def _as_float(cls: type, key: str, name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise _fail(key, f"must be a number{_unit(cls, name)}, got {_type_name(v)}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise _fail(key, f"must be finite, got {v!r}")
+    return x
+
+
+def _as_int(cls: type, key: str, name: str, v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise _fail(key, f"must be an integer{_unit(cls, name)}, got {_type_name(v)} ({v!r})")
+    return int(v)
+
+
+def _as_bool(cls: type, key: str, name: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise _fail(key, f"must be true or false, got {_type_name(v)}")
+    return v
+
+
+def _as_str(cls: type, key: str, name: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise _fail(key, f"must be a string, got {_type_name(v)}")
+    return v
+
+
+def _as_float_list(cls: type, key: str, name: str, v: Any) -> tuple[float, ...]:
+    if not isinstance(v, list):
+        raise _fail(key, f"must be an array of numbers{_unit(cls, name)}, got {_type_name(v)}")
+    return tuple(_as_float(cls, f"{key}[{i}]", name, x) for i, x in enumerate(v))
+
+
+def _as_str_list(cls: type, key: str, name: str, v: Any) -> tuple[str, ...]:
+    if not isinstance(v, list):
+        raise _fail(key, f"must be an array of strings, got {_type_name(v)}")
+    return tuple(_as_str(cls, f"{key}[{i}]", name, x) for i, x in enumerate(v))
+
+
+def _as_float_table(cls: type, key: str, name: str, v: Any) -> Mapping[str, float]:
+    if not isinstance(v, dict):
+        raise _fail(key, f"must be a table of numbers, got {_type_name(v)}")
+    return {str(k): _as_float(cls, f"{key}.{k}", name, x) for k, x in v.items()}
+
+
+_CONVERTERS: dict[str, Callable[[type, str, str, Any], Any]] = {
+    "float": _as_float,
+    "float | None": _as_float,
+    "int": _as_int,
+    "bool": _as_bool,
+    "str": _as_str,
+    "str | None": _as_str,
+    "tuple[float, ...]": _as_float_list,
+    "tuple[str, ...]": _as_str_list,
+    "Mapping[str, float]": _as_float_table,
+}
+
+
+def _build(cls: type, table: Any, prefix: str) -> Any:
+    """``cls(**table)`` with unknown keys, missing required keys and types refused by name."""
+    if not isinstance(table, dict):
+        raise _fail(prefix, f"must be a table [{prefix}], got {_type_name(table)}")
+    known = {f.name: f for f in fields(cls)}
+    for k in table:
+        if k not in known:
+            raise _fail(f"{prefix}.{k}", f"unknown key; known keys of [{prefix}]: {sorted(known)}")
+    kw: dict[str, Any] = {}
+    for name, f in known.items():
+        if name not in table:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise _fail(f"{prefix}.{name}", f"required{_unit(cls, name)}, missing")
+            continue
+        kw[name] = _CONVERTERS[str(f.type)](cls, f"{prefix}.{name}", name, table[name])
+    return cls(**kw)
+
+
+def _check(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise _fail(key, message)
+
+
+def _choice(key: str, value: Any, allowed: tuple[Any, ...]) -> None:
+    _check(value in allowed, key, f"must be one of {list(allowed)}, got {value!r}")
+
+
+def _steps(span: float, H: float) -> int | None:
+    """Number of macro steps if ``span`` is an integer multiple of ``H``, else None."""
+    n = span / H
+    return round(n) if abs(n - round(n)) <= 1e-9 * max(1.0, n) and round(n) >= 1 else None
+
+
+# ---- sections -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSection:
+    """[run]: coupling type, scheme, input order, time grid (required keys have no default)."""
+
+    UNITS: ClassVar[dict[str, str]] = {"macro_step": "s", "t_end": "s", "t0": "s"}
+
+    coupling: str
+    scheme: str
+    order: int
+    macro_step: float
+    t_end: float
+    t0: float = 0.0
+    first: str = "vehicle"
+    startup: str = "iterate"
+
+    def __post_init__(self) -> None:
+        _choice("run.coupling", self.coupling, COUPLINGS)
+        _choice("run.scheme", self.scheme, SCHEMES)
+        _choice("run.order", self.order, ORDERS)
+        _check(self.macro_step > 0.0, "run.macro_step", f"must be > 0 s, got {self.macro_step!r}")
+        _check(self.t_end > self.t0, "run.t_end",
+               f"must be > t0 = {self.t0!r} s, got {self.t_end!r}")
+        if _steps(self.t_end - self.t0, self.macro_step) is None:
+            raise _fail(
+                "run.macro_step",
+                f"t_end - t0 = {self.t_end - self.t0!r} s is not an integer multiple of "
+                f"macro_step = {self.macro_step!r} s",
+            )
+        _choice("run.first", self.first, tuple(FIRST))
+        _choice("run.startup", self.startup, STARTUP)
+
+    @property
+    def n_steps(self) -> int:
+        return _steps(self.t_end - self.t0, self.macro_step) or 0
+
+
+_ADDRESS_RE = re.compile(r"^tcp://(?:[A-Za-z0-9_.-]+|\[[0-9A-Fa-f:.]+\]|\*):(\d{1,5})$")
+
+
+def _address(key: str, value: str | None) -> None:
+    if value is None:
+        return
+    if value.startswith("ipc://") and len(value) > len("ipc://"):
+        return
+    m = _ADDRESS_RE.match(value)
+    _check(m is not None and 1 <= int(m.group(1)) <= 65535, key,
+           f"must be 'tcp://host:port' (port 1-65535) or 'ipc://path', got {value!r}")
+
+
+@dataclass(frozen=True)
+class EndpointsSection:
+    """[endpoints]: remote solver servers; an absent address means spawn locally."""
+
+    UNITS: ClassVar[dict[str, str]] = {"connect_timeout": "s", "step_timeout": "s"}
+
+    vehicle: str | None = None
+    soil: str | None = None
+    connect_timeout: float = 10.0
+    step_timeout: float = 600.0
+
+    def __post_init__(self) -> None:
+        _address("endpoints.vehicle", self.vehicle)
+        _address("endpoints.soil", self.soil)
+        for name in ("connect_timeout", "step_timeout"):
+            v = getattr(self, name)
+            _check(v > 0.0, f"endpoints.{name}", f"must be > 0 s, got {v!r}")
+
+
+def _path_template(key: str, value: str | None) -> None:
+    if value is None:
+        return
+    _check(bool(value.strip()), key, "must not be empty")
+    try:
+        names = [f for _, f, _, _ in string.Formatter().parse(value) if f is not None]
+    except ValueError as exc:
+        raise _fail(key, f"bad path template {value!r}: {exc}") from None
+    bad = [n for n in names if n not in PATH_FIELDS]
+    _check(not bad, key, f"unknown placeholder(s) {bad} in {value!r}; allowed: {list(PATH_FIELDS)}")
+
+
+@dataclass(frozen=True)
+class OutputsSection:
+    """[outputs]: the results file, the receiver line, optional derived files.
+
+    Path templates may use {scenario}, {name}, {coupling}, {scheme},
+    {macro_step}, {soil}, {order}; relative paths are relative to the working
+    directory of the command. Receivers sit on the ground surface at
+    (receiver_x, d, 0) for each distance d (m) from the track centre line,
+    sampled every ``receiver_sample_every`` soil microsteps.
+    """
+
+    UNITS: ClassVar[dict[str, str]] = {
+        "receiver_distances": "m",
+        "receiver_x": "m",
+        "receiver_sample_every": "soil microsteps",
+    }
+
+    results: str
+    receiver_distances: tuple[float, ...] = tuple(float(d) for d in range(21))
+    receiver_x: float = 0.0
+    receiver_sample_every: int = 1
+    ppv_csv: str | None = None
+    bands_csv: str | None = None
+    figures: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("results", "ppv_csv", "bands_csv", "figures"):
+            _path_template(f"outputs.{name}", getattr(self, name))
+        d = self.receiver_distances
+        _check(len(d) >= 1, "outputs.receiver_distances", "needs at least one distance")
+        _check(all(x >= 0.0 for x in d), "outputs.receiver_distances",
+               f"distances from the track centre line must be >= 0 m, got {list(d)}")
+        _check(all(b > a for a, b in itertools.pairwise(d)), "outputs.receiver_distances",
+               f"must be strictly increasing, got {list(d)}")
+        _check(self.receiver_sample_every >= 1, "outputs.receiver_sample_every",
+               f"must be >= 1, got {self.receiver_sample_every!r}")
+
+
+@dataclass(frozen=True)
+class AlarmSection:
+    """[alarm]: the instability alarm (master.stability); keys beyond ``enabled`` and
+    ``keep_going`` are :class:`master.stability.AlarmCriteria` fields."""
+
+    UNITS: ClassVar[dict[str, str]] = {"window": "s", "min_rate": "1/s"}
+
+    enabled: bool = True
+    keep_going: bool = False
+    window: float | None = None
+    window_steps: int = 200
+    blocks: int = 10
+    growth_factor: float = 100.0
+    min_rate: float = 0.0
+    min_r2: float = 0.9
+    max_curvature: float = 0.15
+    persistence: int = 3
+    energy_bound: float = 0.5
+    floors: Mapping[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "floors", MappingProxyType(dict(self.floors)))
+        try:
+            self.criteria()
+        except ScenarioError:
+            raise
+        except ConfigError as exc:  # "alarm.<key>: ..." from AlarmCriteria
+            key, _, msg = str(exc).partition(": ")
+            raise _fail(key, msg) from None
+
+    def criteria(self) -> Any:
+        """The :class:`master.stability.AlarmCriteria` of this section."""
+        from .stability import AlarmCriteria
+
+        kw = {f.name: getattr(self, f.name) for f in fields(AlarmCriteria)}
+        return AlarmCriteria(**kw)
+
+
+@dataclass(frozen=True)
+class RunCase:
+    """One run of a study: the scenario with its coupling, scheme, H and soil set."""
+
+    name: str
+    coupling: str
+    scheme: str
+    macro_step: float
+    soil: str
+    scenario: Scenario
+    is_reference: bool = False
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """[study]: the matrix of ``railcosim study`` and its references.
+
+    Defaults: the paper's matrix (§5-7), X-T/X-X x Jacobi/Gauss-Seidel x
+    H = 1e-3/1e-4 s x soft/medium/hard soil, plus per soil the paper's
+    reference (Gauss-Seidel, X-T, H = 1e-4 s; already in the default matrix)
+    and, when ``monolithic``, the monolithic solution of the same
+    discretisation. ``jobs``: runs at once (0 = as many as the cores allow).
+    """
+
+    UNITS: ClassVar[dict[str, str]] = {"macro_steps": "s", "reference_macro_step": "s"}
+
+    couplings: tuple[str, ...] = COUPLINGS
+    schemes: tuple[str, ...] = SCHEMES
+    macro_steps: tuple[float, ...] = (1e-3, 1e-4)
+    soils: tuple[str, ...] = SOIL_PRESETS
+    reference_coupling: str = "x-t"
+    reference_scheme: str = "gauss-seidel"
+    reference_macro_step: float = 1e-4
+    monolithic: bool = True
+    jobs: int = 0
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("couplings", COUPLINGS), ("schemes", SCHEMES),
+                              ("soils", SOIL_PRESETS)):
+            values = getattr(self, name)
+            _check(len(values) >= 1, f"study.{name}", "needs at least one entry")
+            for i, v in enumerate(values):
+                _choice(f"study.{name}[{i}]", v, allowed)
+            _check(len(set(values)) == len(values), f"study.{name}",
+                   f"has duplicates: {list(values)}")
+        _check(len(self.macro_steps) >= 1, "study.macro_steps", "needs at least one entry")
+        for i, h in enumerate(self.macro_steps):
+            _check(h > 0.0, f"study.macro_steps[{i}]", f"must be > 0 s, got {h!r}")
+        _choice("study.reference_coupling", self.reference_coupling, COUPLINGS)
+        _choice("study.reference_scheme", self.reference_scheme, SCHEMES)
+        _check(self.reference_macro_step > 0.0, "study.reference_macro_step",
+               f"must be > 0 s, got {self.reference_macro_step!r}")
+        _check(self.jobs >= 0, "study.jobs", f"must be >= 0 (0 = auto), got {self.jobs!r}")
+
+    def expand(self, scenario: Scenario) -> tuple[RunCase, ...]:
+        """Every run of the matrix (soil, coupling, scheme, H order), then any reference
+        not already in it; each a scenario with those four set and re-validated."""
+        span = scenario.run.t_end - scenario.run.t0
+        for i, h in enumerate(self.macro_steps):
+            if _steps(span, h) is None:
+                raise _fail(f"study.macro_steps[{i}]",
+                            f"t_end - t0 = {span!r} s is not an integer multiple of {h!r} s")
+        if _steps(span, self.reference_macro_step) is None:
+            raise _fail("study.reference_macro_step",
+                        f"t_end - t0 = {span!r} s is not an integer multiple of "
+                        f"{self.reference_macro_step!r} s")
+        ref = (self.reference_coupling, self.reference_scheme, self.reference_macro_step)
+        cases: list[RunCase] = []
+        seen: set[tuple[str, str, str, float]] = set()
+
+        def add(soil: str, coupling: str, scheme: str, h: float) -> None:
+            key = (soil, coupling, scheme, h)
+            if key in seen:
+                return
+            seen.add(key)
+            sc = scenario.with_overrides(coupling=coupling, scheme=scheme, macro_step=h,
+                                         soil=soil)
+            cases.append(RunCase(sc.run_name, coupling, scheme, h, soil, sc,
+                                 (coupling, scheme, h) == ref))
+
+        for soil in self.soils:
+            for coupling, scheme, h in itertools.product(
+                self.couplings, self.schemes, self.macro_steps
+            ):
+                add(soil, coupling, scheme, h)
+        for soil in self.soils:
+            add(soil, *ref)
+        return tuple(cases)
+
+
+# ---- the scenario -------------------------------------------------------------------------
+
+#: The soil sections a scenario may set; the others are derived (module doc).
+SOIL_KEYS = ("material", "mesh", "footprint", "integrator", "snapshots")
+_SOIL_DERIVED = {
+    "track": "the coupling-zone sleepers come from [vehicle.sleeper] and the footprint from "
+    "[soil.footprint]",
+    "ballast": "the soil's X-X ballast copy is [vehicle.ballast]",
+    "receivers": "receivers are set in [outputs] (receiver_distances, receiver_x, "
+    "receiver_sample_every)",
+}
+_SECTIONS = ("run", "endpoints", "vehicle", "soil", "outputs", "alarm", "study")
+_REQUIRED = ("run", "vehicle", "soil", "outputs")
+
+
+def _freeze(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return MappingProxyType({str(k): _freeze(v) for k, v in obj.items()})
+    if isinstance(obj, list | tuple):
+        return tuple(_freeze(v) for v in obj)
+    return obj
+
+
+def _thaw(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {k: _thaw(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [_thaw(v) for v in obj]
+    return obj
+
+
+def _fmt_h(h: float) -> str:
+    return f"{h:g}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One parsed scenario. ``vehicle_model`` / ``soil_model``: the configure ``model``
+    maps (wire form, derived keys filled in); ``vehicle`` / ``soil``: the servers'
+    parsed parameter objects; ``soil_dofs``: the soil mesh's DOF count."""
+
+    name: str
+    run: RunSection
+    endpoints: EndpointsSection
+    outputs: OutputsSection
+    alarm: AlarmSection
+    study: StudySpec
+    vehicle_model: Mapping[str, Any]
+    soil_section: Mapping[str, Any]
+    soil_model: Mapping[str, Any]
+    vehicle: Any = field(repr=False)
+    soil: Any = field(repr=False)
+    soil_dofs: int = 0
+    source: str | None = None
+    text: str | None = field(default=None, repr=False)
+
+    @property
+    def soil_name(self) -> str:
+        """The material preset name, or "custom"."""
+        m = self.soil_section.get("material", "medium")
+        return m if isinstance(m, str) else "custom"
+
+    @property
+    def run_name(self) -> str:
+        r = self.run
+        return f"{self.soil_name}-{r.coupling}-{r.scheme}-H{_fmt_h(r.macro_step)}"
+
+    def path(self, template: str | None) -> Path | None:
+        """An output path template filled in for this run."""
+        if template is None:
+            return None
+        r = self.run
+        return Path(template.format(
+            scenario=self.name, name=self.run_name, coupling=r.coupling, scheme=r.scheme,
+            macro_step=_fmt_h(r.macro_step), soil=self.soil_name, order=r.order,
+        ))
+
+    @property
+    def results_path(self) -> Path:
+        p = self.path(self.outputs.results)
+        if p is None:  # outputs.results is required; kept for the type checker
+            raise _fail("outputs.results", "missing")
+        return p
+
+    def cosim_config(self) -> CosimConfig:
+        """The run loop's configuration (master.config.CosimConfig)."""
+        r = self.run
+        return CosimConfig(
+            t_end=r.t_end, H=r.macro_step, t0=r.t0, coupling=r.coupling, scheme=r.scheme,
+            order=r.order, first=FIRST[r.first], startup=r.startup,
+            models={"upper": _thaw(self.vehicle_model), "lower": _thaw(self.soil_model)},
+        )
+
+    def with_overrides(
+        self,
+        *,
+        coupling: str | None = None,
+        scheme: str | None = None,
+        macro_step: float | None = None,
+        order: int | None = None,
+        soil: str | None = None,
+        vehicle_endpoint: str | None = None,
+        soil_endpoint: str | None = None,
+        results: str | None = None,
+    ) -> Scenario:
+        """A copy with command-line overrides applied and re-validated."""
+        run_kw: dict[str, Any] = {k: v for k, v in (("coupling", coupling), ("scheme", scheme),
+                                    ("macro_step", macro_step), ("order", order))
+                  if v is not None}
+        ep_kw: dict[str, Any] = {
+            k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint))
+            if v is not None
+        }
+        try:
+            new_run = dataclasses.replace(self.run, **run_kw)
+            new_ep = dataclasses.replace(self.endpoints, **ep_kw)
+            new_out = (self.outputs if results is None
+                       else dataclasses.replace(self.outputs, results=results))
+        except ScenarioError as exc:
+            raise exc.located(self.source, None) from None
+        soil_section = dict(_thaw(self.soil_section))
+        if soil is not None:
+            if soil not in SOIL_PRESETS:
+                raise ScenarioError(f"must be one of {list(SOIL_PRESETS)}, got {soil!r}",
+                                    key="soil.material", file=self.source)
+            soil_section["material"] = soil
+        try:
+            return _assemble(self.name, self.source, self.text, new_run, new_ep, new_out,
+                             self.alarm, self.study, _thaw(self.vehicle_model), soil_section)
+        except ScenarioError as exc:
+            raise exc.located(self.source, None) from None
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain data for the results file's metadata."""
+        out: dict[str, Any] = {"name": self.name, "source": self.source}
+        for sec in ("run", "endpoints", "outputs", "alarm", "study"):
+            out[sec] = {f.name: _thaw(getattr(getattr(self, sec), f.name))
+                        for f in fields(getattr(self, sec))}
+        out["vehicle"] = _thaw(self.vehicle_model)
+        out["soil"] = _thaw(self.soil_model)
+        out["soil_dofs"] = self.soil_dofs
+        return out
+
+
+# ---- parsing ----------------------------------------------------------------------------------
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and parse a scenario file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario: {exc.strerror or exc}", file=str(p)) from None
+    return parse_scenario(text, source=str(p), name=p.stem)
+
+
+def parse_scenario(text: str, *, source: str | None = None, name: str | None = None) -> Scenario:
+    """Parse scenario ``text`` (``source``: its file name, for messages)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise ScenarioError(f"not valid TOML: {exc}", file=source,
+                            line=int(m.group(1)) if m else None) from None
+    index = LineIndex(text)
+    try:
+        return _parse(data, index, source, text, name or "scenario")
+    except ScenarioError as exc:
+        raise exc.located(source, index.find(exc.key) if exc.key else None) from None
+
+
+def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str,
+           name: str) -> Scenario:
+    for key in data:
+        if key not in _SECTIONS:
+            raise _fail(key, f"unknown section; known sections: {list(_SECTIONS)}")
+    for key in _REQUIRED:
+        if key not in data:
+            raise _fail(key, f"missing section [{key}]")
+    run = _build(RunSection, data["run"], "run")
+    endpoints = _build(EndpointsSection, data.get("endpoints", {}), "endpoints")
+    outputs = _build(OutputsSection, data["outputs"], "outputs")
+    alarm = _build(AlarmSection, data.get("alarm", {}), "alarm")
+    study = _build(StudySpec, data.get("study", {}), "study")
+    vehicle = data["vehicle"]
+    if not isinstance(vehicle, dict):
+        raise _fail("vehicle", f"must be a table [vehicle], got {_type_name(vehicle)}")
+    soil = data["soil"]
+    if not isinstance(soil, dict):
+        raise _fail("soil", f"must be a table [soil], got {_type_name(soil)}")
+    for key in soil:
+        if key in _SOIL_DERIVED:
+            raise _fail(f"soil.{key}", f"not set here: {_SOIL_DERIVED[key]}")
+        if key not in SOIL_KEYS:
+            raise _fail(f"soil.{key}", f"unknown key; known keys of [soil]: {list(SOIL_KEYS)}")
+    if "material" not in soil:
+        raise _fail("soil.material",
+                    f"required: a preset {list(SOIL_PRESETS)} or a table {{E, nu, rho, beta}}")
+    sc = _assemble(name, source, text, run, endpoints, outputs, alarm, study, vehicle, soil)
+    study.expand(sc)  # refuse a matrix the time grid cannot carry, before anything runs
+    return sc
+
+
+# Soil-parser field names (model.*) that are scenario keys elsewhere.
+_SOIL_FIELD_MAP = (
+    ("model.track.footprint", "soil.footprint"),
+    ("model.track.n_coupling", "vehicle.sleeper.n_coupling"),
+    ("model.track.spacing", "vehicle.sleeper.spacing"),
+    ("model.track", "vehicle.sleeper"),
+    ("model.ballast", "vehicle.ballast"),
+    ("model.receivers.distances", "outputs.receiver_distances"),
+    ("model.receivers.x", "outputs.receiver_x"),
+    ("model.receivers.sample_every", "outputs.receiver_sample_every"),
+    ("model.receivers", "outputs.receiver_distances"),
+    ("model", "soil"),
+)
+
+
+def _soil_key(field_name: str) -> str:
+    for src, dst in _SOIL_FIELD_MAP:
+        if field_name == src or field_name.startswith(src + "."):
+            return dst + field_name[len(src):]
+    return f"soil.{field_name}"
+
+
+def _vehicle_key(field_name: str) -> str:
+    if field_name == "model" or field_name.startswith("model."):
+        return "vehicle" + field_name[len("model"):]
+    return f"vehicle.{field_name}"
+
+
+def _assemble(
+    name: str,
+    source: str | None,
+    text: str | None,
+    run: RunSection,
+    endpoints: EndpointsSection,
+    outputs: OutputsSection,
+    alarm: AlarmSection,
+    study: StudySpec,
+    vehicle: Mapping[str, Any],
+    soil: Mapping[str, Any],
+) -> Scenario:
+    """Validate the solver sections with the servers' parsers and build the Scenario."""
+    # Imported by name: the master's import graph (and its type check) stays free of
+    # the bundled servers' packages; these checks are theirs, run early.
+    VehicleParams = importlib.import_module("vehicle_server.parameters").VehicleParams
+    SoilParameters = importlib.import_module("soil_server.parameters").SoilParameters
+    build_mesh = importlib.import_module("soil_server.mesh").build_mesh
+    build_receivers = importlib.import_module("soil_server.receivers").build_receivers
+    build_rigid_surfaces = importlib.import_module("soil_server.rigid_surface").build_rigid_surfaces
+
+    try:
+        vp = VehicleParams.from_mapping(vehicle)
+    except InvalidArgument as exc:
+        raise _fail(_vehicle_key(exc.field), exc.message.partition(": ")[2] or exc.message) \
+            from None
+    _check_wheel_stays_on_rail(vp, run)
+    vehicle_model = vp.to_mapping()
+    soil_model: dict[str, Any] = {k: _thaw(v) for k, v in soil.items() if k != "footprint"}
+    soil_model["track"] = {
+        "n_coupling": vp.sleeper.n_coupling,
+        "spacing": vp.sleeper.spacing,
+        **({"footprint": _thaw(soil["footprint"])} if "footprint" in soil else {}),
+    }
+    soil_model["ballast"] = {"k": vp.ballast.k, "d": vp.ballast.d}
+    soil_model["receivers"] = {
+        "distances": list(outputs.receiver_distances),
+        "x": outputs.receiver_x,
+        "sample_every": outputs.receiver_sample_every,
+    }
+    try:
+        sp = SoilParameters.from_mapping(soil_model)
+        mesh = build_mesh(sp.material, sp.mesh, sp.track)
+        rigid = build_rigid_surfaces(mesh, sp.track, sp.mesh)
+        receivers = build_receivers(mesh, sp.receivers, float(rigid.positions[(rigid.n - 1) // 2]))
+    except InvalidArgument as exc:
+        raise _fail(_soil_key(exc.field), exc.message.partition(": ")[2] or exc.message) \
+            from None
+    _check_receivers_on_nodes(receivers.positions, outputs, mesh.h)
+    return Scenario(
+        name=name,
+        run=run,
+        endpoints=endpoints,
+        outputs=outputs,
+        alarm=alarm,
+        study=study,
+        vehicle_model=_freeze(vehicle_model),
+        soil_section=_freeze(dict(soil)),
+        soil_model=_freeze(soil_model),
+        vehicle=vp,
+        soil=sp,
+        soil_dofs=int(mesh.n_dofs),
+        source=source,
+        text=text,
+    )
+
+
+def _check_wheel_stays_on_rail(vp: Any, run: RunSection) -> None:
+    """The wheel must still be on the rail at t_end (else the vehicle fails mid-run)."""
+    x_end = vp.start_position + vp.wheelset.speed * (run.t_end - run.t0)
+    _, x_hi = vp.rail_extent
+    if x_end > x_hi:
+        raise _fail(
+            "run.t_end",
+            f"the wheel (from x = {vp.start_position:g} m at {vp.wheelset.speed:g} m/s) would "
+            f"reach x = {x_end:.4g} m, beyond the rail's end at {x_hi:g} m; "
+            f"t_end must be <= {run.t0 + (x_hi - vp.start_position) / vp.wheelset.speed:.4g} s",
+        )
+
+
+def _check_receivers_on_nodes(positions: Any, outputs: OutputsSection, h: Any) -> None:
+    """The soil snaps receivers to the nearest surface node; refuse a silent move."""
+    tol = 1e-6 * min(h)
+    if abs(float(positions[0][0]) - outputs.receiver_x) > tol:
+        raise _fail("outputs.receiver_x",
+                    f"{outputs.receiver_x:g} m is not on the soil mesh (nearest node at "
+                    f"x = {float(positions[0][0]):g} m); use a multiple of hx = {h[0]:g} m")
+    for d, pos in zip(outputs.receiver_distances, positions, strict=False):
+        if abs(float(pos[1]) - d) > tol:
+            raise _fail("outputs.receiver_distances",
+                        f"{d:g} m is not on the soil mesh (nearest node at {float(pos[1]):g} m); "
+                        f"use multiples of hy = {h[1]:g} m")
