@@ -149,10 +149,19 @@ class VehicleSolver(Solver):
             raise Unsupported(
                 "coupling.outputs", f"the vehicle provides {list(provided)}, not {bad_out}"
             )
-        self.model = VehicleModel(params)
-        n = len(self.model.dofs.coupling)
-        # allocates the hot loop's buffers now (Solver rule 2)
-        self.integrator = Newmark(self.model.kernel_data, n)
+        model_ = VehicleModel(params)
+        n = len(model_.dofs.coupling)
+        if coupling.n_points is not None and coupling.n_points != n:
+            # checked here too, so a refused configure leaves the previous session intact
+            raise InvalidArgument(
+                "coupling.n_points",
+                f"master expects {coupling.n_points} coupling points, the model has "
+                f"sleeper.n_coupling = {n}",
+            )
+        # allocates the hot loop's buffers now (Solver rule 2); nothing is kept before
+        # every check has passed
+        integrator = Newmark(model_.kernel_data, n)
+        self.model, self.integrator = model_, integrator
         self._has_ground = "ground_motion" in coupling.inputs
         self._rigid_ground = np.zeros((n, 2))
         N = self.model.n_dof

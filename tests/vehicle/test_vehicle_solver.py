@@ -230,3 +230,16 @@ def test_the_physics_does_not_import_zmq():
                 names = [node.module]
             for name in names:
                 assert not name.startswith(networked), f"{path.name} imports {name}"
+
+
+def test_a_refused_reconfigure_leaves_the_running_session_intact():
+    s, _ = make_solver(START)
+    step(s, 0.0, 1e-3)
+    model, spec = s.model, s.coupling
+    with pytest.raises(InvalidArgument, match=r"rail\.E"):
+        s.configure(merged(START, {"rail": {"E": -1.0}}), spec)
+    with pytest.raises(InvalidArgument, match="n_points"):
+        s.configure(START, type(spec)(**{**spec.__dict__, "n_points": 12}))
+    assert s.model is model and s.coupling is spec
+    step(s, 1e-3, 1e-3)
+    assert s.time == pytest.approx(2e-3)
