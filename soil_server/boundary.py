@@ -12,6 +12,12 @@ Faces: ``x_min``, ``x_max``, ``y_min``, ``y_max``, ``z_min`` (bottom) and
 * ``"free"`` or ``"fixed"`` (all three components zero).
 
 Both integrators see the dashpots as a diagonal damping matrix C_b.
+
+Limitation (as for any purely viscous boundary): the dashpots carry no static
+load. A net force that persists (the weight of a passing vehicle is part of the
+dynamic ballast forces) makes the whole box sink at the terminal velocity
+F / sum(c_z) on top of the wave field — for the default medium-soil box and a
+50 kN half-axle load 0.04 mm/s, small next to the PPV near the track.
 """
 
 from __future__ import annotations

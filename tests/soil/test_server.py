@@ -33,4 +33,4 @@ def test_conformance_kit_passes(coupling):
     failed = [r.line() for r in results if not r.passed and not r.skipped]
     skipped = [r.line() for r in results if r.skipped]
     assert not failed, "\n".join(failed)
-    assert len(skipped) <= 1, "\n".join(skipped)  # D6 (oversize) may be skipped by the kit
+    assert not skipped, "\n".join(skipped)
