@@ -4,13 +4,14 @@ Quarter model, point load P ramped by a C^2 Hann ramp, free far faces placed
 so that no reflection reaches the receivers inside the window (lamb_case). The
 analytic Heaviside response is convolved with the same pulse (soil_server.analytic).
 Tolerances:
-* 3 % RMS of the peak over the window (the issue's figure): measured 1.9-2.0 %
-  with 10 elements per c_s*T_pulse at 5 h and 10 h from the load; the error is the
-  mesh's dispersion and point-load near field, converging at second order (below).
+* 3 % RMS of the peak over the window (the issue's figure): measured 1.7-1.8 %
+  explicit, 1.9-2.3 % HHT, with 10 elements per c_s*T_pulse at 5 h and 10 h
+  from the load; the error is the mesh's dispersion and point-load near field,
+  converging at second order (measured slope 2.3, test below).
 * after the Rayleigh wave, the Pekeris solution *is* the static Boussinesq value
-  3P/(8 pi mu r); the FE plateau matches it within 3 %.
+  3P/(8 pi mu r); the FE plateau matches it within 3 % (measured 0.987).
 * explicit vs HHT: same semi-discrete system, different time errors; they agree
-  within 2 % RMS of the peak (each is within 3 % of Pekeris).
+  within 2 % RMS of the peak (measured 0.6-1.0 %).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def _rms_error(run, n):
 def test_pekeris_within_3_percent(runs, kind):
     run = runs[kind]
     errs = [_rms_error(run, n) for n in range(len(run.distances))]
+    print(f"{kind}: RMS error / peak at r = {run.distances} m: {errs}")
     assert len(errs) >= 2
     assert max(errs) < 0.03, f"{kind}: RMS/peak errors {errs}"
 
@@ -55,6 +57,7 @@ def test_static_plateau_is_boussinesq(runs):
     plateau = -run.uz[sel, 0].mean()
     w_static = boussinesq(P, MU, NU, r)
     assert math.isclose(w_static, 3 * P / (8 * math.pi * MU * r), rel_tol=1e-12)
+    print(f"plateau / Boussinesq at r = {r} m: {plateau / w_static:.4f}")
     assert abs(plateau / w_static - 1.0) < 0.03
 
 
@@ -63,6 +66,7 @@ def test_explicit_and_hht_agree(runs):
     np.testing.assert_allclose(a.times, b.times)
     for n in range(len(a.distances)):
         diff = np.sqrt(np.mean((a.uz[:, n] - b.uz[:, n]) ** 2)) / np.abs(a.uz[:, n]).max()
+        print(f"explicit vs HHT at r = {a.distances[n]} m: RMS difference / peak {diff:.4f}")
         assert diff < 0.02
 
 
