@@ -5,6 +5,8 @@
     railcosim serve oscillator|vehicle|soil [--bind tcp://*:5601 ...]
     railcosim check ENDPOINT          conformance kit (protocol.conformance)
     railcosim oscillator [...]        the two-mass oscillator demo
+    railcosim keys generate NAME      a CurveZMQ key pair (protocol.security)
+    railcosim wait ENDPOINT...        block until servers answer hello (protocol.wait)
 
 Subcommands are named here as "module:attribute" and imported only when
 used, so a solver package that is missing or broken does not break the
@@ -34,6 +36,8 @@ SERVE_COMMANDS: dict[str, str] = {
 COMMANDS: dict[str, str] = {
     "check": "protocol.conformance:check_command",
     "oscillator": "master.oscillator_demo:oscillator_command",
+    "keys": "protocol.security:keys_command",
+    "wait": "protocol.wait:wait_command",
 }
 
 

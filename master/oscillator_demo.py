@@ -5,6 +5,12 @@ ports, co-simulates them with the chosen coupling type, scheme, input order
 and macro step, writes the HDF5 results file, prints a summary with the
 error against the exact (matrix exponential) solution, and stops the
 servers — also on Ctrl-C or a failure.
+
+With ``--upper ENDPOINT --lower ENDPOINT`` it drives two oscillator servers
+already running elsewhere (``railcosim serve oscillator`` on other hosts)
+instead, and leaves them running; ``--curve-secret-key`` and
+``--curve-server-key [upper=|lower=]FILE`` turn CurveZMQ on for those links
+(:mod:`protocol.security`).
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ from oscillator_server.params import OscillatorParams
 from oscillator_server.reference import exact_solution
 from protocol.endpoint import Endpoint
 from protocol.errors import CosimError
+from protocol.security import client_security, client_security_options
+from protocol.transport import SocketSecurity
 
 from .config import ConfigError, CosimConfig
 from .cosimulation import Cosimulation, RunResult
@@ -32,7 +40,13 @@ from .extrapolation import EXTRAPOLATIONS
 from .results import ResultsWriter
 from .schemes import SCHEMES
 
-__all__ = ["OscillatorErrors", "oscillator_command", "oscillator_errors", "spawn_oscillators"]
+__all__ = [
+    "OscillatorErrors",
+    "connect_oscillators",
+    "oscillator_command",
+    "oscillator_errors",
+    "spawn_oscillators",
+]
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +128,38 @@ def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint
                 ep.shutdown()
 
 
+@contextlib.contextmanager
+def connect_oscillators(
+    addresses: dict[str, str],
+    step_timeout: float = 10.0,
+    security: dict[str, SocketSecurity | None] | None = None,
+) -> Iterator[dict[str, Endpoint]]:
+    """Clients for two oscillator servers already running at ``addresses`` (role -> endpoint).
+
+    The servers are not shut down: they belong to whoever started them.
+    """
+    from protocol.client import SolverClient, Timeouts
+
+    with contextlib.ExitStack() as stack:
+        eps: dict[str, Endpoint] = {}
+        for role, name in (("upper", "mass1"), ("lower", "mass2")):
+            client = SolverClient(
+                addresses[role],
+                name,
+                timeouts=Timeouts(step=step_timeout),
+                security=(security or {}).get(role),
+            )
+            stack.callback(client.close)
+            eps[role] = client
+        yield eps
+
+
+def _with_security_options(f):
+    for deco in reversed(client_security_options()):
+        f = deco(f)
+    return f
+
+
 @click.command("oscillator")
 @click.option(
     "--coupling",
@@ -186,10 +232,42 @@ def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint
     default=None,
     help="Progress bar on stderr [default: when stderr is a terminal].",
 )
+@click.option(
+    "--upper",
+    metavar="ENDPOINT",
+    default=None,
+    help="Running server for mass 1 (e.g. tcp://host1:5601) instead of a local one.",
+)
+@click.option(
+    "--lower",
+    metavar="ENDPOINT",
+    default=None,
+    help="Running server for mass 2 (with --upper).",
+)
+@_with_security_options
 def oscillator_command(
-    coupling, scheme, order, H, t_end, first, startup, damping, output, step_timeout, progress
+    coupling,
+    scheme,
+    order,
+    H,
+    t_end,
+    first,
+    startup,
+    damping,
+    output,
+    step_timeout,
+    progress,
+    upper,
+    lower,
+    curve_secret_key,
+    curve_server_keys,
 ):
-    """Co-simulate the two-mass oscillator (DESIGN §6) over local sockets."""
+    """Co-simulate the two-mass oscillator (DESIGN §6) over local sockets or remote servers."""
+    if (upper is None) != (lower is None):
+        raise click.UsageError("--upper and --lower go together")
+    security = client_security(curve_secret_key, curve_server_keys, ["upper", "lower"])
+    if upper is None and any(security.values()):
+        raise click.UsageError("CURVE options need --upper/--lower (remote servers)")
     d1, dc, d2 = damping
     params = OscillatorParams(d1=d1, dc=dc, d2=d2)
     model = params.to_mapping()
@@ -213,7 +291,12 @@ def oscillator_command(
         "reference": "oscillator_server.reference.exact_solution (matrix exponential)",
     }
     try:
-        with spawn_oscillators(step_timeout) as eps:
+        servers = (
+            spawn_oscillators(step_timeout)
+            if upper is None
+            else connect_oscillators({"upper": upper, "lower": lower}, step_timeout, security)
+        )
+        with servers as eps:
             sim = Cosimulation(
                 cfg, eps, results=ResultsWriter(path), scenario=scenario, progress=progress
             )

@@ -10,7 +10,10 @@ Guarantees (PROTOCOL.md §11):
 * a socket monitor watches the connection: when the server's process dies
   its TCP connection closes and the pending call raises :class:`ServerLost`
   at once (well within a second) instead of waiting for the deadline; ZMTP
-  heartbeats turn a silent network loss into the same event;
+  heartbeats turn a silent network loss into the same event; a handshake
+  that fails (CURVE: wrong server key, this client's key refused, CURVE on
+  one side only) fails hello at once with :class:`ServerUnreachable`
+  "authentication failed or server unreachable";
 * replies whose id is not pending (late replies to calls that timed out)
   are dropped;
 * error replies re-raise through :func:`protocol.errors.remote_error`,
@@ -128,7 +131,13 @@ class SolverClient(EndpointMethods):
         self._lost: str | None = None  # why the connection is gone
         #: True once the monitor has seen the connection come up (informative).
         self.connected = False
+        self._handshaken = False  # a ZMTP (and CURVE) handshake has succeeded once
         self._closed = False
+
+    @property
+    def lost(self) -> str | None:
+        """Why the connection is gone (closed, heartbeat, failed handshake); None while usable."""
+        return self._lost
 
     # ---- Endpoint transport ----------------------------------------------------
 
@@ -229,14 +238,30 @@ class SolverClient(EndpointMethods):
     def _on_monitor(self) -> None:
         event = recv_monitor_message(self._monitor, flags=zmq.NOBLOCK)
         kind = event["event"]
-        if kind in (zmq.EVENT_CONNECTED, zmq.EVENT_HANDSHAKE_SUCCEEDED):
+        if kind == zmq.EVENT_CONNECTED:
             self.connected = True
-        elif kind == zmq.EVENT_DISCONNECTED:
+        elif kind == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+            self.connected = self._handshaken = True
+        elif kind == zmq.EVENT_DISCONNECTED and self._handshaken:
             self._lose("connection to the server closed (process died or network down)")
+        elif kind == zmq.EVENT_DISCONNECTED:
+            # A server with CURVE drops a client whose hello it cannot decrypt (wrong
+            # server key) or that speaks NULL, without telling it why.
+            self._lose(
+                "connection closed during the handshake: authentication failed or server "
+                "unreachable (wrong server key, CURVE on one side only, or not a railcosim "
+                "server)"
+            )
         elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
-            self._lose("authentication with the server failed")
+            self._lose(
+                "the server refused this client's key: authentication failed or server "
+                "unreachable (is its public key in the server's clients directory?)"
+            )
         elif kind & (zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL):
-            self._lose(f"ZMTP handshake with the server failed (event {kind})")
+            self._lose(
+                f"ZMTP handshake failed ({zmq.Event(kind).name}): authentication failed or "
+                "server unreachable (wrong server key or CURVE on one side only)"
+            )
 
     def _lose(self, why: str) -> None:
         if self._lost is None:

@@ -317,6 +317,27 @@ class SolverRuntime:
             idle_timeout=self.idle_timeout,
         )
 
+    def idle_time(self) -> float | None:
+        """Seconds since the session owner's last request; None when no session is owned."""
+        if self._session.owner is None:
+            return None
+        return self._clock() - self._session.last_seen
+
+    def abandon_session(self, why: str) -> None:
+        """Finalize and drop the owned session (its master is gone), logged; state GREETED."""
+        s = self._session
+        if s.owner is None:
+            return
+        log.warning(
+            "session of peer %s abandoned (%s) after %.1f s without a request in state %s: "
+            "finalized; ready for a new master",
+            s.owner.hex(),
+            why,
+            self._clock() - s.last_seen,
+            self.state.value,
+        )
+        self._drop_session()
+
     def _drop_session(self) -> None:
         try:
             self.solver.finalize()

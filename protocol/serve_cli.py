@@ -11,7 +11,10 @@ Standard options: ``--bind`` (default ``tcp://*:5601``), ``--ready-file``
 (receives the bound endpoint once the socket is bound, written atomically;
 with ``--bind tcp://127.0.0.1:*`` that is how a parent learns the port),
 ``--log-level``, ``--idle-timeout``, ``--exit-after-session``,
-``--max-message-bytes``. Logging goes to stderr; stdout stays unused.
+``--max-message-bytes``, and CurveZMQ security (:mod:`protocol.security`):
+``--curve-secret-key`` (the server's ``.key_secret``) with
+``--curve-clients-dir`` (the public keys of the masters allowed in).
+Logging goes to stderr; stdout stays unused.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from typing import Any
 import click
 
 from .codec import Limits
+from .security import server_security, server_security_options
 from .server import SolverServer
 from .solver import Solver
 
@@ -50,10 +54,16 @@ def write_ready_file(path: Path, endpoint: str) -> None:
 def _serve(
     solver_factory: Callable[..., Solver], opts: dict[str, Any], solver_kwargs: dict[str, Any]
 ) -> None:
+    # Keys are checked before anything else (and before the possibly slow solver is
+    # built): a typo in a path fails at once, as a usage error naming the file.
+    security = server_security(opts["curve_secret_key"], opts["curve_clients_dir"])
+    # force: under ``railcosim serve`` the group has configured logging already, and
+    # this command's --log-level must still apply.
     logging.basicConfig(
-        level=opts["log_level"],
+        level=opts["log_level"].upper(),
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s[%(process)d]: %(message)s",
+        force=True,
     )
     solver = solver_factory(**solver_kwargs)
     server = SolverServer(
@@ -62,6 +72,7 @@ def _serve(
         limits=Limits(max_message_bytes=opts["max_message_bytes"]),
         idle_timeout=opts["idle_timeout"],
         on_session_end="exit" if opts["exit_after_session"] else "accept",
+        security=security,
     )
 
     def _stop(signum: int, frame: Any) -> None:
@@ -133,5 +144,6 @@ def make_serve_command(
             show_default=True,
             help="Largest request accepted (advertised in hello).",
         ),
+        *server_security_options(),
     ]
     return click.Command(name, callback=callback, params=[*standard, *params], help=help)

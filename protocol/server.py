@@ -12,15 +12,26 @@ error reply, and a failing send (peer gone, peer not reading) is logged and
 dropped. It stops on ``shutdown``, on :meth:`SolverServer.close` (from a
 signal handler or another thread), or after a finalized session when
 ``on_session_end="exit"``.
+
+A socket monitor logs connections, disconnections and failed handshakes
+(CURVE: wrong server key, CURVE on one side only). It also notices when the
+session owner's connection closes (master killed: TCP reset; master frozen
+or link down: ZMTP heartbeat timeout): the session is kept for
+``idle_timeout`` seconds so that the same master can reconnect, then it is
+finalized and dropped (logged), and the server accepts a new session, or
+exits when ``on_session_end="exit"`` (PROTOCOL.md §9).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
+import time
 from typing import Any, ClassVar, Literal
 
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
 from .codec import Limits
 from .runtime import SolverRuntime
@@ -30,6 +41,14 @@ from .transport import Heartbeat, SocketSecurity, make_router
 __all__ = ["SolverServer"]
 
 log = logging.getLogger(__name__)
+
+_MONITOR_EVENTS = (
+    zmq.EVENT_ACCEPTED
+    | zmq.EVENT_DISCONNECTED
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+)
 
 
 class SolverServer:
@@ -69,14 +88,25 @@ class SolverServer:
         self._context = context or zmq.Context.instance()
         # Frames up to twice the soft limit are received and answered TOO_LARGE; beyond that
         # the peer is disconnected by ZeroMQ before the frame is buffered (PROTOCOL.md §10).
-        self._socket = make_router(
-            self._context,
-            bind,
-            heartbeat=self.heartbeat,
-            max_frame_bytes=2 * self.limits.max_message_bytes,
-            security=security,
-        )
+        try:
+            self._socket = make_router(
+                self._context,
+                bind,
+                heartbeat=self.heartbeat,
+                max_frame_bytes=2 * self.limits.max_message_bytes,
+                security=security,
+            )
+        except BaseException:
+            _close_security(security)  # e.g. the port is taken: stop a started authenticator
+            raise
+        self._security = security
         self.endpoint: str = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
+        self._poller = zmq.Poller()
+        self._poller.register(self._socket, zmq.POLLIN)
+        self._poller.register(self._monitor, zmq.POLLIN)
+        self._owner_fd: int | None = None  # the session owner's connection (ZMQ_SRCFD)
+        self._owner_lost_at: float | None = None  # monotonic time its connection closed
         self._stop = threading.Event()
         self._serving = False
         self._closed = False
@@ -89,14 +119,19 @@ class SolverServer:
         try:
             while not self._stop.is_set():
                 try:
-                    if not self._socket.poll(int(self.poll_interval * 1000)):
-                        continue
-                    frames = self._socket.recv_multipart(copy=False)
+                    ready = dict(self._poller.poll(int(self.poll_interval * 1000)))
+                    if self._monitor in ready:
+                        self._on_monitor()
+                    frames = (
+                        self._socket.recv_multipart(copy=False) if self._socket in ready else None
+                    )
                 except zmq.ZMQError:
                     if self._stop.is_set():  # closed under us by close()
                         break
                     raise
-                if self._serve_one(frames):
+                if frames is not None and self._serve_one(frames):
+                    break
+                if self._owner_lost_at is not None and self._abandoned():
                     break
         finally:
             self._serving = False
@@ -110,6 +145,11 @@ class SolverServer:
         identity = frames[0].bytes
         outcome = self.runtime.handle(frames[1:], identity)
         self.requests_served += 1
+        if self.runtime.owner is None:
+            self._owner_fd = self._owner_lost_at = None
+        elif self.runtime.owner == identity:  # (re)connected owner: watch this connection
+            self._owner_fd = _source_fd(frames[0])
+            self._owner_lost_at = None
         try:
             self._socket.send_multipart([identity, *outcome.frames], copy=False, flags=zmq.NOBLOCK)
         except zmq.ZMQError as exc:
@@ -129,6 +169,58 @@ class SolverServer:
             return True
         return False
 
+    def _on_monitor(self) -> None:
+        """Log connection events; note when the session owner's connection closes."""
+        while True:
+            try:
+                event = recv_monitor_message(self._monitor, flags=zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            kind, value = event["event"], event["value"]
+            if kind == zmq.EVENT_ACCEPTED:
+                log.debug("connection accepted (fd %s)", value)
+            elif kind == zmq.EVENT_DISCONNECTED:
+                self._on_disconnect(value)
+            elif kind == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+                log.info("a client failed authentication (ZAP status %s)", value)
+            else:
+                log.warning(
+                    "handshake with a client failed (%s, code 0x%x): wrong server key, "
+                    "CURVE on one side only, or not a ZMTP peer",
+                    zmq.Event(kind).name,
+                    value,
+                )
+
+    def _on_disconnect(self, fd: int) -> None:
+        if self.runtime.owner is None or fd != self._owner_fd:
+            log.debug("connection closed (fd %s)", fd)
+            return
+        log.warning(
+            "connection of the session owner %s closed (master gone or link down) in "
+            "state %s; the session is dropped unless it reconnects within "
+            "idle_timeout = %.1f s",
+            self.runtime.owner.hex(),
+            self.runtime.state.value,
+            self.runtime.idle_timeout,
+        )
+        self._owner_fd = None
+        self._owner_lost_at = time.monotonic()
+
+    def _abandoned(self) -> bool:
+        """Drop a session whose owner left; True when the loop must stop ("exit")."""
+        idle = self.runtime.idle_time()
+        if idle is None:
+            self._owner_lost_at = None
+            return False
+        if idle <= self.runtime.idle_timeout:
+            return False
+        self._owner_lost_at = None
+        self.runtime.abandon_session("its connection closed and it did not come back")
+        if self.on_session_end == "exit":
+            log.info("session abandoned by its master; exiting (on_session_end='exit')")
+            return True
+        return False
+
     def close(self) -> None:
         """Stop serving (safe from a signal handler or another thread)."""
         self._stop.set()
@@ -138,10 +230,29 @@ class SolverServer:
     def _close_socket(self) -> None:
         if not self._closed:
             self._closed = True
+            with contextlib.suppress(zmq.ZMQError):
+                self._socket.disable_monitor()
+            self._monitor.close(0)
             self._socket.close(0)
+            _close_security(self._security)
 
     def __enter__(self) -> SolverServer:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _close_security(security: SocketSecurity | None) -> None:
+    """Call the hook's optional ``close()`` (CurveServer stops its ZAP authenticator)."""
+    stop = getattr(security, "close", None)
+    if callable(stop):
+        stop()
+
+
+def _source_fd(frame: Any) -> int | None:
+    """The file descriptor of the connection a frame came in on (ZMQ_SRCFD), if known."""
+    try:
+        return int(frame.get(zmq.SRCFD))
+    except (AttributeError, zmq.ZMQError, TypeError, ValueError):
+        return None

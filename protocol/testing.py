@@ -4,7 +4,9 @@
 :func:`protocol.serve_cli.make_serve_command`) with ``--bind
 tcp://127.0.0.1:*`` and ``--ready-file``, waits until the endpoint is written
 and the server answers ``ping``, yields ``(endpoint, process)``, and kills and
-reaps the process on exit whatever happened.
+reaps the process on exit whatever happened. A server started with CURVE
+options needs ``security`` (a client hook, :class:`protocol.security.CurveClient`)
+for that readiness ping.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 import zmq
 
 from .codec import decode_reply, encode_request
-from .transport import Heartbeat, make_dealer
+from .transport import Heartbeat, SocketSecurity, make_dealer
 
 __all__ = ["ServerStartError", "ping_raw", "spawn_server"]
 
@@ -28,10 +30,16 @@ class ServerStartError(RuntimeError):
     """The server process did not come up; the message holds the end of its stderr."""
 
 
-def ping_raw(endpoint: str, timeout: float, context: zmq.Context | None = None) -> bool:
+def ping_raw(
+    endpoint: str,
+    timeout: float,
+    context: zmq.Context | None = None,
+    *,
+    security: SocketSecurity | None = None,
+) -> bool:
     """True when a ``ping`` to ``endpoint`` is answered within ``timeout`` seconds."""
     ctx = context or zmq.Context.instance()
-    sock = make_dealer(ctx, endpoint, heartbeat=Heartbeat())
+    sock = make_dealer(ctx, endpoint, heartbeat=Heartbeat(), security=security)
     try:
         sock.send_multipart(encode_request(1, "ping"))
         if not sock.poll(int(timeout * 1000)):
@@ -55,17 +63,22 @@ def spawn_server(
     *,
     env: Mapping[str, str] | None = None,
     cwd: str | Path | None = None,
+    security: SocketSecurity | None = None,
+    log_file: str | Path | None = None,
+    bind: str = "tcp://127.0.0.1:*",
 ) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
-    """Start ``argv + [--bind tcp://127.0.0.1:*, --ready-file F]``; yield (endpoint, Popen).
+    """Start ``argv + [--bind BIND, --ready-file F]``; yield (endpoint, Popen).
 
     ``timeout`` bounds the start (import time included). The server's stderr
-    goes to a temporary file whose tail is in the :class:`ServerStartError`
-    if it does not come up.
+    goes to ``log_file`` (default: a temporary file), whose tail is in the
+    :class:`ServerStartError` if it does not come up. ``bind`` defaults to a
+    free loopback port; a fixed one lets a test restart a server at the same
+    address.
     """
     with tempfile.TemporaryDirectory(prefix="railcosim-srv-") as tmp:
         ready = Path(tmp) / "endpoint"
-        errlog = Path(tmp) / "stderr.log"
-        cmd = [*argv, "--bind", "tcp://127.0.0.1:*", "--ready-file", str(ready)]
+        errlog = Path(log_file) if log_file is not None else Path(tmp) / "stderr.log"
+        cmd = [*argv, "--bind", bind, "--ready-file", str(ready)]
         with open(errlog, "wb") as err:
             proc = subprocess.Popen(
                 cmd,
@@ -76,7 +89,7 @@ def spawn_server(
                 cwd=cwd,
             )
         try:
-            endpoint = _wait_ready(proc, ready, errlog, timeout)
+            endpoint = _wait_ready(proc, ready, errlog, timeout, security)
             yield endpoint, proc
         finally:
             if proc.poll() is None:
@@ -84,7 +97,13 @@ def spawn_server(
             proc.wait(timeout=10)
 
 
-def _wait_ready(proc: subprocess.Popen[bytes], ready: Path, errlog: Path, timeout: float) -> str:
+def _wait_ready(
+    proc: subprocess.Popen[bytes],
+    ready: Path,
+    errlog: Path,
+    timeout: float,
+    security: SocketSecurity | None,
+) -> str:
     deadline = time.monotonic() + timeout
     while not ready.exists():
         if proc.poll() is not None:
@@ -96,7 +115,9 @@ def _wait_ready(proc: subprocess.Popen[bytes], ready: Path, errlog: Path, timeou
             raise ServerStartError(f"server did not bind within {timeout} s:\n{_tail(errlog)}")
         time.sleep(0.02)
     endpoint = ready.read_text().strip()
-    while not ping_raw(endpoint, timeout=max(0.1, min(1.0, deadline - time.monotonic()))):
+    while not ping_raw(
+        endpoint, timeout=max(0.1, min(1.0, deadline - time.monotonic())), security=security
+    ):
         if proc.poll() is not None or time.monotonic() > deadline:
             raise ServerStartError(f"server at {endpoint} does not answer ping:\n{_tail(errlog)}")
     return endpoint

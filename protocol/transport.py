@@ -9,9 +9,12 @@ its connection alive; a hung step is caught by the client's deadline instead.
 
 ``security`` is the hook for CurveZMQ: a callable applied to the socket after
 the standard options and before bind/connect (the only moment CURVE options
-take effect), e.g. one setting ``CURVE_SERVER``/``CURVE_SECRETKEY`` on the
-server and ``CURVE_SERVERKEY``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY`` on the
-client. Nothing else in the package creates protocol sockets.
+take effect): :class:`protocol.security.CurveServer` sets
+``CURVE_SERVER``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY`` and starts the ZAP
+authenticator, :class:`protocol.security.CurveClient` sets
+``CURVE_SERVERKEY``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY``. A hook may also
+have a ``close()`` method, which :class:`~protocol.server.SolverServer` calls
+after closing its socket. Nothing else in the package creates protocol sockets.
 """
 
 from __future__ import annotations
@@ -32,9 +35,11 @@ SocketSecurity = Callable[[zmq.Socket], None]
 class Heartbeat:
     """ZMTP heartbeat settings in seconds (ZMQ_HEARTBEAT_IVL/TIMEOUT/TTL)."""
 
+    # A peer that stops answering (process frozen, host or link down) is dropped 2.0-2.5 s
+    # after its last traffic: PING every 0.5 s, no traffic for 2 s after one.
     ivl: float = 0.5
-    timeout: float = 3.0
-    ttl: float = 3.0
+    timeout: float = 2.0
+    ttl: float = 2.0
 
     def __post_init__(self) -> None:
         if not (self.ivl > 0 and self.timeout > 0 and self.ttl > 0):

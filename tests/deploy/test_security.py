@@ -1,0 +1,302 @@
+"""CurveZMQ security (protocol.security) over real server processes.
+
+::
+
+    master key (admitted) ──CURVE──> upper server (upper.key_secret, clients/ = {master.key})
+    intruder key         ──CURVE──X  refused by ZAP, logged by the server
+    master + wrong key   ──CURVE──X  handshake fails: "authentication failed or server unreachable"
+    plain client         ──NULL───X  refused
+
+Encryption is checked on the wire: a TCP tap between client and server sees
+the op names, variable names and input bytes in a plain session and none of
+them in a CURVE session. A whole oscillator co-simulation with CURVE gives
+results bit-identical to one without (encryption must not change a number).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import threading
+import time
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import OSC_ARGV
+
+from master import cli
+from oscillator_server.solver import example_configure
+from protocol.client import SolverClient, Timeouts
+from protocol.errors import ServerUnreachable
+from protocol.security import CurveClient, load_public_key
+from protocol.solver import CouplingSpec
+from protocol.testing import spawn_server
+
+CONNECT = 3.0  # s: connect timeout of the refused clients; refusals must come well before it
+
+
+def _wait_for_log(path, needle, timeout=3.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        text = path.read_text(errors="replace")
+        if needle in text:
+            return text
+        time.sleep(0.05)
+    return path.read_text(errors="replace")
+
+
+@pytest.fixture(scope="module")
+def servers(keyring, tmp_path_factory):
+    """Two CURVE oscillator servers and two plain ones: name -> (endpoint, log file)."""
+    logs = tmp_path_factory.mktemp("server-logs")
+    out = {}
+    with contextlib.ExitStack() as stack:
+        for name in ("upper", "lower"):
+            log = logs / f"curve-{name}.log"
+            argv = [
+                *OSC_ARGV,
+                "--idle-timeout",
+                "5",
+                "--curve-secret-key",
+                str(keyring.secret(name)),
+                "--curve-clients-dir",
+                str(keyring.clients),
+            ]
+            sec = CurveClient(keyring.master_secret(), keyring.public(name))
+            ep, _ = stack.enter_context(
+                spawn_server(argv, timeout=60, security=sec, log_file=log)
+            )
+            out[f"curve-{name}"] = (ep, log)
+            log = logs / f"plain-{name}.log"
+            argv = [*OSC_ARGV, "--idle-timeout", "5"]
+            ep, _ = stack.enter_context(spawn_server(argv, timeout=60, log_file=log))
+            out[f"plain-{name}"] = (ep, log)
+        yield out
+
+
+def test_keys_generate_writes_a_pair_and_keeps_existing_keys(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(cli.main, ["keys", "generate", "vehicle", "--dir", str(tmp_path / "k")])
+    assert r.exit_code == 0, r.output
+    pub, sec = tmp_path / "k" / "vehicle.key", tmp_path / "k" / "vehicle.key_secret"
+    assert str(pub) in r.output and str(sec) in r.output
+    assert sec.stat().st_mode & 0o077 == 0  # the secret is the owner's only
+    key = load_public_key(pub)
+    assert len(key) == 40 and load_public_key(sec) == key
+    r = runner.invoke(cli.main, ["keys", "generate", "vehicle", "--dir", str(tmp_path / "k")])
+    assert r.exit_code == 1 and "--force" in r.output
+    assert load_public_key(pub) == key  # untouched
+    r = runner.invoke(
+        cli.main, ["keys", "generate", "vehicle", "--dir", str(tmp_path / "k"), "--force"]
+    )
+    assert r.exit_code == 0 and load_public_key(pub) != key
+
+
+def test_bad_curve_options_are_usage_errors_naming_the_file(keyring, tmp_path):
+    runner = CliRunner()
+    serve = ["serve", "oscillator", "--bind", "tcp://127.0.0.1:*"]
+    cases = [
+        (["--curve-secret-key", str(keyring.secret("upper"))], "go together"),
+        (
+            ["--curve-secret-key", str(tmp_path / "nope.key_secret"), "--curve-clients-dir", "."],
+            "nope.key_secret",
+        ),
+        (
+            [
+                "--curve-secret-key",
+                str(keyring.public("upper")),
+                "--curve-clients-dir",
+                str(keyring.clients),
+            ],
+            "holds no secret key",
+        ),
+        (
+            [
+                "--curve-secret-key",
+                str(keyring.secret("upper")),
+                "--curve-clients-dir",
+                str(tmp_path),
+            ],
+            "holds no *.key file",
+        ),
+    ]
+    for extra, needle in cases:
+        r = runner.invoke(cli.main, [*serve, *extra])
+        assert r.exit_code == 2, (extra, r.output)
+        assert needle in r.output, (extra, r.output)
+    r = runner.invoke(
+        cli.main,
+        ["wait", "tcp://127.0.0.1:1", "--curve-server-key", str(keyring.public("upper"))],
+    )
+    assert r.exit_code == 2 and "go together" in r.output
+
+
+def test_unknown_client_key_is_refused_and_logged(servers, keyring):
+    ep, log = servers["curve-upper"]
+    intruder = CurveClient(keyring.secret("intruder"), keyring.public("upper"))
+    for name, sec in (("intruder", intruder), ("plain", None)):
+        c = SolverClient(ep, name, timeouts=Timeouts(connect=CONNECT), security=sec)
+        t0 = time.monotonic()
+        with c, pytest.raises(ServerUnreachable) as info:
+            c.hello()
+        # The server answers the handshake with a refusal: no need to wait for the timeout.
+        assert time.monotonic() - t0 < CONNECT
+        assert "authentication failed or server unreachable" in str(info.value)
+        assert info.value.server == name and info.value.endpoint == ep
+    key = load_public_key(keyring.public("intruder")).decode()
+    text = _wait_for_log(log, f"refused CURVE client {key}")
+    assert "WARNING protocol.security[" in text and f"refused CURVE client {key}" in text
+    # The admitted master is still served.
+    admitted = CurveClient(keyring.master_secret(), keyring.public("upper"))
+    with SolverClient(ep, "master", security=admitted) as c:
+        assert c.hello().result["capabilities"]["name"] == "oscillator"
+
+
+def test_wrong_server_key_fails_the_handshake_within_the_connect_timeout(servers, keyring):
+    ep, log = servers["curve-upper"]
+    wrong = CurveClient(keyring.master_secret(), keyring.public("lower"))
+    c = SolverClient(ep, "upper", timeouts=Timeouts(connect=CONNECT), security=wrong)
+    t0 = time.monotonic()
+    with c, pytest.raises(ServerUnreachable) as info:
+        c.hello()
+    assert time.monotonic() - t0 < CONNECT
+    msg = str(info.value)
+    assert "authentication failed or server unreachable" in msg and "wrong server key" in msg
+    assert "handshake with a client failed" in _wait_for_log(log, "handshake with a client failed")
+    # `railcosim wait` gives up at once on a failed handshake instead of retrying.
+    t0 = time.monotonic()
+    r = CliRunner().invoke(
+        cli.main,
+        [
+            "wait",
+            f"upper={ep}",
+            "--timeout",
+            "30",
+            "--curve-secret-key",
+            str(keyring.master_secret()),
+            "--curve-server-key",
+            str(keyring.public("lower")),
+        ],
+    )
+    assert r.exit_code == 1 and "authentication failed or server unreachable" in r.output
+    assert time.monotonic() - t0 < 5.0
+
+
+class Tap:
+    """A TCP forwarder that records every byte in both directions."""
+
+    def __init__(self, target: str):
+        host, port = target.removeprefix("tcp://").rsplit(":", 1)
+        self.target = (host, int(port))
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.endpoint = f"tcp://127.0.0.1:{self.listener.getsockname()[1]}"
+        self.captured = bytearray()
+        self.lock = threading.Lock()
+        self.socks: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        with contextlib.suppress(OSError):
+            while True:
+                a, _ = self.listener.accept()
+                b = socket.create_connection(self.target)
+                self.socks += [a, b]
+                for src, dst in ((a, b), (b, a)):
+                    threading.Thread(target=self._pump, args=(src, dst), daemon=True).start()
+
+    def _pump(self, src, dst):
+        with contextlib.suppress(OSError):
+            while data := src.recv(65536):
+                with self.lock:
+                    self.captured += data
+                dst.sendall(data)
+        with contextlib.suppress(OSError):
+            dst.shutdown(socket.SHUT_WR)
+
+    def close(self):
+        self.listener.close()
+        for s in self.socks:
+            s.close()
+
+
+def _session_through(tap, name, security):
+    payload = example_configure("x-t", "lower", order=0)
+    model, spec = payload["model"], CouplingSpec.from_wire(payload["coupling"])
+    marker = np.full((1, 1), 1234.5678125)  # an input sample with a recognisable byte pattern
+    with SolverClient(tap.endpoint, name, security=security) as c:
+        c.hello()
+        c.configure(model, spec)
+        c.initialize(0.0)
+        c.step(0.0, 1e-3, {"ballast_force": marker})
+        c.finalize()
+    with tap.lock:
+        return bytes(tap.captured), marker.tobytes()
+
+
+def test_traffic_is_encrypted_on_the_wire(servers, keyring):
+    plain_tap = Tap(servers["plain-upper"][0])
+    curve_tap = Tap(servers["curve-upper"][0])
+    try:
+        wire, marker = _session_through(plain_tap, "plain", None)
+        for needle in (b"configure", b"ballast_force", marker):
+            assert needle in wire, needle  # the tap sees a plain session in clear
+        sec = CurveClient(keyring.master_secret(), keyring.public("upper"))
+        wire, marker = _session_through(curve_tap, "curve", sec)
+        assert len(wire) > 1000  # a whole session went through the tap ...
+        for needle in (b"configure", b"ballast_force", b"hello", marker):
+            assert needle not in wire, needle  # ... and none of it is readable
+    finally:
+        plain_tap.close()
+        curve_tap.close()
+
+
+def _run_demo(path, upper, lower, extra=()):
+    args = ["--log-level", "WARNING", "oscillator", "--t-end", "0.05", "-H", "1e-3"]
+    args += ["--scheme", "jacobi", "--coupling", "x-x", "--order", "2", "--no-progress"]
+    args += ["--upper", upper, "--lower", lower, "-o", str(path), *extra]
+    r = CliRunner().invoke(cli.main, args)
+    assert r.exit_code == 0, r.output
+    return r.output
+
+
+COMPARED = ("time", "outputs", "inputs", "monitor")  # everything but wall-clock statistics
+
+
+def _datasets(path):
+    out = {}
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"] == "completed"
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset) and name.split("/")[0] in COMPARED:
+                out[name] = obj[()]
+
+        f.visititems(visit)
+    return out
+
+
+def test_cosimulation_with_curve_is_bit_identical_to_plain(servers, keyring, tmp_path):
+    plain = tmp_path / "plain.h5"
+    _run_demo(plain, servers["plain-upper"][0], servers["plain-lower"][0])
+    curve = tmp_path / "curve.h5"
+    _run_demo(
+        curve,
+        servers["curve-upper"][0],
+        servers["curve-lower"][0],
+        [
+            "--curve-secret-key",
+            str(keyring.master_secret()),
+            "--curve-server-key",
+            f"upper={keyring.public('upper')}",
+            "--curve-server-key",
+            f"lower={keyring.public('lower')}",
+        ],
+    )
+    a, b = _datasets(plain), _datasets(curve)
+    assert {"time", "outputs/upper/sleeper_motion", "outputs/lower/ground_motion"} <= set(a)
+    assert set(a) == set(b)
+    for name in a:
+        assert a[name].tobytes() == b[name].tobytes(), name  # bit for bit
+    assert a["time"].shape == (51,)
