@@ -396,19 +396,25 @@ class InstabilityAlarm:
         return verdict
 
 
-def coupling_series(outputs: Mapping[str, Mapping[str, Any]]) -> dict[str, np.ndarray]:
+def coupling_series(
+    outputs: Mapping[str, Mapping[str, Any]], *, extra: tuple[str, ...] = ()
+) -> dict[str, np.ndarray]:
     """Named amplitude series from one step's outputs ``role -> variable -> array``.
 
-    Catalogue variables with a [value, rate] pair per point (protocol.variables,
-    e.g. ``ground_motion`` (n, 2)) are split into ``role:var.q`` and
-    ``role:var.dq`` so that one series never mixes units; others are
-    ``role:var``. Variables outside the catalogue pass through whole.
+    Only the catalogue's coupling variables (protocol.variables) are taken,
+    plus any named in ``extra``: solver extras such as receiver histories or
+    wheel positions are not coupling variables and some grow by design.
+    Variables with a [value, rate] pair per point (e.g. ``ground_motion``
+    (n, 2)) are split into ``role:var.q`` and ``role:var.dq`` so that one
+    series never mixes units; others are ``role:var``.
     """
     out: dict[str, np.ndarray] = {}
     for role, arrays in outputs.items():
         for var, value in arrays.items():
-            a = np.asarray(value)
             spec = VARIABLES.get(var)
+            if spec is None and var not in extra:
+                continue
+            a = np.asarray(value)
             if spec is not None and spec.per_point == (2,) and a.ndim >= 1 and a.shape[-1] == 2:
                 for i, suffix in enumerate(PAIR_SUFFIXES):
                     out[f"{role}:{var}.{suffix}"] = a[..., i]

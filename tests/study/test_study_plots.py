@@ -58,7 +58,7 @@ def test_fig7_layout_and_markings(tmp_path):
     assert (tmp_path / "fig7.pdf").read_bytes()[:5] == b"%PDF-"
 
 
-def test_fig8_xx_panels_carry_both_forces(tmp_path):
+def test_fig8_xx_panels_carry_both_forces():
     panels = {}
     for soil in SOILS:
         panels[(soil, "x-t")] = [Curve("X-T GS 1e-3", T, _sine(2e4)),
@@ -71,7 +71,6 @@ def test_fig8_xx_panels_carry_both_forces(tmp_path):
     assert [len(ax.get_lines()) for ax in axes] == [2, 3] * 3
     np.testing.assert_allclose(axes[1].get_lines()[1].get_ydata(), 1e-3 * _sine(1.5e4))  # kN
     assert axes[0].get_ylabel() == "ballast force on soil (kN)"
-    assert all(p.stat().st_size > 0 for p in plots.save_figure(fig, tmp_path / "f8", dpi=DPI))
 
 
 def test_fig9_two_columns(tmp_path):
@@ -82,7 +81,8 @@ def test_fig9_two_columns(tmp_path):
     assert [ax.get_title() for ax in axes] == ["X–T", "X–X"]
     assert [len(ax.get_lines()) for ax in axes] == [4, 2]
     assert axes[0].get_ylabel() == "vehicle displacement q_v (mm)"
-    assert plots.save_figure(fig, tmp_path / "sub" / "f9", dpi=DPI)[0].exists()
+    (png,) = plots.save_figure(fig, tmp_path / "sub" / "f9", ("png",), dpi=DPI)
+    assert png.exists() and png.stat().st_size > 0  # parents created
 
 
 def test_ppv_figures_mark_unstable_runs(tmp_path):

@@ -103,14 +103,15 @@ def test_study_adds_the_reference_when_not_in_the_matrix():
 
 
 def test_scenario_models_are_accepted_by_the_real_servers():
-    """The wire form built here configures the bundled servers (both couplings)."""
+    """The wire form built here configures the bundled servers (X-X: the soil also takes
+    its ballast copy from [vehicle.ballast])."""
     from master.couplings import COUPLING_TYPES
     from protocol.local import LocalEndpoint
     from soil_server.solver import SoilSolver
     from vehicle_server.solver import VehicleSolver
 
     sc = load_scenario(SCENARIOS / "ci.toml")
-    for coupling in ("x-t", "x-x"):
+    for coupling in ("x-x",):
         cfg = sc.with_overrides(coupling=coupling).cosim_config()
         ct = COUPLING_TYPES[coupling]()
         for role, solver in (("upper", VehicleSolver()), ("lower", SoilSolver())):

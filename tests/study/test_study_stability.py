@@ -233,13 +233,16 @@ def test_times_must_increase():
 
 
 def test_coupling_series_splits_motion_pairs():
-    out = coupling_series({
-        "lower": {"ground_motion": np.array([[1.0, -2.0], [3.0, 4.0]])},
-        "upper": {"ballast_force": np.array([5.0, 6.0])},
-    })
+    outputs = {
+        "lower": {"ground_motion": np.array([[1.0, -2.0], [3.0, 4.0]]),
+                  "receiver_times": np.array([0.1, 0.2])},
+        "upper": {"ballast_force": np.array([5.0, 6.0]), "wheel_position": np.array([3.0])},
+    }
+    out = coupling_series(outputs)
     assert sorted(out) == ["lower:ground_motion.dq", "lower:ground_motion.q",
-                           "upper:ballast_force"]
+                           "upper:ballast_force"]  # solver extras are not coupling variables
     np.testing.assert_array_equal(out["lower:ground_motion.dq"], [-2.0, 4.0])
+    assert "upper:wheel_position" in coupling_series(outputs, extra=("wheel_position",))
 
 
 def test_fit_growth_on_exact_exponential():
