@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from protocol.endpoint import Endpoint, Reply
-from protocol.errors import CosimError, SetupError
+from protocol.errors import CosimError, RunError, SetupError
 from protocol.solver import COUPLING_ROLES
 
 from .config import CosimConfig
@@ -157,7 +157,8 @@ class Cosimulation:
         except CosimError as exc:
             if self.results is not None:
                 self.results.fail(str(exc))
-            self._finalize_survivors(exc)
+            if isinstance(exc, RunError):  # sessions are RUNNING: end the healthy ones
+                self._finalize_survivors(exc)
             raise
         except KeyboardInterrupt:
             if self.results is not None:

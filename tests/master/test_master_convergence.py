@@ -41,6 +41,9 @@ from master.oscillator_demo import oscillator_errors
 from master.schemes import SCHEMES
 from oscillator_server.params import OscillatorParams
 
+# the session fixture oscillator_servers (two servers shared by the socket tests)
+pytest_plugins = ["master_servers"]
+
 HS = (4e-3, 2e-3, 1e-3)
 T_END = 0.2
 SLOPE_TOL = 0.15

@@ -17,6 +17,9 @@ from __future__ import annotations
 import pytest
 from test_master_convergence import CASES, slope, sweep
 
+# the session fixture oscillator_servers (two servers shared by the socket tests)
+pytest_plugins = ["master_servers"]
+
 
 @pytest.mark.parametrize("scheme, coupling, order", CASES)
 def test_energy_residual_vanishes_with_h(oscillator_servers, scheme, coupling, order):

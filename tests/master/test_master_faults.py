@@ -16,7 +16,7 @@ import time
 
 import h5py
 import pytest
-from conftest import OSCILLATOR_ARGV, VARIANT_ARGV
+from master_servers import OSCILLATOR_ARGV, VARIANT_ARGV
 
 from master.config import CosimConfig
 from master.cosimulation import Cosimulation

@@ -18,6 +18,9 @@ from oscillator_server.params import OscillatorParams
 from oscillator_server.solver import OscillatorSolver
 from protocol.local import LocalEndpoint
 
+# the session fixture oscillator_servers (two servers shared by the socket tests)
+pytest_plugins = ["master_servers"]
+
 P = OscillatorParams()
 MODELS = {"upper": P.to_mapping(), "lower": P.to_mapping()}
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import VARIANT_ARGV, server_pair
+from master_servers import VARIANT_ARGV, server_pair
 
 from master.config import CosimConfig
 from master.cosimulation import Cosimulation

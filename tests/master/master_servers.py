@@ -1,8 +1,11 @@
-"""Fixtures for the master tests: solver servers in their own processes.
+"""Solver servers in their own processes for the master's socket tests.
 
-The helper modules (master_fakes, the oscillator variants server) live beside
-the tests; there is no tests/__init__.py, because a package named "master"
-there would shadow the real one.
+Imported by name (``from master_servers import ...``; pytest puts this
+folder on sys.path for its test modules). There is deliberately no
+conftest.py here: several test folders may have one, and which module
+``import conftest`` finds then depends on the collection order. There is no
+tests/__init__.py either: a package named "master" there would shadow the
+real one.
 """
 
 from __future__ import annotations
@@ -14,7 +17,6 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).parent
-sys.path.insert(0, str(HERE))
 
 OSCILLATOR_ARGV = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
 VARIANT_ARGV = [
@@ -50,6 +52,10 @@ def server_pair(upper_argv, lower_argv, *, step_timeout=20.0, lower_step_timeout
 
 @pytest.fixture(scope="session")
 def oscillator_servers():
-    """Two healthy oscillator servers, shared by the socket tests of the session."""
+    """Two healthy oscillator servers, shared by every socket test of the session.
+
+    Test modules load this module as a plugin (``pytest_plugins =
+    ["master_servers"]``), so there is one fixture definition and one pair.
+    """
     with server_pair(OSCILLATOR_ARGV, OSCILLATOR_ARGV) as (eps, _):
         yield eps
