@@ -1,37 +1,51 @@
 """railcosim wire protocol: messages, codec, runtime, client, Solver contract.
 
 Imports no physics. See PROTOCOL.md for the normative specification.
+
+The names below are loaded lazily (PEP 562): a physics package that imports
+``protocol.solver`` or ``protocol.errors`` must not pull in ZeroMQ through
+this ``__init__`` (physics knows no ZeroMQ; STYLE principle 6).
 """
 
-from .client import SolverClient, Timeouts, gather
-from .codec import PROTOCOL_VERSION, Limits
-from .endpoint import Endpoint, Reply, StepStats
-from .local import LocalEndpoint
-from .runtime import SolverRuntime, State
-from .server import SolverServer
-from .signals import InputSignal
-from .solver import Capabilities, ConfigureResult, CouplingSpec, OutputInfo, Solver, StepResult
-from .transport import Heartbeat
+from __future__ import annotations
 
-__all__ = [
-    "PROTOCOL_VERSION",
-    "Capabilities",
-    "ConfigureResult",
-    "CouplingSpec",
-    "Endpoint",
-    "Heartbeat",
-    "InputSignal",
-    "Limits",
-    "LocalEndpoint",
-    "OutputInfo",
-    "Reply",
-    "Solver",
-    "SolverClient",
-    "SolverRuntime",
-    "SolverServer",
-    "State",
-    "StepResult",
-    "StepStats",
-    "Timeouts",
-    "gather",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "SolverClient": "client",
+    "Timeouts": "client",
+    "gather": "client",
+    "PROTOCOL_VERSION": "codec",
+    "Limits": "codec",
+    "Endpoint": "endpoint",
+    "Reply": "endpoint",
+    "StepStats": "endpoint",
+    "LocalEndpoint": "local",
+    "SolverRuntime": "runtime",
+    "State": "runtime",
+    "SolverServer": "server",
+    "InputSignal": "signals",
+    "Capabilities": "solver",
+    "ConfigureResult": "solver",
+    "CouplingSpec": "solver",
+    "OutputInfo": "solver",
+    "Solver": "solver",
+    "StepResult": "solver",
+    "Heartbeat": "transport",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'protocol' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
