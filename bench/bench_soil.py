@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import time
 import tracemalloc
@@ -143,6 +144,8 @@ def main() -> None:
     ap.add_argument("--no-hht", action="store_true")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    log.info("load average at start: %.2f (2 cores; other jobs inflate every figure)",
+             os.getloadavg()[0])
     rows = [bench_explicit(float(s), args.repeats) for s in args.sizes.split(",")]
     log.info(
         "%10s %11s %14s %11s %14s %7s %9s %9s %8s",
@@ -181,6 +184,9 @@ def main() -> None:
             1e3 * h["solve_s"],
             1e3 * h["step_s"],
         )
+
+
+    log.info("load average at end: %.2f", os.getloadavg()[0])
 
 
 if __name__ == "__main__":

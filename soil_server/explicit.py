@@ -9,8 +9,8 @@ limit of their own):
     u_{n+1}   = u_n + dt v_{n+1/2}
 
 The state kept is (w, v, K w) plus the rigid DOFs (q, dq/dt at half steps): u is
-w - beta v. One microstep is one pass of :func:`kernels.explicit_update`, the
-rigid-surface fix-up and one :func:`kernels.stencil_apply`.
+w - beta v. One microstep is one call of :func:`kernels.explicit_microstep` (the
+node update and the rigid-surface fix-up) and one :func:`kernels.stencil_apply`.
 
 Stable microstep (Belytschko, Liu & Moran, *Nonlinear FE*, §6.3, central
 difference with damping): dt <= 2/omega_max * (sqrt(1 + xi^2) - xi), with
@@ -38,13 +38,7 @@ import numpy as np
 from protocol.errors import Divergence
 
 from .integrator import Forcing, Integrator, StepRecord
-from .kernels import (
-    explicit_update,
-    gather_receivers,
-    rigid_tentative,
-    rigid_update,
-    stencil_apply,
-)
+from .kernels import explicit_microstep, gather_receivers, rigid_tentative, stencil_apply
 from .parameters import IntegratorParameters
 from .system import SoilSystem
 
@@ -143,23 +137,12 @@ class ExplicitIntegrator(Integrator):
         for j in range(n):
             tau = t + j * dt
             forcing.rigid_force(tau, self._f)
-            explicit_update(self.Kw, self.v, self.w, A1, A2, self.beta, dt, self.vbound, self._bad)
-            rigid_update(
-                self._Kz,
-                self._vz,
-                self._wz,
-                rig.ptr,
-                rig.nodes,
-                self.system.rigid_mass,
-                self.k_extra,
-                self.d_extra,
-                self._f,
-                self.q,
-                self.vq,
-                self.beta,
-                dt,
-            )
-            if self._bad.any() or not np.all(np.abs(self.vq) <= self.vbound):
+            ok = explicit_microstep(
+                self.Kw, self.v, self.w, A1, A2, self.beta, dt, self.vbound, self._bad,
+                self._Kz, self._vz, self._wz, rig.ptr, rig.nodes, self.system.rigid_mass,
+                self.k_extra, self.d_extra, self._f, self.q, self.vq,
+            )  # fmt: skip
+            if not ok:
                 self._rollback(count0)
                 raise Divergence(
                     f"soil velocity exceeds {self.vbound:g} m/s (or is not finite) in the "

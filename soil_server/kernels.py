@@ -404,3 +404,26 @@ def interior_zero_pattern_holds(S: np.ndarray) -> bool:
                         if a != b and not (off[a] and off[b]) and abs(blk[a, b]) > tol:
                             return False
     return True
+
+
+@njit(fastmath=_FM, cache=True)
+def explicit_microstep(
+    Kw, v, w, A1, A2, beta, dt, vbound, bad, Kz, vz, wz, ptr, nodes, mass, k_x, d_x, f_up, q, vq
+):  # pragma: no cover - compiled
+    """One explicit microstep but the K*w pass: node update, then the rigid surfaces.
+
+    :func:`explicit_update` over the grid, then :func:`rigid_update` (which
+    overwrites the footprint nodes' vertical motion), in one call so the Python
+    loop pays one dispatch (the grid pass keeps its own prange). Returns False when
+    a velocity left [-vbound, vbound].
+    """
+    explicit_update(Kw, v, w, A1, A2, beta, dt, vbound, bad)
+    rigid_update(Kz, vz, wz, ptr, nodes, mass, k_x, d_x, f_up, q, vq, beta, dt)
+    ok = True
+    for line in range(bad.shape[0]):
+        if bad[line]:
+            ok = False
+    for r in range(vq.shape[0]):
+        if not (abs(vq[r]) <= vbound):
+            ok = False
+    return ok
