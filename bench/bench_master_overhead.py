@@ -36,6 +36,7 @@ the per-step median within a run).
 from __future__ import annotations
 
 import contextlib
+import json
 import statistics
 import subprocess
 import sys
@@ -317,8 +318,10 @@ def mosaik_sim_main(argv: list[str]) -> None:
                 }
             )
 
-        def init(self, sid, time_resolution=1.0, H=1e-3):
+        def init(self, sid, time_resolution=1.0, H=1e-3, out="", steps=0):
             self.H = H
+            self.out_path = out
+            self.steps = steps
             return self.meta
 
         def create(self, num, model, role):
@@ -337,6 +340,9 @@ def mosaik_sim_main(argv: list[str]) -> None:
             (value,) = next(iter(inputs.values()))[self.input].values()
             sig = InputSignal(t, self.H, np.asarray(value, dtype=float)[None])
             self.out = self.solver.step(t, self.H, {self.input: sig}).outputs
+            if time + 1 == self.steps and self.out_path:  # final state, for the check
+                Path(self.out_path).write_text(
+                    json.dumps({k: v.tolist() for k, v in self.out.items()}))
             return time + 1
 
         def get_data(self, outputs):
@@ -347,35 +353,30 @@ def mosaik_sim_main(argv: list[str]) -> None:
 
 
 def mosaik_run(steps: int, H: float):
+    """Seconds per step, and the final outputs of both masses."""
     import mosaik
     from loguru import logger
 
-    logger.remove()
-    cmd = f"{sys.executable} {HERE} mosaik-sim %(addr)s"
-    world = mosaik.World({"Mass": {"cmd": cmd}})
-    up = world.start("Mass", H=H).Mass(role="upper")
-    lo = world.start("Mass", H=H).Mass(role="lower")
-    # Gauss-Seidel, upper first: mass 2 uses mass 1's new force in the same
-    # step; mass 1 uses mass 2's motion from the previous step (time-shifted).
-    world.connect(up, lo, "ballast_force")
     from oscillator_server.params import OscillatorParams
 
+    logger.remove()
     p = OscillatorParams()
-    world.connect(
-        lo,
-        up,
-        "ground_motion",
-        time_shifted=True,
-        initial_data={"ground_motion": [[p.x0[1], p.v0[1]]]},
-    )
-    collected = []
-
-    t0 = time.perf_counter()
-    world.run(until=steps, print_progress=False)
-    wall = time.perf_counter() - t0
-    with contextlib.suppress(Exception):
-        world.shutdown()
-    return wall / steps, collected
+    with tempfile.TemporaryDirectory() as tmp:
+        outs = {r: str(Path(tmp) / f"{r}.json") for r in ("upper", "lower")}
+        cmd = f"{sys.executable} {HERE} mosaik-sim %(addr)s"
+        world = mosaik.World({"Mass": {"cmd": cmd}})
+        up = world.start("Mass", H=H, out=outs["upper"], steps=steps).Mass(role="upper")
+        lo = world.start("Mass", H=H, out=outs["lower"], steps=steps).Mass(role="lower")
+        # Gauss-Seidel, upper first: mass 2 uses mass 1's new force in the same
+        # step; mass 1 uses mass 2's motion from the previous step (time-shifted).
+        world.connect(up, lo, "ballast_force")
+        world.connect(lo, up, "ground_motion", time_shifted=True,
+                      initial_data={"ground_motion": [[p.x0[1], p.v0[1]]]})
+        t0 = time.perf_counter()
+        world.run(until=steps, print_progress=False)
+        wall = time.perf_counter() - t0
+        final = {r: json.loads(Path(f).read_text()) for r, f in outs.items()}
+    return wall / steps, final
 
 
 def railcosim_oscillator(steps: int, H: float):
@@ -410,15 +411,18 @@ def part2(steps: int, repeats: int) -> None:
     print(f"== part 2: two-mass oscillator, Gauss-Seidel, ZOH, X-T, {steps} steps, H = {H}")
     ours, theirs = [], []
     for _ in range(repeats):
-        t_ours, _res = railcosim_oscillator(steps, H)
-        t_mosaik, _ = mosaik_run(steps, H)
+        t_ours, res = railcosim_oscillator(steps, H)
+        t_mosaik, final = mosaik_run(steps, H)
         ours.append(t_ours)
         theirs.append(t_mosaik)
-    a, b = statistics.median(ours), statistics.median(theirs)
-    print(
-        f"  railcosim {a * 1e6:9.1f} us/step   mosaik {b * 1e6:9.1f} us/step   "
-        f"mosaik/railcosim = {b / a:5.1f}x"
+    # the same computation: mass 1 and mass 2 at t_end agree
+    same = all(
+        np.allclose(res.record.steps[-1].outputs[r][v], final[r][v], rtol=1e-9, atol=1e-12)
+        for r, v in (("upper", "sleeper_motion"), ("lower", "ground_motion"))
     )
+    a, b = statistics.median(ours), statistics.median(theirs)
+    print(f"  railcosim {a * 1e6:9.1f} us/step   mosaik {b * 1e6:9.1f} us/step   "
+          f"mosaik/railcosim = {b / a:5.1f}x   same final state: {same}")
 
 
 def main(argv: list[str]) -> None:
