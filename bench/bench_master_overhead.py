@@ -217,6 +217,16 @@ def part1(steps: int, repeats: int) -> None:
                 )
                 for r in ("upper", "lower")
             ]
+            if n_points < 1000:  # the protocol's floor: one op without arrays
+                pings = []
+                for _ in range(n_steps):
+                    t0 = time.perf_counter()
+                    eps["upper"].ping()
+                    pings.append(time.perf_counter() - t0)
+                raw1 = raw_steps(raws[:1], [8], "gauss-seidel", n_steps)
+                print(f"{'(ping, no data)':>14s} {'one server':>13s} {np.median(raw1) * 1e6:9.1f} "
+                      f"{np.median(pings) * 1e6:10.1f} {np.median(pings) / np.median(raw1):6.2f}"
+                      "   <- SolverClient.ping vs raw round trip")
             for scheme in ("jacobi", "gauss-seidel"):
                 r_raw, r_master, r_res = [], [], []
                 for _ in range(repeats):
