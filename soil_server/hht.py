@@ -20,6 +20,7 @@ frequency c_s / (n_per_wavelength h). Receivers are sampled at the microstep end
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -87,8 +88,6 @@ class HHTIntegrator(Integrator):
         """The factorised effective matrix for microstep dt (cached)."""
         got = self._factors.get(dt)
         if got is None:
-            import time
-
             c1 = (1.0 + self.alpha) * self.g * dt
             c2 = (1.0 + self.alpha) * self.b * dt * dt
             A = (c1 * self.beta_d + c2) * self.K + sp.diags(self.m + c1 * self.dx + c2 * self.kx)

@@ -31,12 +31,17 @@ if "NUMBA_THREADING_LAYER" not in os.environ:
     numba.config.THREADING_LAYER = "workqueue"
 
 __all__ = [
+    "csr_matvec",
+    "explicit_microstep",
     "explicit_update",
     "gather_receivers",
+    "interior_zero_pattern_holds",
+    "rigid_tentative",
     "rigid_update",
     "stencil_apply",
     "stencil_count",
     "stencil_fill",
+    "stencil_to_csr",
 ]
 
 _FM = {"contract"}

@@ -22,9 +22,9 @@ reproduces a co-simulated one up to the coupling error.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
@@ -238,5 +238,5 @@ class SoilSystem:
             "receiver_names": list(self.receivers.names),
             "receiver_positions": self.receivers.positions.tolist(),
             "memory_estimate_bytes": self.memory_bytes,
-            "threads": int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)),
+            "threads": numba.get_num_threads(),
         }
