@@ -101,6 +101,12 @@ class CouplingSpec:
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> CouplingSpec:
+        # Counts must be integers on the wire: int() would truncate 2.7 to 2, take True
+        # for 1 and overflow on infinity.
+        for key in ("input_order", "n_points"):
+            v = d.get(key)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
+                raise InvalidArgument(f"coupling.{key}", f"must be an integer, got {v!r}")
         try:
             return cls(
                 type=str(d["type"]),
