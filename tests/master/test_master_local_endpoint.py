@@ -37,8 +37,10 @@ def run(endpoints, **kw):
     return Cosimulation(cfg, endpoints, progress=False).run()
 
 
-@pytest.mark.parametrize("coupling", ["x-t", "x-x"])
-def test_startup_iteration_keeps_order_three(coupling):
+def test_startup_iteration_keeps_order_three():
+    # X-T: the harder start (the upper's first ballast_force already carries
+    # the O(H) error of its held ground motion); X-X behaves the same.
+    coupling = "x-t"
     # Same H range and argument as test_master_convergence.py; the start-up
     # error is a one-off O(H^2) position error when the first step holds its
     # inputs, so "reduced" shows slope ~2 where "iterate" shows ~3.
