@@ -9,7 +9,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from master.config import CosimConfig
 from master.cosimulation import Cosimulation
