@@ -4,6 +4,7 @@
 Run by hand (not a test)::
 
     python bench/bench_soil.py [--sizes 50e3,200e3,500e3,2e6] [--repeats 7] [--no-hht]
+                               [--threads N]
 
 For each target size a box of 8-node hexahedra (h = 0.3 m, the model's own
 absorbing boundary, 3 rigid footprints, 22 receivers) is built and timed:
@@ -32,6 +33,7 @@ import statistics
 import time
 import tracemalloc
 
+import numba
 import numpy as np
 
 from soil_server.explicit import ExplicitIntegrator
@@ -142,10 +144,21 @@ def main() -> None:
     ap.add_argument("--sizes", default="50e3,200e3,500e3,2e6")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--no-hht", action="store_true")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="numba threads for the explicit kernels (default: all cores)",
+    )
     args = ap.parse_args()
+    if args.threads is not None:
+        numba.set_num_threads(args.threads)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    log.info("load average at start: %.2f (2 cores; other jobs inflate every figure)",
-             os.getloadavg()[0])
+    log.info(
+        "load average at start: %.2f (2 cores; other jobs inflate every figure); %d numba threads",
+        os.getloadavg()[0],
+        numba.get_num_threads(),
+    )
     rows = [bench_explicit(float(s), args.repeats) for s in args.sizes.split(",")]
     log.info(
         "%10s %11s %14s %11s %14s %7s %9s %9s %8s",
@@ -184,7 +197,6 @@ def main() -> None:
             1e3 * h["solve_s"],
             1e3 * h["step_s"],
         )
-
 
     log.info("load average at end: %.2f", os.getloadavg()[0])
 
