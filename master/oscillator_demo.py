@@ -50,7 +50,15 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-SERVER_ARGV = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
+# --exit-with-parent: if this master is killed, the servers it spawned do not outlive it.
+SERVER_ARGV = [
+    sys.executable,
+    "-m",
+    "oscillator_server",
+    "--log-level",
+    "WARNING",
+    "--exit-with-parent",
+]
 
 
 @dataclass(frozen=True)

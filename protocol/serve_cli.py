@@ -11,7 +11,7 @@ Standard options: ``--bind`` (default ``tcp://*:5601``), ``--ready-file``
 (receives the bound endpoint once the socket is bound, written atomically;
 with ``--bind tcp://127.0.0.1:*`` that is how a parent learns the port),
 ``--log-level``, ``--idle-timeout``, ``--exit-after-session``,
-``--max-message-bytes``, and CurveZMQ security (:mod:`protocol.security`):
+``--exit-with-parent``, ``--max-message-bytes``, and CurveZMQ security (:mod:`protocol.security`):
 ``--curve-secret-key`` (the server's ``.key_secret``) with
 ``--curve-clients-dir`` (the public keys of the masters allowed in).
 Logging goes to stderr; stdout stays unused.
@@ -73,6 +73,7 @@ def _serve(
         idle_timeout=opts["idle_timeout"],
         on_session_end="exit" if opts["exit_after_session"] else "accept",
         security=security,
+        exit_with_parent=opts["exit_with_parent"],
     )
 
     def _stop(signum: int, frame: Any) -> None:
@@ -136,6 +137,12 @@ def make_serve_command(
             is_flag=True,
             default=False,
             help="Exit once a session is finalized (instead of accepting the next).",
+        ),
+        click.Option(
+            ["--exit-with-parent"],
+            is_flag=True,
+            default=False,
+            help="Exit when the parent process dies (for servers a master spawns itself).",
         ),
         click.Option(
             ["--max-message-bytes"],

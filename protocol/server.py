@@ -19,13 +19,16 @@ session owner's connection closes (master killed: TCP reset; master frozen
 or link down: ZMTP heartbeat timeout): the session is kept for
 ``idle_timeout`` seconds so that the same master can reconnect, then it is
 finalized and dropped (logged), and the server accepts a new session, or
-exits when ``on_session_end="exit"`` (PROTOCOL.md §9).
+exits when ``on_session_end="exit"`` (PROTOCOL.md §9). With
+``exit_with_parent`` (a server spawned by its master) it exits as soon as
+its parent process is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import threading
 import time
 from typing import Any, ClassVar, Literal
@@ -73,6 +76,7 @@ class SolverServer:
         on_session_end: Literal["accept", "exit"] = "accept",
         context: zmq.Context | None = None,
         security: SocketSecurity | None = None,
+        exit_with_parent: bool = False,
     ):
         if on_session_end not in ("accept", "exit"):
             raise ValueError(f"on_session_end must be 'accept' or 'exit', got {on_session_end!r}")
@@ -100,6 +104,9 @@ class SolverServer:
             _close_security(security)  # e.g. the port is taken: stop a started authenticator
             raise
         self._security = security
+        # A server spawned by a master exits when that master dies, whatever killed it
+        # (the kernel re-parents an orphan, so the parent pid changes).
+        self._parent_pid = os.getppid() if exit_with_parent else None
         self.endpoint: str = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
         self._poller = zmq.Poller()
@@ -132,6 +139,9 @@ class SolverServer:
                 if frames is not None and self._serve_one(frames):
                     break
                 if self._owner_lost_at is not None and self._abandoned():
+                    break
+                if self._parent_pid is not None and os.getppid() != self._parent_pid:
+                    log.warning("parent process %d is gone: exiting", self._parent_pid)
                     break
         finally:
             self._serving = False

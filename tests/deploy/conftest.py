@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,3 +121,23 @@ def run_cli(args: list[str], *, tag: str, timeout: float = 120.0, **kw):
         stdin=subprocess.DEVNULL,
         **kw,
     )
+
+
+def spawn_all(stack: contextlib.ExitStack, starts: list) -> list:
+    """Enter several ``spawn_server(...)`` context managers at once (their imports dominate).
+
+    Returns their ``(endpoint, Popen)`` in order; every one that started is exited (killed
+    and reaped) with ``stack``, also when another failed to start.
+    """
+    with ThreadPoolExecutor(len(starts)) as pool:
+        futures = [pool.submit(cm.__enter__) for cm in starts]
+        out, failure = [], None
+        for cm, fut in zip(starts, futures, strict=True):
+            try:
+                out.append(fut.result())
+                stack.push(cm)
+            except Exception as exc:
+                failure = failure or exc
+    if failure is not None:
+        raise failure
+    return out
