@@ -1,9 +1,10 @@
 """A serve command for the fault tests: an oscillator mass with cost, or one that hangs.
 
 ``--step-delay S``: sleep S seconds in every step, so a run lasts long enough
-to be interrupted from outside. ``--hang-at-step N``: at step N (0-based) log
-"hanging in step N" (INFO) and sleep far past any deadline, as a solver stuck
-in a loop would. Run as a script: ``python fault_server.py --bind ...``.
+to be interrupted from outside (the first step of a session is logged at
+INFO). ``--hang-at-step N``: at step N (0-based) log "hanging in step N"
+(INFO) and sleep far past any deadline, as a solver stuck in a loop would.
+Run as a script: ``python fault_server.py --bind ...``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,13 @@ class FaultSolver(OscillatorSolver):
         self.hang_at_step = hang_at_step
         self.steps_done = 0
 
+    def _initialize_impl(self, t0):
+        self.steps_done = 0  # counted per session: a server may serve several
+        return super()._initialize_impl(t0)
+
     def _step_impl(self, t, H, inputs):
+        if self.steps_done == 0:
+            log.info("first step of the session")  # a test can wait for the run to be going
         if self.steps_done == self.hang_at_step:
             log.info("hanging in step %d", self.steps_done)
             time.sleep(3600)

@@ -65,9 +65,7 @@ def servers(keyring, tmp_path_factory):
                 str(keyring.clients),
             ]
             sec = CurveClient(keyring.master_secret(), keyring.public(name))
-            ep, _ = stack.enter_context(
-                spawn_server(argv, timeout=60, security=sec, log_file=log)
-            )
+            ep, _ = stack.enter_context(spawn_server(argv, timeout=60, security=sec, log_file=log))
             out[f"curve-{name}"] = (ep, log)
             log = logs / f"plain-{name}.log"
             argv = [*OSC_ARGV, "--idle-timeout", "5"]
