@@ -1,0 +1,218 @@
+"""docker-compose.yml: valid for docker-compose v1, and every command it runs is real.
+
+There is no Docker engine here. ``docker-compose config`` (when the binary
+exists) proves the file is what compose v1 accepts and resolves the
+``${VAR:-default}`` settings; then every command the services run — the
+plain ones and the commented-out CURVE variants (``# CURVE command: [...]``)
+— is invoked with the same arguments, only endpoints, key and results paths
+replaced by local ones:
+
+* ``serve vehicle`` / ``serve soil``: started for real (bound to an
+  ephemeral loopback port instead of ``tcp://*:PORT``) and greeted;
+* the master's ``railcosim wait ...``: run against those servers;
+* the master's ``railcosim run ...``: parsed and validated by click without
+  running the scenario (a real run of quick.toml takes minutes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shlex
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import PY, new_tag, run_cli, spawn_all, tagged_env, wait_no_tagged_processes
+
+from master import cli
+from protocol.client import SolverClient
+from protocol.security import CurveClient, generate_keys
+from protocol.testing import spawn_server
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = ROOT / "docker-compose.yml"
+IMAGE_ENTRYPOINT = ["railcosim"]  # Dockerfile ENTRYPOINT
+SERVERS = ("vehicle", "soil")
+RUN_LANDS = "railcosim run lands with issue 5"
+
+
+def interpolate(text: str, env: dict[str, str]) -> str:
+    """compose's ``${VAR:-default}`` / ``${VAR}`` substitution (all this file uses)."""
+    return re.sub(r"\$\{(\w+)(?::-([^}]*))?\}", lambda m: env.get(m[1]) or (m[2] or ""), text)
+
+
+def compose_services(env: dict[str, str]) -> dict:
+    return yaml.safe_load(interpolate(COMPOSE.read_text(), env))["services"]
+
+
+def curve_commands(env: dict[str, str]) -> dict[str, list[str]]:
+    """service -> the command of its ``# CURVE command: [...]`` comment line."""
+    out, service = {}, None
+    for line in interpolate(COMPOSE.read_text(), env).splitlines():
+        m = re.match(r"^  (\w+):\s*$", line)
+        if m:
+            service = m[1]
+        m = re.match(r"^\s*# CURVE (command: .*)$", line)
+        if m:
+            out[service] = yaml.safe_load(m[1])["command"]
+    return out
+
+
+def railcosim_commands(entrypoint: list[str] | None, command: list[str]) -> list[list[str]]:
+    """The railcosim argument lists a service runs (its shell script split on ``&&``)."""
+    entrypoint = entrypoint or IMAGE_ENTRYPOINT
+    if entrypoint == IMAGE_ENTRYPOINT:
+        return [list(command)]
+    assert entrypoint == ["/bin/sh", "-c"], entrypoint
+    out = []
+    for part in " ".join(command).split("&&"):
+        words = shlex.split(part)
+        if words[0] == "exec":
+            words = words[1:]
+        assert words[0] == "railcosim", f"not a railcosim command: {part!r}"
+        out.append(words[1:])
+    return out
+
+
+def commands(variant: str, env: dict[str, str] | None = None) -> dict[str, list[list[str]]]:
+    env = {} if env is None else env
+    services = compose_services(env)
+    curve = curve_commands(env)
+    assert set(services) == {"vehicle", "soil", "master"} and set(curve) == set(services)
+    return {
+        name: railcosim_commands(
+            svc.get("entrypoint"), svc["command"] if variant == "plain" else curve[name]
+        )
+        for name, svc in services.items()
+    }
+
+
+@pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose not installed")
+def test_docker_compose_v1_accepts_the_file_and_resolves_the_settings():
+    env = {**os.environ, "VEHICLE_PORT": "7001", "SOIL_PORT": "7002", "SCENARIO": "s.toml"}
+    for e in (
+        {k: v for k, v in os.environ.items() if k not in ("VEHICLE_PORT", "SOIL_PORT")},
+        env,
+    ):
+        r = subprocess.run(
+            ["docker-compose", "-f", str(COMPOSE), "config"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            env=e,
+            timeout=60,
+        )
+        assert r.returncode == 0, r.stderr
+        resolved = yaml.safe_load(r.stdout)["services"]
+        ours = compose_services(e)
+        for name in ("vehicle", "soil", "master"):  # our substitution is compose's
+            assert resolved[name]["command"] == ours[name]["command"], name
+    assert resolved["vehicle"]["command"][3] == "tcp://*:7001"
+    assert "tcp://soil:7002" in resolved["master"]["command"][0]
+    assert "run s.toml" in resolved["master"]["command"][0]
+    assert resolved["master"]["volumes"][0].endswith(":/results:rw")
+
+
+def test_defaults_master_waits_for_both_servers_then_runs_on_the_volume():
+    for variant in ("plain", "curve"):
+        cmds = commands(variant)
+        assert cmds["vehicle"][0][:4] == ["serve", "vehicle", "--bind", "tcp://*:5601"]
+        assert cmds["soil"][0][:4] == ["serve", "soil", "--bind", "tcp://*:5602"]
+        (wait, run) = cmds["master"]
+        assert wait[:3] == ["wait", "vehicle=tcp://vehicle:5601", "soil=tcp://soil:5602"]
+        assert run[:2] == ["run", "scenarios/quick.toml"]
+        assert run[run.index("--out") + 1].startswith("/results/")
+        assert (ROOT / run[1]).is_file()  # the default scenario exists in the image's tree
+
+
+# ---- invoking the commands, endpoints and paths made local ------------------------------
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory):
+    """The ./keys layout the compose comments describe."""
+    root = tmp_path_factory.mktemp("keys")
+    for name in ("vehicle", "soil", "master"):
+        generate_keys(name, root / name)
+    (root / "clients").mkdir()
+    shutil.copy(root / "master" / "master.key", root / "clients")
+    return root
+
+
+def localize(args: list[str], keys: Path, endpoints: dict[str, str], out: Path) -> list[str]:
+    """Container paths and endpoints -> this machine's (nothing else changes)."""
+    res = []
+    for a in args:
+        a = a.replace("/keys/", f"{keys}/").replace("/results/", f"{out}/")
+        for name, ep in endpoints.items():
+            a = re.sub(rf"tcp://{name}:\d+", ep, a)
+        res.append(a)
+    if res[:1] == ["run"]:
+        res[1] = str(ROOT / res[1])
+    return res
+
+
+def _without_bind(args: list[str]) -> list[str]:
+    i = args.index("--bind")
+    assert args[i + 1].startswith("tcp://*:")  # all interfaces, inside the container
+    return args[:i] + args[i + 2 :]
+
+
+@pytest.fixture(scope="module")
+def compose_servers(keys, tmp_path_factory):
+    """Both server commands of both variants, started for real: (variant, name) -> endpoint."""
+    tag = new_tag()
+    starts, names = [], []
+    for variant in ("plain", "curve"):
+        for name in SERVERS:
+            (args,) = commands(variant)[name]
+            args = localize(_without_bind(args), keys, {}, tmp_path_factory.mktemp("out"))
+            sec = None
+            if variant == "curve":
+                sec = CurveClient(keys / "master/master.key_secret", keys / f"{name}/{name}.key")
+            argv = [PY, "-c", "import sys; from master.cli import main; sys.exit(main())", *args]
+            starts.append(spawn_server(argv, timeout=120, env=tagged_env(tag), security=sec))
+            names.append((variant, name))
+    with contextlib.ExitStack() as stack:
+        started = spawn_all(stack, starts)
+        yield {key: ep for key, (ep, _) in zip(names, started, strict=True)}
+    assert wait_no_tagged_processes(tag) == []
+
+
+@pytest.mark.parametrize("variant", ["plain", "curve"])
+@pytest.mark.parametrize("name", SERVERS)
+def test_server_command_starts_and_serves(compose_servers, keys, variant, name):
+    ep = compose_servers[(variant, name)]
+    sec = None
+    if variant == "curve":
+        sec = CurveClient(keys / "master/master.key_secret", keys / f"{name}/{name}.key")
+    with SolverClient(ep, name, security=sec) as c:
+        assert c.hello().result["capabilities"]["name"] == name
+
+
+@pytest.mark.parametrize("variant", ["plain", "curve"])
+def test_master_wait_command_sees_both_servers(compose_servers, keys, tmp_path, variant):
+    wait, _ = commands(variant)["master"]
+    eps = {name: compose_servers[(variant, name)] for name in SERVERS}
+    tag = new_tag()
+    r = run_cli(localize(wait, keys, eps, tmp_path), tag=tag, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "all 2 server(s) ready" in r.stdout
+    assert wait_no_tagged_processes(tag) == []
+
+
+@pytest.mark.xfail(strict=True, reason=RUN_LANDS)
+@pytest.mark.parametrize("variant", ["plain", "curve"])
+def test_master_run_command_is_valid(keys, tmp_path, variant):
+    _, run = commands(variant)["master"]
+    args = localize(run, keys, {n: f"tcp://127.0.0.1:{5601 + i}" for i, n in enumerate(SERVERS)},
+                    tmp_path)  # fmt: skip
+    ctx = cli.main.make_context("railcosim", list(args))
+    cmd = cli.main.get_command(ctx, "run")
+    assert cmd is not None and "unavailable" not in (cmd.help or ""), "no 'railcosim run'"
+    # Parse and validate every argument and option (types, files), without running.
+    cmd.make_context("run", args[1:], parent=ctx)
