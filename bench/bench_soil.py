@@ -82,23 +82,27 @@ def bench_explicit(n_dofs: float, repeats: int) -> dict:
     batch = 20
     H = batch * integ.dt
     integ.advance(0.0, H, _Force())  # warm up (and compile on the first size)
-    times = []
+    times, cpu = [], []
     t = H
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         integ.advance(t, H, _Force())
         times.append((time.perf_counter() - t0) / batch)
+        cpu.append((time.process_time() - c0) / batch)
         t += H
     step = statistics.median(times)
     K = system.stiffness()
     u = np.random.default_rng(0).standard_normal(dofs)
-    csr = []
+    csr, csr_cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         K @ u
         csr.append(time.perf_counter() - t0)
+        csr_cpu.append(time.process_time() - c0)
     csr_t = statistics.median(csr)
     return {
+        "step_cpu_s": statistics.median(cpu),
+        "csr_cpu_s": statistics.median(csr_cpu),
         "dofs": dofs,
         "step_s": step,
         "csr_s": csr_t,
@@ -184,6 +188,26 @@ def main() -> None:
             1e9 * r["step_s"] / r["dofs"],
             r["state_B_per_dof"],
             r["peak_B_per_dof"],
+        )
+    # CPU seconds are less sensitive to other jobs than wall time: the step's CPU time
+    # summed over its threads, and the rate it implies with every thread on its own core.
+    nt = numba.get_num_threads()
+    log.info(
+        "%10s %13s %22s %13s %9s",
+        "DOF",
+        "step CPU [ms]",
+        f"DOF*steps/s ({nt} cores)",
+        "CSR CPU [ms]",
+        "CPU ratio",
+    )
+    for r in rows:
+        log.info(
+            "%10d %13.3f %22.3e %13.3f %9.1f",
+            r["dofs"],
+            1e3 * r["step_cpu_s"],
+            r["dofs"] * nt / r["step_cpu_s"],
+            1e3 * r["csr_cpu_s"],
+            nt * r["csr_cpu_s"] / r["step_cpu_s"],
         )
     if not args.no_hht:
         h = bench_hht(50e3, 5)
