@@ -7,12 +7,15 @@
     railcosim oscillator [...]        the two-mass oscillator demo
     railcosim keys generate NAME      a CurveZMQ key pair (protocol.security)
     railcosim wait ENDPOINT...        block until servers answer hello (protocol.wait)
+    railcosim run SCENARIO [...]      one co-simulation of a scenario (master.run_command)
+    railcosim study SCENARIO [...]    the paper's matrix of runs + study table (master.study)
+    railcosim plot RESULTS...         the paper's Figs. 7-11 (master.plot_command)
+    railcosim ppv RESULTS             PPV vs distance, KB_Fmax, 1/3-octave levels
 
 Subcommands are named here as "module:attribute" and imported only when
 used, so a solver package that is missing or broken does not break the
 others (``railcosim serve --help`` lists it and says why it is unavailable).
-More subcommands (``run``, ``study``, ``plot``, ``ppv``) slot in by adding
-entries to :data:`COMMANDS`.
+More subcommands slot in by adding entries to :data:`COMMANDS`.
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ COMMANDS: dict[str, str] = {
     "oscillator": "master.oscillator_demo:oscillator_command",
     "keys": "protocol.security:keys_command",
     "wait": "protocol.wait:wait_command",
+    "run": "master.run_command:run_command",
+    "study": "master.study:study_command",
+    "plot": "master.plot_command:plot_command",
+    "ppv": "master.ppv_command:ppv_command",
 }
 
 

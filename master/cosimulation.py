@@ -8,6 +8,7 @@
     for n in 0..N-1:  t_n = t0 + n*H   (exact count, no drift)
         scheme.advance(step n)          Jacobi: both at once; Gauss-Seidel: in order
         history <- outputs at t_{n+1}; record; energy monitor; results file
+        instability alarm (optional): unstable -> stop here unless keep_going
     finalize both
 
 Start-up. An input of order k needs k+1 history points; at macro step n only
@@ -27,6 +28,15 @@ Every :class:`~protocol.errors.CosimError` raised in the loop is completed
 with the macro step, the results file is closed with status
 ``"failed: <message>"`` holding every completed step, the other solver's
 session is finalized (best effort), and the error is re-raised.
+
+Instability alarm (:mod:`master.stability`). With ``alarm``, every macro
+step feeds it the coupling variables at t_{n+1} (both roles, catalogue
+variables only), the energy residual R and the lower side's interface work;
+the progress bar shows :meth:`InstabilityAlarm.indicator`. On the first
+unstable verdict the run stops after that step (``keep_going`` = False):
+both sessions are finalized, the results file keeps every step up to there
+and is closed with status ``"unstable: <verdict>"``; its summary holds the
+verdict (stable or not) in every case.
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ from .progress import ProgressBar
 from .record import RunRecord, StepRecord
 from .results import ResultsWriter
 from .schemes import SCHEMES, Scheme
+from .stability import InstabilityAlarm, Verdict, coupling_series
 
 __all__ = ["Cosimulation", "RunResult"]
 
@@ -68,6 +79,12 @@ class RunResult:
     solvers: Mapping[str, SolverInfo]
     summaries: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     wall_time: float = 0.0
+    verdict: Verdict | None = None  # None: no alarm was run
+    status: str = "completed"  # or "unstable: <verdict>" when the alarm stopped the run
+
+    @property
+    def stopped_early(self) -> bool:
+        return self.record.n_done < self.config.n_steps
 
     @property
     def energy_residual(self) -> float:
@@ -81,7 +98,9 @@ class Cosimulation:
     ``endpoints`` maps each role to an :class:`Endpoint`; the caller owns them
     (opens, closes, shuts servers down). ``results``: an optional
     :class:`ResultsWriter` (not yet started). ``progress``: None = a bar on
-    stderr when it is a terminal.
+    stderr when it is a terminal. ``alarm``: an :class:`InstabilityAlarm`
+    fed every step (module doc); ``keep_going``: report an instability but
+    do not stop.
     """
 
     def __init__(
@@ -92,6 +111,8 @@ class Cosimulation:
         results: ResultsWriter | None = None,
         scenario: Mapping[str, Any] | None = None,
         progress: bool | None = None,
+        alarm: InstabilityAlarm | None = None,
+        keep_going: bool = False,
     ):
         missing = [r for r in COUPLING_ROLES if r not in endpoints]
         if missing:
@@ -104,6 +125,8 @@ class Cosimulation:
         self.results = results
         self.scenario = scenario
         self.progress = progress
+        self.alarm = alarm
+        self.keep_going = keep_going
         self.solvers: dict[str, SolverInfo] = {}
         self._hello: dict[str, Mapping[str, Any]] = {}
         self._configure: dict[str, Reply] = {}
@@ -169,17 +192,34 @@ class Cosimulation:
                 self.results.fail(f"{type(exc).__name__}: {exc}")
             raise
         wall = time.perf_counter() - wall0
-        if self.results is not None:
-            self.results.close(
-                "completed",
-                summary={
-                    "wall_time": wall,
-                    "energy_residual": self.monitor.residual,
-                    "steps": record.n_done,
-                },
-                solver_summaries=summaries,
-            )
-        return RunResult(cfg, record, dict(self.solvers), summaries, wall)
+        verdict = self.alarm.verdict if self.alarm is not None else None
+        status = "completed"
+        if verdict is not None and not verdict.stable and record.n_done < cfg.n_steps:
+            status = f"unstable: {verdict.describe()}"
+        self._close_results(status, record, summaries, wall, verdict)
+        return RunResult(cfg, record, dict(self.solvers), summaries, wall, verdict, status)
+
+    def _close_results(
+        self,
+        status: str,
+        record: RunRecord,
+        summaries: Mapping[str, Any],
+        wall: float,
+        verdict: Verdict | None,
+    ) -> None:
+        if self.results is None:
+            return
+        summary: dict[str, Any] = {
+            "wall_time": wall,
+            "energy_residual": self.monitor.residual,
+            "steps": record.n_done,
+            "steps_planned": self.config.n_steps,
+            "solver_time": {r: float(np.sum(record.stat(r, "wall_time"))) for r in COUPLING_ROLES},
+            "master_step_time": float(sum(s.master_wall_time for s in record.steps)),
+        }
+        if verdict is not None:
+            summary["verdict"] = verdict.to_mapping()
+        self.results.close(status, summary=summary, solver_summaries=summaries)
 
     def _run_loop(self) -> tuple[RunRecord, dict[str, Any]]:
         cfg = self.config
@@ -202,6 +242,8 @@ class Cosimulation:
             self.results.write_initial(cfg.t0, initial)
         record = RunRecord(cfg.t0, initial)
         self.monitor = EnergyMonitor(self.coupling)
+        if self.alarm is not None:
+            self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
         iterate = cfg.startup == "iterate" and cfg.order >= 2
         if iterate and not self._rollback:
             log.warning(
@@ -215,8 +257,21 @@ class Cosimulation:
         try:
             for n in range(cfg.n_steps):
                 passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
-                record.append(self._macro_step(n, history, passes))
-                bar.update(n + 1)
+                rec = self._macro_step(n, history, passes)
+                record.append(rec)
+                if self.alarm is None:
+                    bar.update(n + 1)
+                    continue
+                verdict = self.alarm.update(
+                    rec.t_next,
+                    coupling_series(rec.outputs),
+                    rec.monitor["residual"],
+                    rec.monitor["work_lower"],
+                )
+                bar.update(n + 1, note=self.alarm.indicator())
+                if not verdict.stable and not self.keep_going:
+                    log.warning("stopping after macro step %d: %s", n, verdict.describe())
+                    break
         finally:
             bar.close()
         summaries: dict[str, Any] = {}

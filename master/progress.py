@@ -17,7 +17,10 @@ def _fmt(seconds: float) -> str:
 
 
 class ProgressBar:
-    """``update(done)`` redraws at most every ``interval`` s; ``close()`` ends the line."""
+    """``update(done, note)`` redraws at most every ``interval`` s; ``close()`` ends the line.
+
+    ``note``: a short live status shown after the ETA (the stability indicator).
+    """
 
     def __init__(
         self,
@@ -41,6 +44,7 @@ class ProgressBar:
         self._start = time.monotonic()
         self._last = -1.0
         self.done = 0
+        self.note = ""
 
     def render(self, done: int, now: float | None = None) -> str:
         now = time.monotonic() if now is None else now
@@ -50,13 +54,17 @@ class ProgressBar:
         eta = elapsed * (self.total - done) / done if done else float("nan")
         eta_s = _fmt(eta) if done else "--:--"
         bar = "#" * fill + "-" * (self.width - fill)
+        # ESC[K clears what a longer previous note left on the line.
+        note = f" | {self.note}\x1b[K" if self.note else ""
         return (
             f"\r{self.label} [{bar}] {done}/{self.total} {100 * frac:5.1f}% "
-            f"elapsed {_fmt(elapsed)} ETA {eta_s}"
+            f"elapsed {_fmt(elapsed)} ETA {eta_s}{note}"
         )
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, note: str | None = None) -> None:
         self.done = done
+        if note is not None:
+            self.note = note
         if not self.enabled:
             return
         now = time.monotonic()

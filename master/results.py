@@ -13,9 +13,21 @@ Layout (every dataset has a ``units`` attribute)::
     /stats/<role>/<field>  (N,)  microsteps, iterations, wall_time, wall_start, wall_end
     /steps/t_start, /steps/passes, /steps/master_wall_time  (N,)
     /monitor/<name>        (N,)  power_*, work_*, residual at t_{n+1}
+    /receivers/velocity    (S, n_rec, 3) m/s  every receiver sample of the run, concatenated
+    /receivers/time        (S,)  s    the sample times (strictly increasing)
+    /receivers/samples_per_step (N+1,)  samples in (t_{n-1}, t_n] (row 0: at t0)
+    /receivers/positions   (n_rec, 3) m  attrs names (JSON); distance = y (from the track
+                                  centre line); the last receiver is the point under the
+                                  mid-track sleeper ("mid_sleeper")
+    /samples/<role>/<var>  any other output of varying length (configure shape (-1, ...)),
+                           concatenated, with <var>_per_step beside it
+    /statistics/<name>     derived figures written after the run (PPV per receiver, ...)
 
 ``status`` is "running" until the run ends, then "completed",
-"failed: <message>" or "interrupted". Rows are appended to resizable
+"failed: <message>", "interrupted" or "unstable: <verdict>" (the instability
+alarm stopped the run; ``summary`` holds the verdict). ``kind`` is
+"cosimulation", or "monolithic" for a reference written by
+:func:`write_reference`. Rows are appended to resizable
 datasets; they are buffered and written + flushed at least every
 ``flush_interval`` seconds (0 = every step) and always when the run ends
 or fails, so an interrupted file is readable and, on a solver failure,
@@ -42,7 +54,15 @@ from protocol.variables import VARIABLES
 
 from .record import STAT_FIELDS, StepRecord
 
-__all__ = ["ResultsWriter", "read_status", "versions"]
+__all__ = [
+    "FORMAT",
+    "RECEIVER_OUTPUTS",
+    "ResultsWriter",
+    "add_statistics",
+    "read_status",
+    "versions",
+    "write_reference",
+]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +70,11 @@ FORMAT = "railcosim-results"
 FORMAT_VERSION = 1
 
 _MONITOR_UNITS = {"power": "W", "work": "J", "residual": "J"}
+
+#: Varying-length receiver outputs (soil_server.receivers) and where they are stored.
+RECEIVER_OUTPUTS = {"receiver_velocity": "receivers/velocity", "receiver_times": "receivers/time"}
+#: configure ``info`` keys naming the receivers and their node coordinates (soil_server).
+_RECEIVER_INFO = ("receiver_names", "receiver_positions")
 _STAT_UNITS = {
     "microsteps": "1",
     "iterations": "1",
@@ -116,29 +141,35 @@ class _Series:
         for k, v in attrs.items():
             self.ds.attrs[k] = v
         self.row_shape = row_shape
-        self.buffer: list[np.ndarray] = []
+        self.buffer: list[np.ndarray] = []  # blocks of rows (k, *row_shape)
         self.broken = False
 
     def add(self, row: Any) -> None:
+        a = np.asarray(row, dtype=self.ds.dtype)
+        self.extend(a[None, ...])
+
+    def extend(self, rows: Any) -> None:
+        """Append a block of rows (k, *row_shape), k >= 0."""
         if self.broken:
             return
-        a = np.asarray(row, dtype=self.ds.dtype)
-        if a.shape != self.row_shape:
+        a = np.asarray(rows, dtype=self.ds.dtype)
+        if a.shape[1:] != self.row_shape:
             log.warning(
                 "results: %s changed shape %s -> %s; not recorded further",
                 self.ds.name,
                 self.row_shape,
-                a.shape,
+                a.shape[1:],
             )
             self.broken = True
             return
-        self.buffer.append(a)
+        if a.shape[0]:
+            self.buffer.append(a)
 
     def write(self) -> None:
         if not self.buffer:
             return
         n0 = self.ds.shape[0]
-        block = np.stack(self.buffer)
+        block = np.concatenate(self.buffer, axis=0)
         self.ds.resize(n0 + block.shape[0], axis=0)
         self.ds[n0:] = block
         self.buffer.clear()
@@ -153,6 +184,7 @@ class ResultsWriter:
         self._f: h5py.File | None = None
         self._series: dict[str, _Series] = {}
         self._units: dict[tuple[str, str], str] = {}
+        self._sampled: set[tuple[str, str]] = set()  # outputs of varying length
         self._last_flush = time.monotonic()
         self.rows = 0
 
@@ -166,6 +198,7 @@ class ResultsWriter:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["status"] = "running"
+        f.attrs["kind"] = "cosimulation"
         f.attrs["created"] = datetime.now(UTC).isoformat()
         v = versions()
         f.attrs["railcosim_version"] = v["railcosim"]
@@ -195,9 +228,17 @@ class ResultsWriter:
         for name, info in (configure.get("outputs") or {}).items():
             unit = info.get("unit") if isinstance(info, Mapping) else None
             self._units[(role, name)] = str(unit) if unit else self._catalogue_unit(name)
+            shape = info.get("shape") if isinstance(info, Mapping) else None
+            if shape and shape[0] == -1:
+                self._sampled.add((role, name))
         if point_positions is not None:
             ds = g.create_dataset("point_positions", data=np.asarray(point_positions, float))
             ds.attrs["units"] = "m"
+        info = configure.get("info") or {}
+        if all(k in info for k in _RECEIVER_INFO) and "receivers/positions" not in self._file:
+            _write_receiver_positions(
+                self._file, info["receiver_names"], info["receiver_positions"], role
+            )
         self._file.flush()
 
     def write_initial(self, t0: float, outputs: Mapping[str, Mapping[str, np.ndarray]]) -> None:
@@ -208,6 +249,9 @@ class ResultsWriter:
         self._series["time"].add(t0)
         for role, outs in outputs.items():
             for var, arr in outs.items():
+                if (role, var) in self._sampled:
+                    self._add_samples(role, var, arr)
+                    continue
                 key = f"outputs/{role}/{var}"
                 unit = self._units.get((role, var), self._catalogue_unit(var))
                 s = _Series(
@@ -230,7 +274,10 @@ class ResultsWriter:
         self._add("steps/master_wall_time", rec.master_wall_time)
         for role, outs in rec.outputs.items():
             for var, arr in outs.items():
-                self._add(f"outputs/{role}/{var}", arr)
+                if (role, var) in self._sampled:
+                    self._add_samples(role, var, arr)
+                else:
+                    self._add(f"outputs/{role}/{var}", arr)
         for role, ins in rec.inputs.items():
             for var, arr in ins.items():
                 self._add(f"inputs/{role}/{var}", arr)
@@ -295,6 +342,38 @@ class ResultsWriter:
             self._series[key] = s
         s.add(value)
 
+    def _add_samples(self, role: str, var: str, value: Any) -> None:
+        """A varying-length output: its rows are concatenated, their count kept per step."""
+        a = np.asarray(value, dtype=np.float64)
+        if a.ndim == 0:
+            a = a[None]
+        path = RECEIVER_OUTPUTS.get(var) if role == "lower" else None
+        count_path: str | None
+        if path is None:
+            path = f"samples/{role}/{var}"
+            count_path = f"{path}_per_step"
+        else:  # one count for the receivers: that of their time axis
+            count_path = "receivers/samples_per_step" if var == "receiver_times" else None
+        s = self._series.get(path)
+        if s is None:
+            group, name = path.rsplit("/", 1)
+            unit = self._units.get((role, var), self._catalogue_unit(var))
+            s = self._series[path] = _Series(
+                self._file.require_group(group), name, a.shape[1:], unit,
+                description=f"{role} output {var}: every sample of the run, concatenated",
+            )
+        s.extend(a)
+        if count_path is None:
+            return
+        c = self._series.get(count_path)
+        if c is None:
+            group, name = count_path.rsplit("/", 1)
+            c = self._series[count_path] = _Series(
+                self._file.require_group(group), name, (), "1", dtype=np.int64,
+                description="samples in (t_{n-1}, t_n] on /time (row 0: at t0)",
+            )
+        c.add(a.shape[0])
+
     def _create_step_series(self, rec: StepRecord) -> None:
         f = self._file
         g = f["steps"]
@@ -342,3 +421,88 @@ class ResultsWriter:
     def _var_attrs(var: str) -> dict[str, str]:
         v = VARIABLES.get(var)
         return {"sign": v.sign, "description": v.description} if v is not None else {}
+
+
+def _write_receiver_positions(
+    f: h5py.File, names: Any, positions: Any, role: str = "lower"
+) -> None:
+    g = f.require_group("receivers")
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    ds = g.create_dataset("positions", data=pos)
+    ds.attrs["units"] = "m"
+    ds.attrs["description"] = "receiver node (x, y, z); y = distance from the track centre line"
+    g.attrs["names"] = _json(list(names))
+    g.attrs["role"] = role
+
+
+def add_statistics(path: str | Path, values: Mapping[str, Any], units: Mapping[str, str]) -> None:
+    """Write derived figures (``/statistics/<name>``, each with its unit) into a closed file.
+
+    ``values``: name -> number or array; ``units``: name -> unit (every name needs one).
+    Existing entries of the same name are replaced.
+    """
+    with h5py.File(path, "a", locking=False) as f:
+        g = f.require_group("statistics")
+        for name, value in values.items():
+            if name in g:
+                del g[name]
+            ds = g.create_dataset(name, data=np.asarray(value, dtype=np.float64))
+            ds.attrs["units"] = units[name]
+
+
+def write_reference(
+    path: str | Path,
+    *,
+    kind: str,
+    config: Mapping[str, Any],
+    scenario: Mapping[str, Any],
+    time: np.ndarray,
+    outputs: Mapping[str, Mapping[str, np.ndarray]],
+    receiver_time: np.ndarray | None = None,
+    receiver_velocity: np.ndarray | None = None,
+    receiver_names: Any = None,
+    receiver_positions: np.ndarray | None = None,
+    point_positions: np.ndarray | None = None,
+    summary: Mapping[str, Any] | None = None,
+    units: Mapping[str, str] | None = None,
+) -> Path:
+    """A complete results file, in the layout above, for a run computed at once (the
+    monolithic reference): ``kind`` names it; no inputs, step statistics or monitors.
+    ``units``: output name -> unit for outputs outside the variable catalogue."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with h5py.File(p, "w", locking=False) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["kind"] = kind
+        f.attrs["created"] = datetime.now(UTC).isoformat()
+        v = versions()
+        f.attrs["railcosim_version"] = v["railcosim"]
+        f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
+        f.attrs["versions"] = _json(v)
+        f.attrs["config"] = _json(config)
+        f.attrs["scenario"] = _json(scenario)
+        ds = f.create_dataset("time", data=np.asarray(time, dtype=np.float64))
+        ds.attrs["units"] = "s"
+        for role, outs in outputs.items():
+            g = f.require_group(f"outputs/{role}")
+            for var, arr in outs.items():
+                ds = g.create_dataset(var, data=np.asarray(arr, dtype=np.float64))
+                ds.attrs["units"] = (units or {}).get(var) or ResultsWriter._catalogue_unit(var)
+                for k, val in ResultsWriter._var_attrs(var).items():
+                    ds.attrs[k] = val
+        if point_positions is not None:
+            ds = f.require_group("solvers/upper").create_dataset(
+                "point_positions", data=np.asarray(point_positions, dtype=np.float64))
+            ds.attrs["units"] = "m"
+        if receiver_velocity is not None and receiver_time is not None:
+            g = f.require_group("receivers")
+            ds = g.create_dataset("velocity", data=np.asarray(receiver_velocity, np.float64))
+            ds.attrs["units"] = "m/s"
+            ds = g.create_dataset("time", data=np.asarray(receiver_time, np.float64))
+            ds.attrs["units"] = "s"
+            if receiver_positions is not None:
+                _write_receiver_positions(f, receiver_names or [], receiver_positions)
+        f.attrs["summary"] = _json(summary or {})
+        f.attrs["status"] = "completed"
+    return p

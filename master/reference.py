@@ -1,0 +1,108 @@
+"""The monolithic reference of a scenario as a results file (hook to :mod:`monolithic`).
+
+The ``monolithic`` package (DESIGN §6: the same vehicle/track and soil
+discretisations integrated together in one process, interface solved every
+microstep) provides ``monolithic.run(scenario) -> MonolithicResult`` on the
+scenario's macro grid. :func:`write_monolithic` runs it and stores the result
+in the results layout (:func:`master.results.write_reference`, ``kind =
+"monolithic"``), so ``plot``, ``ppv`` and the study table read it like any
+run. :func:`monolithic_unavailable` says why it cannot be used (package
+missing or broken), None when it can.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+from .results import write_reference
+
+__all__ = ["monolithic_unavailable", "write_monolithic"]
+
+log = logging.getLogger(__name__)
+
+
+def monolithic_unavailable() -> str | None:
+    """None when ``monolithic.run`` can be imported, else the reason."""
+    try:
+        mod = importlib.import_module("monolithic")
+    except Exception as exc:  # missing or broken optional package
+        return f"cannot import monolithic: {type(exc).__name__}: {exc}"
+    if not callable(getattr(mod, "run", None)):
+        return "the monolithic package has no run(scenario)"
+    return None
+
+
+def _units() -> dict[str, str]:
+    """Units of the vehicle's monitored outputs (vehicle_server.solver.MONITORED)."""
+    try:
+        monitored = importlib.import_module("vehicle_server.solver").MONITORED
+    except Exception:  # the units are metadata only
+        return {}
+    return {name: unit for name, (unit, _) in monitored.items()}
+
+
+def write_monolithic(scenario: Any, path: str | Path, **options: Any) -> Path:
+    """Run the monolithic reference of ``scenario`` (a :class:`master.scenario.Scenario`)
+    and write it to ``path``; ``options`` go to ``monolithic.run``."""
+    reason = monolithic_unavailable()
+    if reason is not None:
+        raise RuntimeError(reason)
+    mono = importlib.import_module("monolithic")
+    w0 = time.perf_counter()
+    res = mono.run(scenario, **options)
+    wall = time.perf_counter() - w0
+    log.info("monolithic reference of %s in %.1f s", scenario.run_name, wall)
+    return write_reference(
+        path,
+        kind="monolithic",
+        config=scenario.cosim_config().to_mapping(),
+        scenario=scenario.to_mapping(),
+        time=res.times,
+        outputs=res.outputs,
+        receiver_time=res.receiver_times,
+        receiver_velocity=res.receiver_velocity,
+        receiver_names=list(res.receiver_names),
+        receiver_positions=res.receiver_positions,
+        point_positions=res.point_positions,
+        summary={"wall_time": wall, "microstep": res.microstep, "stats": dict(res.stats),
+                 "info": dict(res.info)},
+        units=_units(),
+    )
+
+
+def _main() -> None:
+    """``python -m master.reference SCENARIO [--soil-preset S] [-H H] -o FILE``: the study's
+    worker for one monolithic reference (a process of its own, like every study run)."""
+    import logging as _logging
+    import sys
+
+    import click
+
+    from .run_command import load
+    from .scenario import SOIL_PRESETS
+
+    @click.command()
+    @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+    @click.option("--soil-preset", type=click.Choice(SOIL_PRESETS), default=None)
+    @click.option("-H", "--macro-step", "macro_step", type=float, default=None)
+    @click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
+    def main(scenario: Path, soil_preset: str | None, macro_step: float | None,
+             out: Path) -> None:
+        _logging.basicConfig(level=_logging.INFO, stream=sys.stderr,
+                             format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+        sc = load(scenario, soil=soil_preset, macro_step=macro_step)
+        try:
+            write_monolithic(sc, out)
+        except RuntimeError as exc:
+            raise click.ClickException(str(exc)) from None
+        click.echo(f"monolithic reference: {out}")
+
+    main()
+
+
+if __name__ == "__main__":
+    _main()

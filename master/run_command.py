@@ -1,0 +1,230 @@
+"""``railcosim run SCENARIO``: one co-simulation of a scenario file, end to end.
+
+::
+
+    railcosim run scenarios/quick.toml [--coupling x-t|x-x] [--scheme jacobi|gauss-seidel]
+        [-H 1e-3] [--order 0|1|2] [--soil-preset soft|medium|hard] [-o FILE]
+        [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
+        [--keep-going] [--reference FILE ...] [--monolithic]
+
+1. The scenario is parsed once (:func:`master.scenario.load_scenario`) and the
+   flags applied (:meth:`Scenario.with_overrides`); a malformed scenario or
+   flag is a usage error naming the key and the file line, before any
+   process starts.
+2. Solvers: an endpoint (flag, else ``[endpoints]``) is a remote server,
+   driven and left running; without one the server is spawned here on a free
+   loopback port and stopped afterwards, also on Ctrl-C or a failure
+   (:mod:`master.servers`); spawned servers' logs go beside the results file
+   (``<results>.vehicle.log``, ``.soil.log``). ``[endpoints]``
+   ``connect_timeout`` bounds the handshake (an unreachable endpoint fails
+   within it, naming it), ``step_timeout`` every call.
+3. The run (:class:`master.cosimulation.Cosimulation`) with the instability
+   alarm of ``[alarm]`` (progress bar with ETA and the live verdict); an
+   unstable run stops early unless ``--keep-going`` (or ``alarm.keep_going``).
+4. One HDF5 file (:mod:`master.results`), then the summary
+   (:mod:`master.run_report`) printed and written into ``/statistics``, the
+   PPV CSV of ``outputs.ppv_csv`` if set, and the errors against any
+   ``--reference`` results file or the monolithic reference (``--monolithic``).
+
+Exit status: 0 done and stable, 3 the alarm found the run unstable, 1 a
+failure (solver error, unreachable server), 2 bad usage, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import click
+
+from protocol.errors import CosimError
+from protocol.security import client_security, client_security_options
+
+from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
+
+__all__ = ["EXIT_INTERRUPTED", "EXIT_UNSTABLE", "execute_run", "load", "run_command"]
+
+log = logging.getLogger(__name__)
+
+EXIT_UNSTABLE = 3
+EXIT_INTERRUPTED = 130
+
+#: The solver package served for each role when spawned locally.
+SERVER_MODULES = {"upper": ("vehicle", "vehicle_server"), "lower": ("soil", "soil_server")}
+
+
+def load(path: Path, **overrides: Any) -> Scenario:
+    """Parse ``path`` and apply the overrides; a :class:`click.UsageError` naming key and line."""
+    from .scenario import load_scenario
+
+    try:
+        return load_scenario(path).with_overrides(
+            **{k: v for k, v in overrides.items() if v is not None})
+    except ScenarioError as exc:
+        raise click.UsageError(str(exc)) from None
+
+
+def _specs(sc: Scenario, path: Path, security: dict[str, Any]) -> dict[str, Any]:
+    from .servers import ServerSpec, server_argv
+
+    specs = {}
+    for role, (name, module) in SERVER_MODULES.items():
+        address = getattr(sc.endpoints, name)
+        specs[role] = ServerSpec(
+            name=name,
+            argv=tuple(server_argv(module)),
+            address=address,
+            log_file=None if address else path.with_name(f"{path.name}.{name}.log"),
+            security=security.get(name),
+        )
+    return specs
+
+
+def execute_run(
+    sc: Scenario,
+    path: Path,
+    *,
+    keep_going: bool = False,
+    wait: float | None = None,
+    progress: bool | None = None,
+    security: dict[str, Any] | None = None,
+    endpoints: dict[str, Any] | None = None,
+) -> Any:
+    """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
+
+    ``endpoints``: role -> :class:`protocol.endpoint.Endpoint` to drive instead of
+    the scenario's servers (e.g. :class:`protocol.local.LocalEndpoint` in tests).
+
+    Raises :class:`protocol.errors.CosimError` (solver or connection failure),
+    :class:`protocol.testing.ServerStartError` (a local server did not start)
+    and KeyboardInterrupt; in every case the spawned servers are gone and the
+    results file is closed with its status.
+    """
+    from .cosimulation import Cosimulation
+    from .results import ResultsWriter
+    from .servers import solver_endpoints
+    from .stability import InstabilityAlarm
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def run(eps: dict[str, Any]) -> Any:
+        alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
+        sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path),
+                           scenario=sc.to_mapping(), progress=progress, alarm=alarm,
+                           keep_going=keep_going or sc.alarm.keep_going)
+        return sim.run()
+
+    if endpoints is not None:
+        return run(endpoints)
+    ep = sc.endpoints
+    with solver_endpoints(_specs(sc, path, security or {}), connect_timeout=ep.connect_timeout,
+                          step_timeout=ep.step_timeout, wait=wait) as eps:
+        return run(eps)
+
+
+def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
+           monolithic: bool = False) -> Any:
+    """Read the results back, compute the summary (and errors), store the statistics."""
+    from .compare import run_errors
+    from .ppv import write_ppv_csv
+    from .results import add_statistics
+    from .results_reader import read_results
+    from .run_report import RunReport
+
+    res = read_results(path)
+    refs = [read_results(p) for p in references]
+    if monolithic:
+        from .reference import write_monolithic
+
+        mono = path.with_name(f"{path.stem}-monolithic.h5")
+        refs.append(read_results(write_monolithic(sc, mono)))
+    errors = []
+    for ref in refs:
+        try:
+            errors.append(run_errors(res, ref))
+        except CosimError as exc:
+            raise click.UsageError(f"cannot compare with {ref.path}: {exc}") from None
+    rep = RunReport.of(res, tuple(errors))
+    add_statistics(path, *rep.statistics())
+    ppv_path = sc.path(sc.outputs.ppv_csv)
+    if ppv_path is not None and rep.ppv is not None:
+        ppv_path.parent.mkdir(parents=True, exist_ok=True)
+        write_ppv_csv(ppv_path, rep.ppv)
+    return rep
+
+
+def _with_security_options(f: Any) -> Any:
+    for deco in reversed(client_security_options()):
+        f = deco(f)
+    return f
+
+
+@click.command("run")
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--vehicle", "vehicle_endpoint", metavar="ENDPOINT", default=None,
+              help="Running vehicle server (tcp://host:port) [default: [endpoints], else "
+              "spawn one locally].")
+@click.option("--soil", "soil_endpoint", metavar="ENDPOINT", default=None,
+              help="Running soil server (tcp://host:port) [default: [endpoints], else spawn].")
+@click.option("--coupling", type=click.Choice(COUPLINGS), default=None,
+              help="Coupling type [default: the scenario's run.coupling].")
+@click.option("--scheme", type=click.Choice(SCHEMES), default=None,
+              help="Coupling scheme [default: run.scheme].")
+@click.option("-H", "--macro-step", "macro_step", type=float, default=None,
+              help="Macro step H (s) [default: run.macro_step].")
+@click.option("--order", type=click.Choice([str(k) for k in ORDERS]), default=None,
+              help="Input extrapolation order (0 = ZOH) [default: run.order].")
+@click.option("--soil-preset", type=click.Choice(SOIL_PRESETS), default=None,
+              help="Soil material preset (paper Table 3) [default: soil.material].")
+@click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Results file [default: the scenario's outputs.results].")
+@click.option("--keep-going", is_flag=True, default=False,
+              help="Do not stop a run the instability alarm finds unstable.")
+@click.option("--wait-for-servers", "wait", type=click.FloatRange(min=0), default=None,
+              metavar="SECONDS", help="Wait up to SECONDS for remote servers to answer hello.")
+@click.option("--reference", "references", multiple=True,
+              type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Results file of a reference run (same scenario) to report errors against "
+              "(repeatable).")
+@click.option("--monolithic", is_flag=True, default=False,
+              help="Also compute the monolithic reference (same discretisation) and report "
+              "the run's error against it.")
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar on stderr [default: when stderr is a terminal].")
+@_with_security_options
+@click.pass_context
+def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None,
+                soil_endpoint: str | None, coupling: str | None, scheme: str | None,
+                macro_step: float | None, order: str | None, soil_preset: str | None,
+                out: Path | None, keep_going: bool, wait: float | None,
+                references: tuple[Path, ...], monolithic: bool, progress: bool | None,
+                curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
+    """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
+    from protocol.testing import ServerStartError
+
+    sc = load(scenario, coupling=coupling, scheme=scheme, macro_step=macro_step,
+              order=None if order is None else int(order), soil=soil_preset,
+              vehicle_endpoint=vehicle_endpoint, soil_endpoint=soil_endpoint,
+              results=None if out is None else str(out))
+    if monolithic:
+        from .reference import monolithic_unavailable
+
+        reason = monolithic_unavailable()
+        if reason is not None:
+            raise click.UsageError(f"--monolithic: {reason}")
+    security = dict(client_security(curve_secret_key, curve_server_keys, ["vehicle", "soil"]))
+    path = sc.results_path
+    try:
+        result = execute_run(sc, path, keep_going=keep_going, wait=wait, progress=progress,
+                             security=security)
+    except KeyboardInterrupt:
+        click.echo(f"interrupted: servers stopped; partial results in {path}", err=True)
+        ctx.exit(EXIT_INTERRUPTED)
+    except (CosimError, ServerStartError) as exc:
+        raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
+    rep = report(sc, path, references, monolithic)
+    click.echo(rep.format())
+    click.echo(f"  results: {path}")
+    if result.verdict is not None and not result.verdict.stable:
+        ctx.exit(EXIT_UNSTABLE)

@@ -1,0 +1,129 @@
+"""The solver servers of one run: spawned locally, or remote ones already running.
+
+:func:`solver_endpoints` yields ``role -> connected client`` for a set of
+:class:`ServerSpec`. A spec without an address is spawned here as a
+subprocess on a free loopback port (:func:`protocol.testing.spawn_server`,
+with ``--exit-with-parent`` so it cannot outlive this master); all spawned
+servers start at the same time (their imports dominate the start). When the
+block ends normally they are shut down politely; in every case (error,
+Ctrl-C) they are killed and reaped, so no process is left behind. A remote
+server is only connected to, and left running: it belongs to whoever
+started it. ``wait`` (s) first waits for every remote server to answer
+``hello`` (:func:`protocol.wait.wait_for_servers`), for start-up ordering.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol.endpoint import Endpoint
+from protocol.errors import CosimError
+from protocol.transport import SocketSecurity
+
+__all__ = ["ServerSpec", "server_argv", "solver_endpoints"]
+
+log = logging.getLogger(__name__)
+
+
+def server_argv(module: str, log_level: str = "WARNING") -> list[str]:
+    """``python -m <module>`` as a server this master owns (dies with it)."""
+    return [sys.executable, "-m", module, "--log-level", log_level, "--exit-with-parent"]
+
+
+@dataclass(frozen=True)
+class ServerSpec:
+    """One solver: its ``name`` (in messages), its ``address`` (None: spawn ``argv``),
+    its environment overrides and log file when spawned, its CURVE hook when remote."""
+
+    name: str
+    argv: tuple[str, ...]
+    address: str | None = None
+    env: Mapping[str, str] = field(default_factory=dict)
+    log_file: Path | None = None
+    security: SocketSecurity | None = None
+
+
+def _spawn_all(
+    stack: contextlib.ExitStack, specs: Mapping[str, ServerSpec], start_timeout: float
+) -> dict[str, str]:
+    """Start every spec without an address at once; role -> bound endpoint."""
+    from protocol.testing import spawn_server
+
+    local = {r: s for r, s in specs.items() if s.address is None}
+    if not local:
+        return {}
+    starts = {}
+    for role, spec in local.items():
+        env = {**os.environ, **spec.env} if spec.env else None
+        starts[role] = spawn_server(
+            list(spec.argv), start_timeout, env=env, log_file=spec.log_file
+        )
+    addresses: dict[str, str] = {}
+    failure: BaseException | None = None
+    with ThreadPoolExecutor(len(starts)) as pool:
+        futures = {r: pool.submit(cm.__enter__) for r, cm in starts.items()}
+        for role, fut in futures.items():
+            try:
+                addresses[role] = fut.result()[0]
+                stack.push(starts[role])  # entered: killed + reaped when the stack unwinds
+            except Exception as exc:  # the others are still cleaned up
+                failure = failure or exc
+    if failure is not None:
+        raise failure
+    for role, address in addresses.items():
+        log.info("spawned %s server at %s", local[role].name, address)
+    return addresses
+
+
+@contextlib.contextmanager
+def solver_endpoints(
+    specs: Mapping[str, ServerSpec],
+    *,
+    connect_timeout: float = 10.0,
+    step_timeout: float = 600.0,
+    wait: float | None = None,
+    start_timeout: float = 60.0,
+) -> Iterator[dict[str, Endpoint]]:
+    """Connected clients ``role -> SolverClient`` for ``specs`` (module doc).
+
+    ``connect_timeout`` bounds the handshake (an unreachable address fails with
+    :class:`protocol.errors.ServerUnreachable` naming it within that time);
+    ``step_timeout`` every later call but configure/initialize, which get
+    the larger of it and two minutes (a large soil assembles and factorises).
+    """
+    from protocol.client import SolverClient, Timeouts
+    from protocol.wait import wait_for_servers
+
+    setup = max(step_timeout, 120.0)
+    timeouts = Timeouts(
+        connect=connect_timeout,
+        step=step_timeout,
+        default=max(10.0, connect_timeout),
+        per_op={"configure": setup, "initialize": setup, "finalize": max(60.0, connect_timeout)},
+    )
+    remote = {s.name: s.address for s in specs.values() if s.address is not None}
+    if wait is not None and remote:
+        log.info("waiting up to %g s for %s", wait, remote)
+        wait_for_servers(remote, wait, security={s.name: s.security for s in specs.values()})
+    with contextlib.ExitStack() as stack:
+        spawned = _spawn_all(stack, specs, start_timeout)
+        eps: dict[str, Endpoint] = {}
+        for role, spec in specs.items():
+            address = spec.address or spawned[role]
+            client = SolverClient(
+                address, spec.name, timeouts=timeouts,
+                security=spec.security if spec.address is not None else None,
+            )
+            stack.callback(client.close)
+            eps[role] = client
+        yield eps
+        for role in spawned:  # polite shutdown of ours; the stack kills what remains
+            with contextlib.suppress(CosimError):
+                eps[role].shutdown()
