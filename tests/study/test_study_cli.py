@@ -1,0 +1,314 @@
+"""``railcosim run / ppv / plot / study`` as a user runs them, and their bad-input behaviour.
+
+* ``run`` end to end over real sockets (both servers spawned as subprocesses) on the
+  CI scenario: exit 0, the summary, one self-describing HDF5 file, the same numbers
+  as the in-process run of the same scenario;
+* ``ppv`` on that file against an independent computation from the raw histories
+  (numpy maxima, scipy.signal.lsim for the DIN 4150-2 filters, scipy.signal.periodogram
+  for the one-third-octave bands);
+* ``plot`` writes every figure of the paper (PNG + PDF) from that one file;
+* bad input: a malformed scenario or flag is a usage error naming key and line,
+  before any process starts; an unreachable endpoint fails within seconds naming
+  it; Ctrl-C stops the servers and leaves a readable file marked "interrupted";
+* ``study`` on a short variant: the runs in parallel, the study table.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy import signal as sps
+from study_cases import CI, ci_run
+
+from master.cli import main
+from master.ppv import KB_F0, KB_TAU, V_REF, read_bands_csv, read_ppv_csv
+from master.results_reader import read_results
+
+CLI = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out |= {int(x) for x in (task / "children").read_text().split()}
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _variant(tmp_path: Path, name: str, old: str, new: str) -> Path:
+    text = CI.read_text()
+    assert text.count(old) == 1, old
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+# ---- run, end to end over sockets -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def e2e(tmp_path_factory):
+    """One ``railcosim run`` of the CI scenario (GS X-T, H = 1e-3, soft) in a subprocess."""
+    d = tmp_path_factory.mktemp("e2e")
+    path = d / "run.h5"
+    proc = subprocess.run([*CLI, "run", str(CI), "-o", str(path), "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    return proc, path
+
+
+def test_run_end_to_end(e2e):
+    proc, path = e2e
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = proc.stdout
+    for needle in ("ci: completed (240/240 macro steps)", "stability: stable", "PPV vs distance",
+                   "contact force: max", "peak dynamic ballast force", "energy residual",
+                   "wall time", "vehicle", "soil", "communication", f"results: {path}"):
+        assert needle in out, (needle, out)
+    res = read_results(path)
+    assert res.status == "completed" and res.kind == "cosimulation"
+    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 0]
+    assert res.scenario["name"] == "ci" and res.scenario["run"]["macro_step"] == 1e-3
+    assert res.config["coupling"] == "x-t" and res.config["scheme"] == "gauss-seidel"
+    with h5py.File(path) as f:  # every dataset says its unit
+        missing = []
+        f.visititems(lambda n, o: missing.append(n)
+                     if isinstance(o, h5py.Dataset) and "units" not in o.attrs else None)
+        assert not missing
+        for g in ("outputs/upper/contact_force", "outputs/lower/ground_motion",
+                  "stats/lower/wall_time", "monitor/residual", "receivers/velocity",
+                  "statistics/ppv_z", "statistics/contact_force_max"):
+            assert g in f, g
+        assert json.loads(f["solvers/lower"].attrs["hello"])["capabilities"]["name"]
+    # Same numbers as the in-process run (same solvers, same codec; sockets carry bytes).
+    local = ci_run("x-t", "gauss-seidel", 1e-3)
+    for role, var in (("lower", "ground_motion"), ("upper", "ballast_force"),
+                      ("upper", "wheel_displacement")):
+        np.testing.assert_allclose(res.output(role, var), local.output(role, var),
+                                   rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(res.receivers.velocity, local.receivers.velocity, rtol=1e-12,
+                               atol=1e-15)
+    # The summary's wall split adds up (Gauss-Seidel: the solvers' times are sequential).
+    from master.run_report import WallSplit
+
+    w = WallSplit.of(res)
+    assert w.setup + w.vehicle + w.soil + w.communication == pytest.approx(w.total, rel=1e-9)
+    assert min(w.setup, w.vehicle, w.soil, w.communication) > 0.0
+
+
+# ---- ppv against an independent computation ------------------------------------------------
+
+
+def _third_octave_edges(f_lo: float, f_hi: float) -> np.ndarray:
+    """IEC 61260-1 base-10 bands written out again: f_m = 1000 * 10^(x/10)."""
+    xs = [x for x in range(-40, 20) if f_lo <= 1000 * 10 ** (x / 10) * (1 + 1e-12)
+          and 1000 * 10 ** (x / 10) <= f_hi * (1 + 1e-12)]
+    fm = np.array([1000 * 10 ** (x / 10) for x in xs])
+    return np.stack([fm * 10 ** -0.05, fm * 10 ** 0.05], axis=1)
+
+
+def test_ppv_matches_an_independent_computation(e2e, tmp_path):
+    _, path = e2e
+    csv_path, bands_path = tmp_path / "ppv.csv", tmp_path / "bands.csv"
+    r = CliRunner().invoke(main, ["ppv", str(path), "--csv", str(csv_path),
+                                  "--bands-csv", str(bands_path)])
+    assert r.exit_code == 0, r.output
+    assert "PPV max|v_z|" in r.output and "KB_Fmax" in r.output
+    table = read_ppv_csv(csv_path)
+    with h5py.File(path) as f:  # the raw histories, read without master's reader
+        v = f["receivers/velocity"][:]
+        t = f["receivers/time"][:]
+        names = json.loads(f["receivers"].attrs["names"])
+        y = f["receivers/positions"][:, 1]
+    line = [i for i, n in enumerate(names) if n != "mid_sleeper"]
+    np.testing.assert_array_equal(table.distance, y[line])
+    np.testing.assert_array_equal(table.ppv_z, np.abs(v[:, line, 2]).max(axis=0))
+    np.testing.assert_allclose(table.ppv_tot, np.linalg.norm(v[:, line, :], axis=2).max(axis=0),
+                               rtol=1e-15)
+    # KB_F: high-pass s/(s + 2 pi f0), then the "Fast" mean square 1/(1 + s tau), both from
+    # rest with linear interpolation between samples (lsim's first-order hold).
+    w0 = 2 * math.pi * KB_F0
+    kb_fmax = []
+    for i in line:
+        _, kb, _ = sps.lsim(([1.0, 0.0], [1.0, w0]), v[:, i, 2], t - t[0])
+        _, ms, _ = sps.lsim(([1.0], [KB_TAU, 1.0]), kb * kb, t - t[0])
+        kb_fmax.append(np.sqrt(np.maximum(ms, 0.0)).max())
+    # 1e-9: two exact discretisations of the same ODEs, rounding only.
+    np.testing.assert_allclose(table.kb_fmax, kb_fmax, rtol=1e-9)
+    # One-third-octave levels: scipy's one-sided power spectrum summed over each band.
+    _, centre, cols, levels = read_bands_csv(bands_path)
+    assert len(cols) == len(line)
+    dt = float(np.mean(np.diff(t)))
+    freqs, pxx = sps.periodogram(v[:, line, 2], fs=1 / dt, window="boxcar", detrend=False,
+                                 scaling="spectrum", axis=0)
+    edges = _third_octave_edges(1.0, 0.5 / dt * 10 ** -0.05)
+    np.testing.assert_allclose(centre, np.sqrt(edges[:, 0] * edges[:, 1]), rtol=1e-12)
+    ms = np.array([pxx[(freqs >= lo) & (freqs < hi)].sum(axis=0) for lo, hi in edges])
+    with np.errstate(divide="ignore"):
+        expected = 20 * np.log10(np.sqrt(ms) / V_REF)
+    np.testing.assert_allclose(levels, expected, rtol=1e-9, atol=1e-9)
+    assert np.isfinite(levels).sum() > levels.size // 2
+
+
+def test_plot_draws_every_figure_from_one_file(e2e, tmp_path):
+    _, path = e2e
+    r = CliRunner().invoke(main, ["plot", str(path), "-d", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    from master.figures import FIGURES
+
+    for name in FIGURES:
+        png, pdf = tmp_path / f"{name}.png", tmp_path / f"{name}.pdf"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert pdf.read_bytes()[:5] == b"%PDF-", name
+        assert png.stat().st_size > 10_000  # drawn curves, not an empty canvas
+    assert len(list(tmp_path.iterdir())) == 2 * len(FIGURES)
+
+
+# ---- bad input -------------------------------------------------------------------------
+
+
+@pytest.fixture
+def no_servers(monkeypatch):
+    """Fail the test if anything tries to start or reach a server."""
+    import master.servers
+
+    def refuse(*a, **k):
+        raise AssertionError("a server was started or contacted")
+
+    monkeypatch.setattr(master.servers, "solver_endpoints", refuse)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        ('scheme = "gauss-seidel"', 'scheme = "gauss-seidel"\nspeed = 3',
+         ":10: run.speed: unknown key"),
+        ("macro_step = 1e-3", 'macro_step = "1 ms"', ":11: run.macro_step: must be a number in s"),
+        ("[outputs]", "[outputz]", ":31: outputz: unknown section"),
+        ("element_size = 0.6", "element_size = -0.6", ":23: soil.mesh.element_size"),
+    ],
+)
+def test_malformed_scenario_names_key_and_line(tmp_path, no_servers, old, new, needle):
+    bad = _variant(tmp_path, "bad", old, new)
+    r = CliRunner().invoke(main, ["run", str(bad), "-o", str(tmp_path / "x.h5")])
+    assert r.exit_code == 2, r.output
+    assert f"{bad}{needle}" in r.output, r.output
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_bad_override_is_a_usage_error(tmp_path, no_servers):
+    r = CliRunner().invoke(main, ["run", str(CI), "-H", "-1e-3", "-o", str(tmp_path / "x.h5")])
+    assert r.exit_code == 2 and "run.macro_step: must be > 0 s" in r.output, r.output
+    r = CliRunner().invoke(main, ["run", str(CI), "--vehicle", "localhost:5601"])
+    assert r.exit_code == 2 and "endpoints.vehicle: must be 'tcp://host:port'" in r.output
+
+
+def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
+    sc = _variant(tmp_path, "remote", "[outputs]",
+                  "[endpoints]\nconnect_timeout = 2.0\n\n[outputs]")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    t0 = time.monotonic()
+    r = CliRunner().invoke(main, ["run", str(sc), "--vehicle", address, "--soil",
+                                  f"tcp://127.0.0.1:{_free_port()}", "-o",
+                                  str(tmp_path / "x.h5")])
+    elapsed = time.monotonic() - t0
+    assert r.exit_code == 1, r.output
+    assert "vehicle" in r.output and address in r.output and "unreachable" in r.output
+    # The 2 s handshake deadline of [endpoints] plus the file set-up; nothing waits longer.
+    assert elapsed < 2.0 + 3.0, elapsed
+    assert read_results(tmp_path / "x.h5").status.startswith("failed: ")
+    # --wait-for-servers bounds the wait for a server that never comes.
+    t0 = time.monotonic()
+    r = CliRunner().invoke(main, ["run", str(sc), "--vehicle", address, "--soil", address,
+                                  "--wait-for-servers", "1", "-o", str(tmp_path / "y.h5")])
+    assert r.exit_code == 1 and address in r.output, r.output
+    assert time.monotonic() - t0 < 1.0 + 3.0
+
+
+def test_ctrl_c_stops_the_servers_and_leaves_a_readable_file(tmp_path):
+    path = tmp_path / "run.h5"
+    proc = subprocess.Popen([*CLI, "run", str(CI), "-H", "1e-4", "-o", str(path),
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 120
+        kids: set[int] = set()
+        rows = 0
+        while time.monotonic() < deadline:  # running: both servers up, steps in the file
+            kids = _children(proc.pid)
+            if len(kids) >= 2 and path.exists():
+                try:
+                    with h5py.File(path, "r", locking=False) as f:
+                        rows = f["time"].shape[0] if "time" in f else 0
+                except OSError:  # mid-write
+                    rows = 0
+                if rows > 1:
+                    break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.2)
+        assert rows > 1, proc.stderr.read() if proc.poll() is not None else (kids, rows)
+        os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "interrupted: servers stopped" in err
+    for pid in kids:
+        assert not _alive(pid), f"server {pid} still running after Ctrl-C"
+    res = read_results(path)
+    assert res.status == "interrupted" and res.time.size >= rows
+
+
+# ---- study -------------------------------------------------------------------------------
+
+
+def test_study_runs_the_matrix_and_writes_the_table(tmp_path):
+    short = _variant(tmp_path, "short", "t_end = 0.24", "t_end = 0.05")
+    out = tmp_path / "study"
+    r = CliRunner().invoke(main, ["study", str(short), "--coupling", "x-t", "--scheme",
+                                  "gauss-seidel", "-H", "1e-3", "--soil-preset", "soft",
+                                  "--no-monolithic", "-d", str(out), "-j", "2"])
+    assert r.exit_code == 0, r.output
+    # The matrix (one run) plus the paper's reference GS X-T H = 1e-4 it lacked.
+    with open(out / "study.csv") as fh:
+        rows = list(csv.DictReader(ln for ln in fh if not ln.startswith("#")))
+    byname = {row["name"]: row for row in rows}
+    assert set(byname) == {"soft-x-t-gauss-seidel-H0.001", "soft-x-t-gauss-seidel-H0.0001"}
+    ref, run = byname["soft-x-t-gauss-seidel-H0.0001"], byname["soft-x-t-gauss-seidel-H0.001"]
+    assert float(ref["ppv_error_paper"]) == 0.0 and float(ref["vehicle_error_paper"]) == 0.0
+    assert 0.0 < float(run["mid_velocity_error_paper"]) < 1.0
+    assert run["stable"] == ref["stable"] == "yes"
+    assert run["ppv_error_monolithic"] == ""  # not asked for
+    assert "soft-x-t-gauss-seidel-H0.001" in r.output and "study table" in r.output
+    assert (out / "figures" / "fig10_ppv.png").exists()
+    for name in byname:
+        assert read_results(out / f"{name}.h5").status == "completed"
