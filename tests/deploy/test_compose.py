@@ -37,7 +37,6 @@ ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
 IMAGE_ENTRYPOINT = ["railcosim"]  # Dockerfile ENTRYPOINT
 SERVERS = ("vehicle", "soil")
-RUN_LANDS = "railcosim run lands with issue 5"
 
 
 def interpolate(text: str, env: dict[str, str]) -> str:
@@ -205,7 +204,6 @@ def test_master_wait_command_sees_both_servers(compose_servers, keys, tmp_path, 
     assert wait_no_tagged_processes(tag) == []
 
 
-@pytest.mark.xfail(strict=True, reason=RUN_LANDS)
 @pytest.mark.parametrize("variant", ["plain", "curve"])
 def test_master_run_command_is_valid(keys, tmp_path, variant):
     _, run = commands(variant)["master"]
