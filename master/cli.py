@@ -11,6 +11,7 @@
     railcosim study SCENARIO [...]    the paper's matrix of runs + study table (master.study)
     railcosim plot RESULTS...         the paper's Figs. 7-11 (master.plot_command)
     railcosim ppv RESULTS             PPV vs distance, KB_Fmax, 1/3-octave levels
+    railcosim monolithic SCENARIO     the monolithic reference (monolithic.cli)
 
 Subcommands are named here as "module:attribute" and imported only when
 used, so a solver package that is missing or broken does not break the
@@ -45,6 +46,7 @@ COMMANDS: dict[str, str] = {
     "study": "master.study:study_command",
     "plot": "master.plot_command:plot_command",
     "ppv": "master.ppv_command:ppv_command",
+    "monolithic": "monolithic.cli:monolithic_command",
 }
 
 

@@ -2,12 +2,16 @@
 
 The ``monolithic`` package (DESIGN §6: the same vehicle/track and soil
 discretisations integrated together in one process, interface solved every
-microstep) provides ``monolithic.run(scenario) -> MonolithicResult`` on the
-scenario's macro grid. :func:`write_monolithic` runs it and stores the result
-in the results layout (:func:`master.results.write_reference`, ``kind =
-"monolithic"``), so ``plot``, ``ppv`` and the study table read it like any
-run. :func:`monolithic_unavailable` says why it cannot be used (package
-missing or broken), None when it can.
+microstep) provides ``monolithic.run.run(scenario) -> MonolithicResult`` on the
+scenario's macro grid. ``railcosim monolithic`` is that package's own command
+(``monolithic.cli``); the study uses this module instead, because it needs the
+reference on the study's finest macro grid (``-H``).
+
+:func:`write_monolithic` runs it and stores the result in the results layout
+(:func:`master.results.write_reference`, ``kind = "monolithic"``), so ``plot``,
+``ppv`` and the study table read it like any run.
+:func:`monolithic_unavailable` says why it cannot be used (package missing or
+broken), None when it can.
 """
 
 from __future__ import annotations
@@ -25,14 +29,19 @@ __all__ = ["monolithic_unavailable", "write_monolithic"]
 log = logging.getLogger(__name__)
 
 
+def _run_function() -> Any:
+    # The module, not the package attribute: "run" is both the submodule and the function.
+    return importlib.import_module("monolithic.run").run
+
+
 def monolithic_unavailable() -> str | None:
-    """None when ``monolithic.run`` can be imported, else the reason."""
+    """None when ``monolithic.run.run`` can be imported, else the reason."""
     try:
-        mod = importlib.import_module("monolithic")
+        fn = _run_function()
     except Exception as exc:  # missing or broken optional package
-        return f"cannot import monolithic: {type(exc).__name__}: {exc}"
-    if not callable(getattr(mod, "run", None)):
-        return "the monolithic package has no run(scenario)"
+        return f"cannot import monolithic.run: {type(exc).__name__}: {exc}"
+    if not callable(fn):
+        return "monolithic.run has no run(scenario)"
     return None
 
 
@@ -51,9 +60,8 @@ def write_monolithic(scenario: Any, path: str | Path, **options: Any) -> Path:
     reason = monolithic_unavailable()
     if reason is not None:
         raise RuntimeError(reason)
-    mono = importlib.import_module("monolithic")
     w0 = time.perf_counter()
-    res = mono.run(scenario, **options)
+    res = _run_function()(scenario, **options)
     wall = time.perf_counter() - w0
     log.info("monolithic reference of %s in %.1f s", scenario.run_name, wall)
     return write_reference(

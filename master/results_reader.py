@@ -116,7 +116,9 @@ class Results:
 
     @property
     def macro_step(self) -> float:
-        return float(self.config.get("H", float("nan")))
+        if "H" in self.config:
+            return float(self.config["H"])
+        return float(self.time[1] - self.time[0]) if self.time.size > 1 else float("nan")
 
     @property
     def order(self) -> int:
@@ -192,6 +194,30 @@ class Results:
         return float(np.sum(w)) if w is not None else 0.0
 
 
+def _receivers(f: h5py.File) -> Receivers | None:
+    """``/receivers`` (:mod:`master.results`), or the flat sample stream
+    ``/samples/lower/receiver_*`` with names and positions as JSON attributes of the
+    velocity (the layout of ``monolithic.results``)."""
+    if "receivers/velocity" in f and "receivers/time" in f:
+        g = f["receivers"]
+        vel, t = g["velocity"], g["time"]
+        names = tuple(_json_attr(g.attrs, "names") or ())
+        pos = g["positions"][()] if "positions" in g else None
+    elif "samples/lower/receiver_velocity" in f and "samples/lower/receiver_times" in f:
+        vel, t = f["samples/lower/receiver_velocity"], f["samples/lower/receiver_times"]
+        names = tuple(_json_attr(vel.attrs, "names") or ())
+        raw = _json_attr(vel.attrs, "positions")
+        pos = np.asarray(raw, dtype=np.float64).reshape(-1, 3) if raw else None
+    else:
+        return None
+    n_rec = vel.shape[1]
+    if pos is None or pos.shape != (n_rec, 3):
+        pos = np.full((n_rec, 3), np.nan)
+    if len(names) != n_rec:
+        names = tuple(f"r{i}" for i in range(n_rec))
+    return Receivers(names, pos, t[()], vel[()])
+
+
 def read_results(path: str | Path) -> Results:
     """Load a results file; :class:`InvalidArgument` naming it if it is not one."""
     p = Path(path)
@@ -210,15 +236,7 @@ def read_results(path: str | Path) -> Results:
                 units[name] = str(obj.attrs["units"])
 
         f.visititems(visit)
-        receivers = None
-        if "receivers/velocity" in f and "receivers/time" in f:
-            g = f["receivers"]
-            names = tuple(_json_attr(g.attrs, "names") or ())
-            n_rec = g["velocity"].shape[1]
-            pos = g["positions"][()] if "positions" in g else np.full((n_rec, 3), np.nan)
-            if len(names) != n_rec:
-                names = tuple(f"r{i}" for i in range(n_rec))
-            receivers = Receivers(names, pos, g["time"][()], g["velocity"][()])
+        receivers = _receivers(f)
         solvers: dict[str, dict[str, Any]] = {}
         for role, g in (f["solvers"].items() if "solvers" in f else ()):
             d: dict[str, Any] = {k: str(v) for k, v in g.attrs.items()

@@ -17,6 +17,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from master.reference import monolithic_unavailable, write_monolithic
 from master.results_reader import Results, read_results
 from master.run_command import execute_run
 from master.scenario import Scenario, load_scenario, parse_scenario
@@ -54,3 +55,16 @@ def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
            "lower": LocalEndpoint(SoilSolver(), "soil")}
     execute_run(sc, path, keep_going=keep_going, progress=False, endpoints=eps)
     return read_results(path)
+
+
+@functools.cache
+def ci_monolithic(soil: str = "soft", H: float = 1e-4) -> Results:
+    """The monolithic reference of the CI scenario (cached) on the macro grid H; skips the
+    calling test when the monolithic package is not there."""
+    reason = monolithic_unavailable()
+    if reason is not None:
+        import pytest
+
+        pytest.skip(f"monolithic reference unavailable: {reason}")
+    sc = ci_scenario().with_overrides(soil=soil, macro_step=H)
+    return read_results(write_monolithic(sc, _DIR / f"{soil}-monolithic-H{H:g}.h5"))

@@ -189,6 +189,29 @@ def test_plot_draws_every_figure_from_one_file(e2e, tmp_path):
     assert len(list(tmp_path.iterdir())) == 2 * len(FIGURES)
 
 
+def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
+    from protocol.client import SolverClient
+    from protocol.testing import spawn_server
+
+    short = _variant(tmp_path, "short", "t_end = 0.24", "t_end = 0.03")
+    path = tmp_path / "remote.h5"
+    serve = [sys.executable, "-m"]
+    with spawn_server([*serve, "vehicle_server", "--log-level", "WARNING"], 60) as (veh, pv), \
+            spawn_server([*serve, "soil_server", "--log-level", "WARNING"], 60) as (soil, ps):
+        r = subprocess.run([*CLI, "run", str(short), "--vehicle", veh, "--soil", soil,
+                            "--wait-for-servers", "30", "--scheme", "jacobi", "-o", str(path)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert pv.poll() is None and ps.poll() is None  # not ours to stop
+        for ep in (veh, soil):
+            with SolverClient(ep, "check") as c:  # the session was ended, not left running
+                assert c.ping().result["state"] == "FINALIZED"
+    res = read_results(path)
+    assert res.status == "completed" and res.time.size == 31 and res.scheme == "jacobi"
+    assert res.solvers["upper"]["address"] == veh and res.solvers["lower"]["address"] == soil
+    assert not list(tmp_path.glob("*.log"))  # no local server was spawned
+
+
 # ---- bad input -------------------------------------------------------------------------
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from study_cases import ci_run
+from study_cases import ci_monolithic, ci_run
 
 from master.compare import run_errors
 from master.indicators import ppv_of
@@ -143,3 +143,18 @@ def test_errors_against_the_paper_reference():
     e = run_errors(ci_run("x-t", "gauss-seidel", 1e-3), ref)
     assert 0.0 < e.ppv_max <= 0.15
     assert 0.0 < e.mid_velocity < 0.5
+
+
+def test_gauss_seidel_xt_converges_to_the_monolithic_reference():
+    """Issue 5: the error against the monolithic solution of the same discretisation shrinks
+    by at least 3x from H = 1e-3 to 1e-4 s (GS X-T). A first-order (ZOH) coupling error
+    gives 10x; measured about 9-10x for PPV, mid-sleeper soil velocity and vehicle
+    displacement (the floor left at 1e-4, below 2 %, is the two time integrators: explicit
+    soil in the co-simulation, trapezoidal rule in the monolithic one)."""
+    mono = ci_monolithic("soft")
+    coarse = run_errors(ci_run("x-t", "gauss-seidel", 1e-3), mono)
+    fine = run_errors(ci_run("x-t", "gauss-seidel", 1e-4), mono)
+    for what in ("ppv_max", "mid_velocity", "vehicle_displacement"):
+        e1, e2 = getattr(coarse, what), getattr(fine, what)
+        assert e2 * 3.0 <= e1, (what, e1, e2)
+        assert e2 < 0.05, (what, e2)
