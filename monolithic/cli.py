@@ -1,0 +1,69 @@
+"""``railcosim monolithic SCENARIO [--out FILE]``: the monolithic reference of a scenario.
+
+The lead wires :data:`monolithic_command` into master.cli.COMMANDS as
+``"monolithic": "monolithic.cli:monolithic_command"``; ``railcosim study``
+calls :func:`monolithic.run` (or this command) once per soil.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from protocol.errors import SetupError, SolverError
+
+__all__ = ["default_path", "monolithic_command"]
+
+log = logging.getLogger(__name__)
+
+
+def default_path(scenario) -> Path:
+    """The scenario's results template filled in for the monolithic run ("<soil>-monolithic")."""
+    r = scenario.run
+    name = f"{scenario.soil_name}-monolithic"
+    return Path(scenario.outputs.results.format(
+        scenario=scenario.name, name=name, coupling="monolithic", scheme="monolithic",
+        macro_step=f"{r.macro_step:g}", soil=scenario.soil_name, order=0,
+    ))
+
+
+@click.command("monolithic")
+@click.argument("scenario", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+              help="Results file (HDF5). Default: the scenario's results template with "
+                   "name '<soil>-monolithic'.")
+@click.option("--soil", "soil", type=click.Choice(["soft", "medium", "hard"]), default=None,
+              help="Soil preset instead of the scenario's.")
+@click.option("--microstep", type=float, default=None, show_default=False,
+              help="Microstep of the monolithic trapezoidal rule (s); default 2.5e-5, "
+                   "rounded down to divide the macro step.")
+@click.option("--soil-solver", type=click.Choice(["auto", "pcg", "direct"]), default="auto",
+              show_default=True, help="Linear solver of the soil block.")
+def monolithic_command(scenario: str, out: str | None, soil: str | None,
+                       microstep: float | None, soil_solver: str) -> None:
+    """Integrate SCENARIO's vehicle/track and soil together (interface solved exactly)."""
+    from master.scenario import load_scenario
+
+    from .reference import DEFAULT_MICROSTEP, run
+    from .results import write_results
+
+    try:
+        sc = load_scenario(scenario)
+        if soil is not None:
+            sc = sc.with_overrides(soil=soil)
+        path = Path(out) if out is not None else default_path(sc)
+        res = run(sc, microstep=microstep or DEFAULT_MICROSTEP, soil_solver=soil_solver)
+        write_results(path, res, sc)
+    except (SetupError, SolverError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    gm = res.output("lower", "ground_motion")
+    mid = (gm.shape[1] - 1) // 2
+    click.echo(
+        f"monolithic {sc.name} ({sc.soil_name}): {res.n_done} steps of "
+        f"{sc.run.macro_step:g} s, microstep {res.microstep:.4g} s, "
+        f"{res.stats['wall_time']:.1f} s wall; peak soil velocity under the mid sleeper "
+        f"{abs(gm[:, mid, 1]).max() * 1e3:.4g} mm/s, peak contact force "
+        f"{res.output('upper', 'contact_force').max() / 1e3:.4g} kN -> {path}"
+    )

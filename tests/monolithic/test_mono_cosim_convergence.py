@@ -1,0 +1,126 @@
+"""Co-simulation converges to the monolithic reference of its own discretisation.
+
+Co-simulation: Gauss-Seidel X-T with ZOH through the real master
+(master.cosimulation.Cosimulation) and the real solvers in-process
+(protocol.local.LocalEndpoint around vehicle_server.solver.VehicleSolver and
+soil_server.solver.SoilSolver), on the CI-size scenario (scenarios/ci.toml:
+paper parameters, soft soil, 21 coupling sleepers, 14,850-DOF soil mesh,
+explicit soil integrator), cut at t = 0.1 s (the wheel is then 7 m into the
+coupling zone). Reference: monolithic.run on the same scenario.
+
+Error of a run: e = max over the 1 ms output grid and all coupling points of
+|y - y_ref| / max |y_ref| for the ground velocity q_g', the ballast force, the
+wheel displacement and the contact force.
+
+Asserted:
+
+* issue 5 acceptance: e shrinks by at least 3x from H = 1e-3 to 1e-4 s for
+  every quantity; and the observed order log10(e(1e-3)/e(1e-4)) is the
+  ZOH's first order, 1 +- 0.2 (measured 0.96-0.99; the soil's explicit
+  microstep is H at both H on soft soil, whose O(H^2) time error is two orders
+  below the O(H) coupling error, see docs/stability.md);
+* the reference's own time error is far below what it measures: its
+  Richardson estimate at h = 5e-5 s, |y(1e-4) - y(5e-5)| / 3 (second order,
+  measured slope 2.00 in test_mono_two_dof), is below 1/5 of e(H = 1e-4)
+  for every quantity (measured 1/10 for the contact force, whose largest
+  time error is the stiff contact's start-up ringing, 1/400 for the ballast
+  force, 1/1000 for the ground velocity). The default microstep is 2.5e-5 s,
+  4x more accurate; the slow test checks it over the whole CI run against
+  its half (change below 1/50 of e(1e-4)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from master.cosimulation import Cosimulation
+from master.scenario import load_scenario
+from monolithic.model import build
+from monolithic.reference import _plain, integrate
+from protocol.local import LocalEndpoint
+from soil_server.solver import SoilSolver
+from vehicle_server.solver import VehicleSolver
+
+T_END = 0.1
+QUANTITIES = ("ground velocity", "ballast force", "wheel displacement", "contact force")
+_cache: dict = {}
+
+
+def scenario():
+    return load_scenario("scenarios/ci.toml")
+
+
+def extract(out) -> dict[str, np.ndarray]:
+    return {
+        "ground velocity": out("lower", "ground_motion")[..., 1],
+        "ballast force": out("upper", "ballast_force"),
+        "wheel displacement": out("upper", "wheel_displacement"),
+        "contact force": out("upper", "contact_force"),
+    }
+
+
+def cosim(H: float, t_end: float = T_END) -> dict[str, np.ndarray]:
+    key = ("cosim", H, t_end)
+    if key not in _cache:
+        sc = scenario().with_overrides(scheme="gauss-seidel", coupling="x-t", macro_step=H)
+        cfg = dataclasses.replace(sc.cosim_config(), t_end=t_end)
+        eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
+               "lower": LocalEndpoint(SoilSolver(), "soil")}
+        rec = Cosimulation(cfg, eps, progress=False).run().record
+        k = round(1e-3 / H)
+        _cache[key] = {q: v[::k] for q, v in extract(rec.output).items()}
+    return _cache[key]
+
+
+def mono(h: float, t_end: float = T_END) -> dict[str, np.ndarray]:
+    key = ("mono", h, t_end)
+    if key not in _cache:
+        sc = scenario()
+        cm = build(_plain(sc.vehicle_model), sc.soil)
+        res = integrate(cm, 1e-3, round(t_end / 1e-3), microstep=h)
+        _cache[key] = extract(res.output)
+    return _cache[key]
+
+
+def error(a: dict, ref: dict) -> dict[str, float]:
+    return {q: float(np.max(np.abs(a[q] - ref[q])) / np.max(np.abs(ref[q]))) for q in QUANTITIES}
+
+
+def test_gauss_seidel_xt_converges_to_the_monolith_at_first_order():
+    ref = mono(5e-5)
+    e3, e4 = error(cosim(1e-3), ref), error(cosim(1e-4), ref)
+    for q in QUANTITIES:
+        ratio = e3[q] / e4[q]
+        print(f"{q}: e(1e-3) = {e3[q]:.3e}, e(1e-4) = {e4[q]:.3e}, ratio {ratio:.2f}")
+        assert ratio >= 3.0
+        assert np.log10(ratio) == pytest.approx(1.0, abs=0.2)
+
+
+def test_reference_time_error_is_far_below_the_coupling_error():
+    ref = mono(5e-5)
+    coarse = mono(1e-4)
+    e4 = error(cosim(1e-4), ref)
+    for q in QUANTITIES:
+        own = float(np.max(np.abs(coarse[q] - ref[q])) / np.max(np.abs(ref[q]))) / 3.0
+        print(f"{q}: monolith time error at h = 5e-5 ~ {own:.2e}, co-simulation e(1e-4) = "
+              f"{e4[q]:.2e} ({e4[q] / own:.0f}x)")
+        assert own < e4[q] / 5.0
+
+
+@pytest.mark.slow
+def test_default_microstep_over_the_whole_ci_run():
+    """The default microstep (2.5e-5 s) against its half over the full 0.24 s: the change is
+    below 1/50 of the GS X-T H = 1e-4 error (measured 1/90 for the contact force)."""
+    t_end = scenario().run.t_end
+    a, b = mono(2.5e-5, t_end), mono(1.25e-5, t_end)
+    e4 = error(cosim(1e-4, t_end), b)
+    e3 = error(cosim(1e-3, t_end), b)
+    for q in QUANTITIES:
+        own = float(np.max(np.abs(a[q] - b[q])) / np.max(np.abs(b[q])))
+        print(f"{q}: halving the microstep changes {own:.2e}; e(1e-3) = {e3[q]:.2e}, "
+              f"e(1e-4) = {e4[q]:.2e}")
+        assert own < e4[q] / 50.0
+        assert e3[q] / e4[q] >= 3.0
