@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import OSC_ARGV
+from conftest import OSC_ARGV, spawn_all
 
 from master import cli
 from oscillator_server.solver import example_configure
@@ -51,27 +51,27 @@ def _wait_for_log(path, needle, timeout=3.0):
 def servers(keyring, tmp_path_factory):
     """Two CURVE oscillator servers and two plain ones: name -> (endpoint, log file)."""
     logs = tmp_path_factory.mktemp("server-logs")
-    out = {}
+    names, starts = [], []
+    for name in ("upper", "lower"):
+        curve = [
+            *OSC_ARGV,
+            "--idle-timeout",
+            "5",
+            "--curve-secret-key",
+            str(keyring.secret(name)),
+            "--curve-clients-dir",
+            str(keyring.clients),
+        ]
+        sec = CurveClient(keyring.master_secret(), keyring.public(name))
+        log = logs / f"curve-{name}.log"
+        starts.append(spawn_server(curve, timeout=60, security=sec, log_file=log))
+        names.append((f"curve-{name}", log))
+        log = logs / f"plain-{name}.log"
+        starts.append(spawn_server([*OSC_ARGV, "--idle-timeout", "5"], timeout=60, log_file=log))
+        names.append((f"plain-{name}", log))
     with contextlib.ExitStack() as stack:
-        for name in ("upper", "lower"):
-            log = logs / f"curve-{name}.log"
-            argv = [
-                *OSC_ARGV,
-                "--idle-timeout",
-                "5",
-                "--curve-secret-key",
-                str(keyring.secret(name)),
-                "--curve-clients-dir",
-                str(keyring.clients),
-            ]
-            sec = CurveClient(keyring.master_secret(), keyring.public(name))
-            ep, _ = stack.enter_context(spawn_server(argv, timeout=60, security=sec, log_file=log))
-            out[f"curve-{name}"] = (ep, log)
-            log = logs / f"plain-{name}.log"
-            argv = [*OSC_ARGV, "--idle-timeout", "5"]
-            ep, _ = stack.enter_context(spawn_server(argv, timeout=60, log_file=log))
-            out[f"plain-{name}"] = (ep, log)
-        yield out
+        started = spawn_all(stack, starts)  # at once: their imports dominate the start
+        yield {name: (ep, log) for (name, log), (ep, _) in zip(names, started, strict=True)}
 
 
 def test_keys_generate_writes_a_pair_and_keeps_existing_keys(tmp_path):
