@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).parent
+ROOT = HERE.parents[1]  # the repository
 sys.path.insert(0, str(HERE))
 
 PY = sys.executable

@@ -5,6 +5,7 @@
     ns rc-m-<sfx>: railcosim oscillator --upper tcp://10.231.X.6:5601 --lower tcp://10.231.X.10:5601
         | veth 10.231.X.5/30 <-> .6/30        | veth 10.231.X.9/30 <-> .10/30
     ns rc-1-<sfx>: oscillator server      ns rc-2-<sfx>: oscillator server (3 ms per step)
+                   vehicle server :5611                  soil server :5612
 
 Skipped with the reason when namespaces cannot be made (not root, no ``ip``,
 no CAP_SYS_ADMIN). Every address is inside namespaces the test created, and
@@ -17,8 +18,9 @@ namespace or interface behind (checked).
   no FIN, no RST, packets just vanish) is detected by the ZMTP heartbeat in
   2-3 s, and the master's error names the server, endpoint, op and step.
 
-The railway CI-size scenario over the same topology needs ``railcosim run``
-(issue 5); it is not here yet.
+* The railway CI-size scenario (scenarios/ci.toml: vehicle/track and FE
+  soil servers, ``railcosim run``) across the links equals the same scenario
+  run on one host (in-process solvers, same runtime and codec), bit for bit.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from conftest import (
     HERE,
     OSC_ARGV,
     PY,
+    ROOT,
     new_tag,
     railcosim_argv,
     tagged_env,
@@ -43,6 +46,11 @@ from helpers import Master, check_failure, check_results, log_time
 from netns import Topology, netns_unavailable_reason
 
 from master import cli
+from master.run_command import execute_run
+from master.scenario import load_scenario
+from protocol.local import LocalEndpoint
+from soil_server.solver import SoilSolver
+from vehicle_server.solver import VehicleSolver
 
 pytestmark = pytest.mark.netns
 
@@ -50,6 +58,7 @@ PORT = 5601
 RUN = ["oscillator", "--t-end", "0.2", "-H", "1e-3", "--scheme", "jacobi", "--coupling", "x-x"]
 RUN += ["--order", "2", "--no-progress"]
 COMPARED = ("time", "outputs", "inputs", "monitor")  # all but wall-clock statistics
+RAILWAY_COMPARED = (*COMPARED, "receivers")  # + the soil's receiver histories
 
 
 @pytest.fixture(scope="module")
@@ -125,14 +134,14 @@ def _rx_bytes(topo, host):
     return int(text.stdout)
 
 
-def _datasets(path):
+def _datasets(path, compared=COMPARED):
     out = {}
     with h5py.File(path, "r") as f:
         assert f.attrs["status"] == "completed"
         f.visititems(
             lambda name, obj: (
                 out.__setitem__(name, obj[()])
-                if isinstance(obj, h5py.Dataset) and name.split("/")[0] in COMPARED
+                if isinstance(obj, h5py.Dataset) and name.split("/")[0] in compared
                 else None
             )
         )
@@ -198,4 +207,61 @@ def test_link_down_is_detected_by_heartbeat_and_named(topo, servers, tmp_path):
     detected = log_time(master.stderr, "WARNING protocol.client: mass2 at") - t_down
     assert 1.5 <= detected <= 3.0, detected
     check_results(master.results, n)
+    assert wait_no_tagged_processes(tag) == []
+
+
+def test_railway_ci_scenario_across_hosts_is_bit_identical_to_the_local_run(topo, tmp_path):
+    scenario = str(ROOT / "scenarios" / "ci.toml")
+    tag = new_tag()
+    eps = {
+        "vehicle": f"tcp://{topo.hosts['upper'].address}:5611",
+        "soil": f"tcp://{topo.hosts['lower'].address}:5612",
+    }
+    procs = []
+    try:
+        for (name, ep), host in zip(eps.items(), ("upper", "lower"), strict=True):
+            cmd = [*railcosim_argv(), "serve", name, "--bind", ep, "--exit-after-session"]
+            with open(tmp_path / f"{name}.log", "wb") as err:
+                procs.append(
+                    subprocess.Popen(
+                        topo.exec_argv(topo.hosts[host].ns, cmd),
+                        stdin=subprocess.DEVNULL,
+                        stdout=subprocess.DEVNULL,
+                        stderr=err,
+                        env=tagged_env(tag),
+                    )
+                )
+        remote = tmp_path / "remote.h5"
+        argv = [*railcosim_argv(), "--log-level", "WARNING", "run", scenario, "-o", str(remote)]
+        argv += ["--vehicle", eps["vehicle"], "--soil", eps["soil"], "--no-progress"]
+        argv += ["--wait-for-servers", "120"]  # the servers are still importing
+        r = subprocess.run(
+            topo.exec_argv(topo.master_ns, argv),
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=tagged_env(tag),
+        )
+        assert r.returncode == 0, (r.stdout, r.stderr)
+        # Both servers served their one session and exited cleanly.
+        assert [p.wait(timeout=30) for p in procs] == [0, 0]
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=10)
+    # The same scenario on this one host, through the same production path
+    # (execute_run: Cosimulation, results file, alarm) with the solvers in this process
+    # (LocalEndpoint: the servers' runtime and codec, without sockets or process starts).
+    local = tmp_path / "local.h5"
+    endpoints = {
+        "upper": LocalEndpoint(VehicleSolver(), "vehicle"),
+        "lower": LocalEndpoint(SoilSolver(), "soil"),
+    }
+    execute_run(load_scenario(scenario), local, progress=False, endpoints=endpoints)
+    a, a_addr = _datasets(remote, RAILWAY_COMPARED)
+    b, _ = _datasets(local, RAILWAY_COMPARED)
+    assert a_addr == {"upper": eps["vehicle"], "lower": eps["soil"]}
+    assert set(a) == set(b) and "outputs/lower/ground_motion" in a
+    for name in a:
+        assert a[name].tobytes() == b[name].tobytes(), name
     assert wait_no_tagged_processes(tag) == []
