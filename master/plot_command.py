@@ -42,7 +42,7 @@ def collect_results(paths: tuple[Path, ...]) -> list[Path]:
 @click.option("--dpi", type=click.IntRange(min=20), default=150, show_default=True)
 def plot_command(results: tuple[Path, ...], out_dir: Path | None, formats: tuple[str, ...],
                  dpi: int) -> None:
-    """Draw the paper's Figs. 7-11 from results files (PNG and PDF)."""
+    """Draw the paper's figures 7 to 11 from results files (PNG and PDF)."""
     from .figures import build_figures
     from .plots import PlotsUnavailableError, save_figure
     from .results_reader import read_results

@@ -21,9 +21,16 @@ Output in ``OUT_DIR`` (default: the directory of the scenario's results
 path): one results file and one log per run (``<name>.h5``, ``<name>.log``),
 ``<soil>-monolithic.h5``, ``study.csv`` (:mod:`master.study_table`), also
 printed, and the paper's figures in ``figures/`` (``railcosim plot``).
-Ctrl-C stops every run (each stops its servers) and exits 130. Exit status
-1 when a run failed (its log is named), else 0 — an unstable run is a
-finding, not a failure.
+``--resume`` keeps the runs whose results file is already there and finished
+("completed" or "unstable: ...", same coupling, scheme, H and soil) and runs
+only the others: an interrupted study goes on where it stopped.
+
+A run that fails (exit status other than 0 or 3) is started again up to
+``--retries`` times (default 1; the first failure is printed and kept in
+``<name>.log.1``): a study is a long batch on a shared machine, and one lost
+connection should not cost the whole table. Ctrl-C stops every run (each
+stops its servers) and exits 130. Exit status 1 when a run still failed (its
+log is named), else 0 — an unstable run is a finding, not a failure.
 """
 
 from __future__ import annotations
@@ -98,7 +105,49 @@ def _spec(sc: Scenario, couplings: tuple[str, ...], schemes: tuple[str, ...],
         raise click.UsageError(str(exc.located(sc.source, None))) from None
 
 
-def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]) -> tuple[dict, dict]:
+def _finished(path: Path, cases: tuple[RunCase, ...]) -> bool:
+    """A results file that ended ("completed"/"unstable") and is the run its name says."""
+    from .results_reader import read_results
+
+    if not path.exists():
+        return False
+    try:
+        res = read_results(path)
+    except Exception:  # unreadable (killed mid-write): run it again
+        return False
+    if not (res.status == "completed" or res.status.startswith("unstable")):
+        return False
+    if res.kind != "cosimulation":
+        return True  # the monolithic reference: its name says its soil
+    want = {c.name: (c.coupling, c.scheme, c.macro_step, c.soil) for c in cases}.get(path.stem)
+    return want == (res.coupling, res.scheme, res.macro_step, res.soil)
+
+
+def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
+    """Run the jobs, then the failed ones again up to ``retries`` times; name -> status."""
+    from .jobs import run_jobs
+
+    def done(job: Any, rc: int, wall: float) -> None:
+        what = {0: "done", 3: "UNSTABLE"}.get(rc, f"FAILED (exit {rc}, {job.log_file})")
+        click.echo(f"  {job.name}: {what} in {wall:.1f} s")
+
+    status = run_jobs(plan, parallel, on_done=done)
+    for attempt in range(1, retries + 1):
+        again = [j for j in plan if status.get(j.name) not in (0, 3)]
+        if not again:
+            break
+        for j in again:
+            click.echo(f"  {j.name}: starting again (attempt {attempt + 1}) after: "
+                       f"{_tail(j.log_file, 300)}")
+            j.log_file.replace(j.log_file.with_name(f"{j.log_file.name}.{attempt}"))
+        status.update(run_jobs(again, parallel, on_done=done))
+    return status
+
+
+def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
+             ) -> tuple[dict, dict, dict]:
+    """(runs: name -> Results or failure text, monolithic: soil -> Results, failed
+    monolithic: name -> failure text)."""
     from .results_reader import read_results
 
     got: dict[str, Any] = {}
@@ -111,8 +160,9 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]) -> tuple[di
         got[job.name] = read_results(path)
     mono = {k: v for k, v in got.items() if k.endswith("-monolithic")}
     runs = {k: v for k, v in got.items() if k not in mono}
-    return runs, {k.removesuffix("-monolithic"): v for k, v in mono.items()
-                  if not isinstance(v, str)}
+    return (runs, {k.removesuffix("-monolithic"): v for k, v in mono.items()
+                   if not isinstance(v, str)},
+            {k: v for k, v in mono.items() if isinstance(v, str)})
 
 
 @click.command("study")
@@ -133,15 +183,19 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]) -> tuple[di
               help="Also compute each soil's monolithic reference [default: study.monolithic].")
 @click.option("--keep-going", is_flag=True, default=False,
               help="Let unstable runs go to the end instead of stopping them.")
+@click.option("--retries", type=click.IntRange(min=0), default=1, show_default=True,
+              help="Start a failed run again up to this many times.")
+@click.option("--resume", is_flag=True, default=False,
+              help="Keep the finished results files already in OUT_DIR; run the others.")
 @click.option("--plot/--no-plot", default=True, show_default=True,
               help="Draw the paper's figures from the results.")
 @click.pass_context
 def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...],
                   schemes: tuple[str, ...], macro_steps: tuple[float, ...],
                   soils: tuple[str, ...], jobs: int | None, out_dir: Path | None,
-                  monolithic: bool | None, keep_going: bool, plot: bool) -> None:
+                  monolithic: bool | None, keep_going: bool, retries: int, resume: bool,
+                  plot: bool) -> None:
     """Run the paper's study matrix and print the study table."""
-    from .jobs import run_jobs
     from .reference import monolithic_unavailable
     from .run_command import load
     from .study_table import format_table, study_rows, write_table
@@ -170,27 +224,29 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
                f"{f' + {len(soils_used)} monolithic' if use_mono else ''}, {parallel} at once, "
                f"into {out_dir}")
 
-    def done(job: Any, rc: int, wall: float) -> None:
-        what = {0: "done", 3: "UNSTABLE"}.get(rc, f"FAILED (exit {rc}, {job.log_file})")
-        click.echo(f"  {job.name}: {what} in {wall:.1f} s")
-
+    kept = {j.name: 0 for j in plan if resume and _finished(out_dir / f"{j.name}.h5", cases)}
+    if kept:
+        click.echo(f"  kept {len(kept)} finished run(s): {', '.join(kept)}")
     try:
-        status = run_jobs(plan, parallel, on_done=done)
+        status = {**kept, **_execute([j for j in plan if j.name not in kept], parallel,
+                                     retries)}
     except KeyboardInterrupt:
         click.echo("interrupted: every run stopped", err=True)
         ctx.exit(130)
-    runs, mono = _collect(out_dir, plan, status)
+    runs, mono, failed_mono = _collect(out_dir, plan, status)
     refs = {c.soil: runs[c.name] for c in cases
             if c.is_reference and not isinstance(runs.get(c.name), str)}
     rows = study_rows(runs, refs, mono)
     table = write_table(out_dir / "study.csv", rows)
     click.echo(format_table(rows))
+    for name, r in [*runs.items(), *((k, v) for k, v in failed_mono.items())]:
+        if isinstance(r, str):
+            click.echo(f"{name}: {r}", err=True)
     click.echo(f"study table: {table}")
     if plot:
         _plot([r for r in [*runs.values(), *mono.values()] if not isinstance(r, str)],
               out_dir / "figures")
-    if any(isinstance(r, str) for r in runs.values()) or len(mono) < (
-            len(soils_used) if use_mono else 0):
+    if any(isinstance(r, str) for r in runs.values()) or failed_mono:
         ctx.exit(1)
 
 

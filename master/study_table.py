@@ -76,8 +76,8 @@ def study_rows(
     """One row per run (``name -> Results``, or the failure text); references per soil."""
     rows = []
     for name, res in runs.items():
-        if isinstance(res, str):
-            rows.append(StudyRow(name, "", "", "", NAN, 0, res, "", *[NAN] * 11))
+        if isinstance(res, str):  # the failure text: the table says "failed", the log why
+            rows.append(StudyRow(name, "", "", "", NAN, 0, "failed", "", *[NAN] * 11))
             continue
         ep = _errors(res, paper_refs.get(res.soil))
         em = _errors(res, monolithic.get(res.soil))

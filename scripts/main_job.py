@@ -1,18 +1,50 @@
 #!/usr/bin/env python3
 """Run the main job in the project's own environment: ``python3 scripts/main_job.py [options]``.
 
-Creates .venv if needed, installs the project into it, then runs the main
-job. For now that is the two-mass oscillator demo: both oscillator servers
-spawned locally, co-simulated over ZeroMQ, summary printed, results written
-to results/. Options are those of ``railcosim oscillator`` (see --help).
+Creates .venv if needed, installs the project into it (with the ``plots``
+extra), then runs the main job: the quick scenario of the paper's case,
+
+    railcosim run scenarios/quick.toml [options]   -> results/quick/main-job.h5
+    railcosim plot <that file>                      -> results/quick/figures/
+
+both solver servers spawned locally on free loopback ports and stopped
+afterwards; the summary (PPV vs distance, peak forces, energy residual, wall
+time split, stability verdict) is printed. Options are those of
+``railcosim run`` (see ``railcosim run --help``), e.g.
+``python3 scripts/main_job.py --scheme jacobi --coupling x-x``; ``-o FILE``
+changes the results file (relative to the project root; the figures go
+beside it).
 """
 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-from _env import BIN, ensure_env, run
+from _env import BIN, ROOT, ensure_env, run
+
+SCENARIO = "scenarios/quick.toml"
+DEFAULT_OUT = "results/quick/main-job.h5"
+EXIT_UNSTABLE = 3  # master.run_command: the run finished, the alarm found it unstable
+
+
+def results_path(args: list[str]) -> tuple[list[str], str]:
+    """The arguments with ``--out`` added when absent, and the results path."""
+    for i, a in enumerate(args):
+        if a in ("-o", "--out") and i + 1 < len(args):
+            return args, args[i + 1]
+        if a.startswith("--out="):
+            return args, a.split("=", 1)[1]
+    return [*args, "--out", DEFAULT_OUT], DEFAULT_OUT
+
 
 if __name__ == "__main__":
-    ensure_env()
-    sys.exit(run([str(BIN / "railcosim"), "oscillator", *sys.argv[1:]]))
+    ensure_env("plots")
+    args, out = results_path(sys.argv[1:])
+    rc = run([str(BIN / "railcosim"), "run", SCENARIO, *args])
+    path = Path(out) if Path(out).is_absolute() else ROOT / out  # commands run in ROOT
+    if rc in (0, EXIT_UNSTABLE) and path.exists():
+        plot_rc = run([str(BIN / "railcosim"), "plot", str(path), "--out-dir",
+                       str(path.parent / "figures")])
+        rc = rc or plot_rc
+    sys.exit(rc)

@@ -1,0 +1,88 @@
+"""master.jobs (the study's process pool) and the study's retry of a failed run.
+
+Jobs are tiny Python processes that record when they start and end, so the
+tests check what the scheduler promises: never more than ``parallel`` at once,
+every exit status returned, a failed job started again by the study's retry,
+and on an interrupt no job left running.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from master.jobs import Job, run_jobs
+from master.study import _execute
+
+PY = sys.executable
+
+
+def _job(tmp_path: Path, name: str, code: str) -> Job:
+    return Job(name, (PY, "-c", code), tmp_path / f"{name}.log")
+
+
+def _timed(tmp_path: Path, name: str, seconds: float, rc: int = 0) -> Job:
+    stamp = tmp_path / f"{name}.times"
+    pid = tmp_path / f"{name}.pid"
+    code = (f"import os, time, sys; open({str(pid)!r}, 'w').write(str(os.getpid())); "
+            f"t0 = time.time(); time.sleep({seconds}); "
+            f"open({str(stamp)!r}, 'w').write(f'{{t0}} {{time.time()}}'); sys.exit({rc})")
+    return _job(tmp_path, name, code)
+
+
+def test_at_most_parallel_at_once_and_every_status(tmp_path):
+    jobs = [_timed(tmp_path, f"j{i}", 0.4, rc=i % 2) for i in range(5)]
+    ended = []
+    status = run_jobs(jobs, 2, on_done=lambda j, rc, w: ended.append((j.name, rc)), poll=0.02)
+    assert status == {f"j{i}": i % 2 for i in range(5)}
+    assert sorted(ended) == sorted(status.items())
+    spans = [tuple(map(float, (tmp_path / f"j{i}.times").read_text().split()))
+             for i in range(5)]
+    for t, _ in spans:  # at any job's start, at most 2 jobs (itself included) are running
+        assert sum(1 for a, b in spans if a <= t < b) <= 2
+    assert max(b for _, b in spans) - min(a for a, _ in spans) >= 3 * 0.4 - 0.05  # 3 waves
+
+
+def test_study_retry_starts_a_failed_run_again(tmp_path, capsys):
+    marker = tmp_path / "failed-once"
+    code = (f"import pathlib, sys; p = pathlib.Path({str(marker)!r}); "
+            "ok = p.exists(); p.touch(); print('lost connection' if not ok else 'fine'); "
+            "sys.exit(0 if ok else 1)")
+    flaky = _job(tmp_path, "flaky", code)
+    steady = _job(tmp_path, "steady", "print('ok')")
+    status = _execute([flaky, steady], 2, retries=1)
+    assert status == {"flaky": 0, "steady": 0}
+    out = capsys.readouterr().out
+    assert "flaky: starting again (attempt 2) after: lost connection" in out
+    assert (tmp_path / "flaky.log.1").read_text().strip() == "lost connection"
+    assert (tmp_path / "flaky.log").read_text().strip() == "fine"
+    # Without retries the failure stands.
+    marker.unlink()
+    assert _execute([_job(tmp_path, "flaky2", code)], 1, retries=0) == {"flaky2": 1}
+
+
+def test_interrupt_stops_every_running_job(tmp_path):
+    jobs = [_timed(tmp_path, f"long{i}", 60.0) for i in range(2)]
+    started: list[int] = []
+
+    def interrupt_soon() -> None:
+        time.sleep(1.0)
+        import _thread
+
+        _thread.interrupt_main()
+
+    threading.Thread(target=interrupt_soon, daemon=True).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        run_jobs(jobs, 2, on_done=lambda j, rc, w: started.append(rc), grace=5.0)
+    # Both were stopped at once by the SIGINT they were sent (no 60 s sleep finished)
+    # and reaped: their pids are gone.
+    assert time.monotonic() - t0 < 10.0
+    assert not any((tmp_path / f"long{i}.times").exists() for i in range(2))
+    for i in range(2):
+        pid = int((tmp_path / f"long{i}.pid").read_text())
+        assert not Path(f"/proc/{pid}").exists()
