@@ -280,3 +280,42 @@ def test_surface_snapshots_for_paraview(tmp_path):
     v = s.integrator.velocity()[:, -1].reshape(3, -1).T
     np.testing.assert_allclose(m.point_data["velocity"], v)
     np.testing.assert_allclose(m.points[:, 2], 0.0)
+
+
+def test_explicit_and_hht_agree_with_stiffness_damping_and_dashpots():
+    """beta = 0.0004 s (hard soil: xi ~ 0.9 at omega_max) and absorbing faces, a smooth
+    force pulse (order-2 input, so no step excites the mesh's top modes): explicit
+    (beta*K folded into K(u + beta v), dashpots averaged) against HHT with alpha = 0
+    and a small step (trapezoidal, time error ~(omega dt)^2/12 < 0.1 % over the
+    pulse's band). Same semi-discrete system, so they differ by time error only:
+    measured 0.3 % of the peak (5.6 % without the damping); bound 2 %."""
+    hist = {}
+    cases = (
+        ("explicit", 4e-4, {}),
+        ("undamped", 0.0, {}),
+        ("hht", 4e-4, {"integrator__alpha": 0.0, "integrator__dt": 5e-5}),
+    )
+    for name, beta, extra in cases:
+        kind = "hht" if name == "hht" else "explicit"
+        s = SoilSolver()
+        s.configure(model(integrator__kind=kind, material={"E": 750e6, "beta": beta}, **extra), XT)
+        s.initialize(0.0)
+        qs = []
+        for k in range(40):
+            t = k * H
+            taus = t + np.array([0.0, 0.5, 1.0]) * H  # order-2 samples: a smooth input
+            f = 1e5 * np.sin(np.pi * np.minimum(taus / 0.02, 1.0)) ** 2
+            samples = np.zeros((3, 3))
+            samples[:, 1] = f
+            res = s.step(t, H, {"ballast_force": InputSignal(t, H, samples)})
+            qs.append(res.outputs["ground_motion"][:, 0])
+        hist[name] = np.array(qs)
+    peak = np.abs(hist["hht"]).max()
+    diff = np.abs(hist["explicit"] - hist["hht"]).max() / peak
+    effect = np.abs(hist["undamped"] - hist["hht"]).max() / peak
+    print(
+        f"explicit vs HHT (damped): max difference / peak {diff:.4f}; "
+        f"without the damping {effect:.4f}"
+    )
+    assert diff < 0.02
+    assert effect > 5 * diff  # the damping is visible, so the check can fail
