@@ -3,7 +3,7 @@
 Run by hand: ``python bench/fuzz_server.py [--cases 100000] [--seed N]``.
 
 The same hypothesis strategies and checks as tests/deploy/test_fuzz.py
-(tests/deploy/fuzz_messages.py): every case must get one typed reply within
+(tests/deploy/deploy_fuzz.py): every case must get one typed reply within
 the bounded wait (never INTERNAL), the server must stay alive, and at the
 end it must answer ping and run a normal session bit-identical to a
 pristine in-process solver. Prints the number of cases and messages, the
@@ -21,9 +21,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests" / "deploy"))
 
-from fuzz_messages import Fuzzer, cases  # noqa: E402
+from deploy_fuzz import MAX_BYTES, Fuzzer, cases, normal_session  # noqa: E402
 from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
-from test_fuzz import MAX_BYTES, _normal_session  # noqa: E402
 
 from oscillator_server.solver import OscillatorSolver  # noqa: E402
 from protocol.client import SolverClient  # noqa: E402
@@ -69,9 +68,9 @@ def main() -> int:
             fuzzer.exchange(encode_request(fuzzer._take_id(), "finalize"))
         fuzzer.close()
         with SolverClient(ep, "after-fuzz") as c:
-            served = _normal_session(c)
+            served = normal_session(c)
         alive = proc.poll() is None
-    local = _normal_session(LocalEndpoint(OscillatorSolver(), "pristine"))
+    local = normal_session(LocalEndpoint(OscillatorSolver(), "pristine"))
     wall = time.perf_counter() - t0
     print(
         f"fuzz_server: {done[0]} cases, {fuzzer.sent} messages in {wall:.0f} s "

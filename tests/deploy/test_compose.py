@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from conftest import PY, new_tag, run_cli, spawn_all, tagged_env, wait_no_tagged_processes
+from deploy_support import PY, new_tag, run_cli, spawn_all, tagged_env, wait_no_tagged_processes
 
 from master import cli
 from protocol.client import SolverClient

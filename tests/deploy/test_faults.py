@@ -45,24 +45,22 @@ import h5py
 import numpy as np
 import pytest
 import zmq
-from conftest import (
+from deploy_support import (
     HERE,
     OSC_ARGV,
     PY,
-    free_port,
-    new_tag,
-    spawn_all,
-    tagged_env,
-    tagged_processes,
-    wait_no_tagged_processes,
-)
-from helpers import (
     H,
     Master,
     check_failure,
     check_results,
+    free_port,
     log_time,
+    new_tag,
+    spawn_all,
+    tagged_env,
+    tagged_processes,
     wait_for_log,
+    wait_no_tagged_processes,
     wait_running,
 )
 

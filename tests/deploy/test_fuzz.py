@@ -1,4 +1,4 @@
-"""Property-based fuzzing of a live oscillator server (hypothesis; cases in fuzz_messages.py).
+"""Property-based fuzzing of a live oscillator server (hypothesis; cases in deploy_fuzz.py).
 
 ::
 
@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 import zmq
-from conftest import OSC_ARGV
-from fuzz_messages import REPLY_WAIT, Fuzzer, cases
+from deploy_fuzz import MAX_BYTES, REPLY_WAIT, Fuzzer, cases, normal_session
+from deploy_support import OSC_ARGV
 from hypothesis import HealthCheck, given, settings
 
 from oscillator_server.solver import OscillatorSolver, example_configure
@@ -29,11 +28,9 @@ from protocol.client import SolverClient
 from protocol.codec import encode_request
 from protocol.errors import ErrorCode, RemoteSetupError
 from protocol.local import LocalEndpoint
-from protocol.solver import CouplingSpec
 from protocol.testing import spawn_server
 from protocol.transport import Heartbeat, make_dealer
 
-MAX_BYTES = 65536  # the server's max_message_bytes: small, so oversize cases are cheap
 N_CASES = 1000
 
 
@@ -42,21 +39,6 @@ def server():
     argv = [*OSC_ARGV[:-2], "--log-level", "ERROR", "--max-message-bytes", str(MAX_BYTES)]
     with spawn_server(argv, timeout=60) as (ep, proc):
         yield ep, proc
-
-
-def _normal_session(ep_or_local, n_steps=5):
-    """hello, configure (x-t lower), initialize, n steps, finalize: the outputs per step."""
-    payload = example_configure("x-t", "lower", 1)
-    c = ep_or_local
-    c.hello()
-    c.configure(payload["model"], CouplingSpec.from_wire(payload["coupling"]))
-    outs = [c.initialize(0.0).arrays["ground_motion"].copy()]
-    H = 1e-3
-    for n in range(n_steps):
-        u = np.array([[100.0 * n], [100.0 * (n + 1)]])
-        outs.append(c.step(n * H, H, {"ballast_force": u}).arrays["ground_motion"].copy())
-    c.finalize()
-    return np.array(outs)
 
 
 def test_fuzzed_requests_get_typed_replies_and_the_server_survives(server):
@@ -100,8 +82,8 @@ def test_fuzzed_requests_get_typed_replies_and_the_server_survives(server):
     # A normal session afterwards gives exactly what a pristine solver gives.
     assert proc.poll() is None
     with SolverClient(ep, "after-fuzz") as c:
-        served = _normal_session(c)
-    local = _normal_session(LocalEndpoint(OscillatorSolver(), "pristine"))
+        served = normal_session(c)
+    local = normal_session(LocalEndpoint(OscillatorSolver(), "pristine"))
     assert served.tobytes() == local.tobytes()
 
 

@@ -32,18 +32,21 @@ import time
 import h5py
 import pytest
 from click.testing import CliRunner
-from conftest import (
+from deploy_netns import Topology, netns_unavailable_reason
+from deploy_support import (
     HERE,
     OSC_ARGV,
     PY,
     ROOT,
+    Master,
+    check_failure,
+    check_results,
+    log_time,
     new_tag,
     railcosim_argv,
     tagged_env,
     wait_no_tagged_processes,
 )
-from helpers import Master, check_failure, check_results, log_time
-from netns import Topology, netns_unavailable_reason
 
 from master import cli
 from master.run_command import execute_run

@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import OSC_ARGV, spawn_all
+from deploy_support import OSC_ARGV, spawn_all
 
 from master import cli
 from oscillator_server.solver import example_configure

@@ -51,6 +51,7 @@ from protocol.transport import Heartbeat, make_dealer
 from protocol.variables import VARIABLES, variable_shape
 
 REPLY_WAIT = 5.0  # s: a reply later than this is a hung server
+MAX_BYTES = 65536  # the fuzzed server's max_message_bytes: small, so oversize cases are cheap
 FUZZ_OPS = tuple(op for op in OPS if op != "shutdown")
 KNOWN_CODES = {int(c) for c in ErrorCode}
 
@@ -459,3 +460,18 @@ class Fuzzer:
             self.ok_ops[op] += 1
         if reply.ok and op == "configure":
             self.spec = CouplingSpec.from_wire(wire_args["coupling"]) if valid else None
+
+
+def normal_session(ep_or_local, n_steps=5):
+    """hello, configure (x-t lower), initialize, n steps, finalize: the outputs per step."""
+    payload = example_configure("x-t", "lower", 1)
+    c = ep_or_local
+    c.hello()
+    c.configure(payload["model"], CouplingSpec.from_wire(payload["coupling"]))
+    outs = [c.initialize(0.0).arrays["ground_motion"].copy()]
+    H = 1e-3
+    for n in range(n_steps):
+        u = np.array([[100.0 * n], [100.0 * (n + 1)]])
+        outs.append(c.step(n * H, H, {"ballast_force": u}).arrays["ground_motion"].copy())
+    c.finalize()
+    return np.array(outs)
