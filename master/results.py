@@ -141,18 +141,19 @@ class _Series:
         for k, v in attrs.items():
             self.ds.attrs[k] = v
         self.row_shape = row_shape
+        self.dtype = self.ds.dtype  # h5py's property is slow: read once, not per row
         self.buffer: list[np.ndarray] = []  # blocks of rows (k, *row_shape)
         self.broken = False
 
     def add(self, row: Any) -> None:
-        a = np.asarray(row, dtype=self.ds.dtype)
+        a = np.asarray(row, dtype=self.dtype)
         self.extend(a[None, ...])
 
     def extend(self, rows: Any) -> None:
         """Append a block of rows (k, *row_shape), k >= 0."""
         if self.broken:
             return
-        a = np.asarray(rows, dtype=self.ds.dtype)
+        a = np.asarray(rows, dtype=self.dtype)
         if a.shape[1:] != self.row_shape:
             log.warning(
                 "results: %s changed shape %s -> %s; not recorded further",
