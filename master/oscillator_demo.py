@@ -19,7 +19,6 @@ import contextlib
 import logging
 import sys
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +38,7 @@ from .couplings import COUPLING_TYPES
 from .extrapolation import EXTRAPOLATIONS
 from .results import ResultsWriter
 from .schemes import SCHEMES
+from .servers import ServerSpec, solver_endpoints
 
 __all__ = [
     "OscillatorErrors",
@@ -100,40 +100,19 @@ def oscillator_errors(result: RunResult, params: OscillatorParams) -> Oscillator
     )
 
 
+_NAMES = {"upper": "mass1", "lower": "mass2"}
+
+
 @contextlib.contextmanager
 def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint]]:
     """Two oscillator servers on ephemeral ports; yields role -> connected endpoint.
 
-    Both processes start at the same time (their imports dominate the start).
-    Servers are shut down politely when the block ends normally and killed
-    otherwise (spawn_server kills and reaps them whatever happened).
+    Both processes start at the same time (:mod:`master.servers`): shut down
+    politely when the block ends normally, killed and reaped whatever happened.
     """
-    from protocol.client import SolverClient, Timeouts
-    from protocol.testing import spawn_server
-
-    roles = (("upper", "mass1"), ("lower", "mass2"))
-    with contextlib.ExitStack() as stack:
-        starts = [spawn_server(SERVER_ARGV) for _ in roles]
-        with ThreadPoolExecutor(len(starts)) as pool:
-            futures = [pool.submit(cm.__enter__) for cm in starts]
-            addresses, failure = [], None
-            for cm, fut in zip(starts, futures, strict=True):
-                try:
-                    addresses.append(fut.result()[0])
-                    stack.push(cm)  # entered: exit (kill + reap) with the stack
-                except Exception as exc:  # the other one is still cleaned up
-                    failure = failure or exc
-            if failure is not None:
-                raise failure
-        eps: dict[str, Endpoint] = {}
-        for (role, name), address in zip(roles, addresses, strict=True):
-            client = SolverClient(address, name, timeouts=Timeouts(step=step_timeout))
-            stack.callback(client.close)
-            eps[role] = client
+    specs = {r: ServerSpec(n, tuple(SERVER_ARGV)) for r, n in _NAMES.items()}
+    with solver_endpoints(specs, step_timeout=step_timeout) as eps:
         yield eps
-        for ep in eps.values():
-            with contextlib.suppress(CosimError):
-                ep.shutdown()
 
 
 @contextlib.contextmanager
@@ -146,19 +125,9 @@ def connect_oscillators(
 
     The servers are not shut down: they belong to whoever started them.
     """
-    from protocol.client import SolverClient, Timeouts
-
-    with contextlib.ExitStack() as stack:
-        eps: dict[str, Endpoint] = {}
-        for role, name in (("upper", "mass1"), ("lower", "mass2")):
-            client = SolverClient(
-                addresses[role],
-                name,
-                timeouts=Timeouts(step=step_timeout),
-                security=(security or {}).get(role),
-            )
-            stack.callback(client.close)
-            eps[role] = client
+    specs = {r: ServerSpec(n, tuple(SERVER_ARGV), address=addresses[r],
+                           security=(security or {}).get(r)) for r, n in _NAMES.items()}
+    with solver_endpoints(specs, step_timeout=step_timeout) as eps:
         yield eps
 
 
