@@ -1,0 +1,98 @@
+"""``railcosim run SCENARIO --soil ENDPOINT`` with a running OpenSees soil server.
+
+The user's route: the OpenSees server is started by hand (here: spawned by the
+test), the master is the unchanged ``railcosim run`` in a subprocess, the
+scenario is the shipped CI scenario, which names the built-in soil's explicit
+integrator (the OpenSees server runs HHT-alpha and records a warning).
+
+* CI: the CI scenario on a smaller soil box (half-width 4.8 m, depth 3.6 m:
+  6237 DOF) and 60 macro steps (the wheel reaches the coupling zone at
+  ~46 ms): the run completes, the results file names the OpenSees server,
+  its rollback = false and its warning; the server is left running, its
+  session finalized.
+* slow (by hand): the CI scenario as shipped (14,850 DOF, 240 steps) against
+  the same run with the built-in soil: PPV at every receiver within 5 %.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from opensees_cases import ROOT, needs_opensees, spawn_opensees
+
+pytestmark = needs_opensees
+
+CI = ROOT / "scenarios" / "ci.toml"
+CLI = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+
+
+def _variant(tmp_path: Path, replacements: list[tuple[str, str]]) -> Path:
+    text = CI.read_text()
+    for old, new in replacements:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    p = tmp_path / "ci.toml"
+    p.write_text(text)
+    return p
+
+
+def _run(scenario: Path, out: Path, soil: str | None,
+         timeout: float) -> subprocess.CompletedProcess[str]:
+    argv = [*CLI, "run", str(scenario), "-o", str(out), "--no-progress"]
+    if soil is not None:
+        argv += ["--soil", soil, "--wait-for-servers", "60"]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_railcosim_run_with_a_running_opensees_server(tmp_path):
+    from master.results_reader import read_results
+    from protocol.client import SolverClient
+
+    scenario = _variant(tmp_path, [
+        ("half_width = 8.0", "half_width = 4.8"),
+        ("depth = 5.0", "depth = 3.6"),
+        ("receiver_distances = [0.0, 1.2, 2.4, 3.6, 4.8, 6.0]",
+         "receiver_distances = [0.0, 1.2, 2.4, 3.6, 4.8]"),
+        ("t_end = 0.24", "t_end = 0.06"),
+    ])
+    out = tmp_path / "run.h5"
+    with spawn_opensees() as (soil, proc):
+        r = _run(scenario, out, soil, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert proc.poll() is None  # a remote server is not the master's to stop
+        with SolverClient(soil, "check") as c:
+            assert c.ping().result["state"] == "FINALIZED"
+    assert "completed (60/60 macro steps)" in r.stdout, r.stdout
+    res = read_results(out)
+    assert res.status == "completed"
+    lower = res.solvers["lower"]
+    caps = lower["hello"]["capabilities"]
+    assert caps["name"] == "opensees-soil" and caps["rollback"] is False
+    conf = lower["configure"]
+    assert conf["info"]["n_dofs"] == 6237
+    assert any("HHT-alpha" in w for w in conf["info"]["warnings"])
+    gm = res.outputs["lower"]["ground_motion"]
+    assert np.all(np.isfinite(gm)) and np.abs(gm).max() > 0.0
+
+
+@pytest.mark.slow
+def test_ci_scenario_with_opensees_matches_builtin_ppv(tmp_path):
+    """The shipped CI scenario (14,850 DOF, 240 steps): minutes on two busy cores."""
+    from master.results_reader import read_results
+
+    paths = {"opensees": tmp_path / "opensees.h5", "builtin": tmp_path / "builtin.h5"}
+    with spawn_opensees() as (soil, _):
+        r = _run(CI, paths["opensees"], soil, timeout=7200)
+        assert r.returncode == 0, r.stderr[-3000:]
+    r = _run(CI, paths["builtin"], None, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ppv = {}
+    for name, p in paths.items():
+        ppv[name] = np.abs(read_results(p).receivers.velocity[..., 2]).max(axis=0)
+    err = np.abs(ppv["opensees"] / ppv["builtin"] - 1.0)
+    print(f"PPV built-in {np.round(ppv['builtin'], 5)} m/s, OpenSees errors {np.round(err, 4)}")
+    assert np.all(err < 0.05), err
