@@ -2,7 +2,7 @@
 
 The ``monolithic`` package (DESIGN §6: the same vehicle/track and soil
 discretisations integrated together in one process, interface solved every
-microstep) provides ``monolithic.run.run(scenario) -> MonolithicResult`` on the
+microstep) provides ``monolithic.run(scenario) -> MonolithicResult`` on the
 scenario's macro grid. ``railcosim monolithic`` is that package's own command
 (``monolithic.cli``); the study uses this module instead, because it needs the
 reference on the study's finest macro grid (``-H``).
@@ -30,18 +30,17 @@ log = logging.getLogger(__name__)
 
 
 def _run_function() -> Any:
-    # The module, not the package attribute: "run" is both the submodule and the function.
-    return importlib.import_module("monolithic.run").run
+    return importlib.import_module("monolithic").run  # lazy export of monolithic.reference
 
 
 def monolithic_unavailable() -> str | None:
-    """None when ``monolithic.run.run`` can be imported, else the reason."""
+    """None when ``monolithic.run`` can be imported, else the reason."""
     try:
         fn = _run_function()
     except Exception as exc:  # missing or broken optional package
         return f"cannot import monolithic.run: {type(exc).__name__}: {exc}"
     if not callable(fn):
-        return "monolithic.run has no run(scenario)"
+        return "monolithic.run is not callable"
     return None
 
 
