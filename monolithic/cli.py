@@ -54,7 +54,8 @@ def monolithic_command(scenario: str, out: str | None, soil: str | None,
         if soil is not None:
             sc = sc.with_overrides(soil=soil)
         path = Path(out) if out is not None else default_path(sc)
-        res = run(sc, microstep=microstep or DEFAULT_MICROSTEP, soil_solver=soil_solver)
+        res = run(sc, microstep=DEFAULT_MICROSTEP if microstep is None else microstep,
+                  soil_solver=soil_solver)
         write_results(path, res, sc)
     except (SetupError, SolverError) as exc:
         raise click.ClickException(str(exc)) from exc

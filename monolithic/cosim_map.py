@@ -124,9 +124,15 @@ class _HeldForce:
 
 
 class SoilOperator:
-    """The soil server's integrator as a linear map of (state, held force) (see module doc)."""
+    """The soil server's integrator as a linear map of (state, held force) (see module doc).
 
-    def __init__(self, params: SoilParameters, coupling: str):
+    ``restart``: "as-is" (the server's behaviour) or "equilibrium" — HHT only: before
+    each macro step the acceleration is re-evaluated from the equation of motion
+    with the new held force, M a = f - C v - K u (what the vehicle server does), a
+    model variant showing what the stored acceleration's lag does (docs/stability.md).
+    """
+
+    def __init__(self, params: SoilParameters, coupling: str, restart: str = "as-is"):
         self.params = params
         self.system = SoilSystem(params)
         n = self.system.rigid.n
@@ -136,6 +142,9 @@ class SoilOperator:
             k_x, d_x = np.zeros(n), np.zeros(n)
         self.integ = INTEGRATORS[params.integrator.kind](self.system, params.integrator, k_x, d_x)
         self.kind = params.integrator.kind
+        if restart not in ("as-is", "equilibrium") or (restart != "as-is" and self.kind != "hht"):
+            raise InvalidArgument("restart", f"'as-is', or 'equilibrium' for hht; got {restart!r}")
+        self.restart = restart
         self.nc = n
         self._fields = self._arrays()
         self.size = sum(a.size for a in self._fields)
@@ -162,6 +171,11 @@ class SoilOperator:
         """(state, ground_motion (n_c, 2)) after one macro step H under the held force f_up."""
         self.set(x)
         forcing = _HeldForce(f_up)
+        if self.restart == "equilibrium":
+            i = self.integ
+            f = np.zeros_like(i.u)
+            f[i.red.rigid_dofs] = f_up
+            i.a[:] = (f - i.K @ (i.u + i.beta_d * i.v) - i.dx * i.v - i.kx * i.u) / i.m
         self.integ.advance(0.0, H, forcing)
         y = self.integ.ground_motion(H, forcing)
         return self.get(), y
@@ -209,6 +223,7 @@ class CosimMap:
         *,
         level: int = 5,
         x_contact: float = 0.0,
+        restart: str = "as-is",
     ):
         if coupling not in COUPLINGS:
             raise InvalidArgument("coupling", f"must be one of {list(COUPLINGS)}, got {coupling!r}")
@@ -217,7 +232,7 @@ class CosimMap:
         self.coupling, self.scheme, self.H = coupling, scheme, float(H)
         vm = VehicleModel.from_mapping(vehicle_model)
         self.vehicle = LinearVehicle(vm, self.H, level, x_contact)
-        self.soil = SoilOperator(soil, coupling)
+        self.soil = SoilOperator(soil, coupling, restart)
         if self.soil.nc != self.vehicle.nc:
             raise InvalidArgument(
                 "soil.track", f"{self.soil.nc} rigid surfaces for {self.vehicle.nc} sleepers"

@@ -1,0 +1,109 @@
+"""``railcosim monolithic`` end to end on a tiny scenario: the results file and its reader.
+
+The file must be the co-simulation's format (master.results: /time, /outputs/<role>/<var>
+with units, the scenario and config in the root attributes, status "completed")
+holding exactly the in-memory result, plus the documented receiver sample stream;
+receiver velocities must be the soil velocities at the receivers' DOFs (checked
+against the mid-sleeper receiver, which sits on the mid rigid surface: its vertical
+velocity is the ground_motion velocity there). Bad input gets a clear error.
+"""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from master.scenario import load_scenario
+from monolithic.cli import monolithic_command
+from monolithic.reference import run
+from monolithic.results import read_results, write_results
+
+TINY = """
+[run]
+coupling = "x-t"
+scheme = "gauss-seidel"
+order = 0
+macro_step = 1e-3   # s
+t_end = 0.02        # s
+
+[vehicle.sleeper]
+n_start = 2
+n_coupling = 5
+n_end = 2
+
+[soil]
+material = "soft"
+
+[soil.mesh]
+element_size = 0.6  # m
+margin_x = 1.2
+half_width = 2.4
+depth = 2.4
+
+[outputs]
+results = "{out}/{{name}}.h5"
+receiver_distances = [0.0, 1.2, 2.4]
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mono")
+    path = d / "tiny.toml"
+    path.write_text(TINY.format(out=d))
+    return path
+
+
+def test_results_file_round_trip_and_layout(tiny, tmp_path):
+    sc = load_scenario(tiny)
+    res = run(sc, microstep=1e-4)
+    out = write_results(tmp_path / "m.h5", res, sc)
+    back = read_results(out)
+    np.testing.assert_allclose(back.times, res.times, rtol=0, atol=1e-15)  # t + H as written
+    for role in ("upper", "lower"):
+        for var, arr in res.outputs[role].items():
+            np.testing.assert_array_equal(back.output(role, var), arr)
+    np.testing.assert_array_equal(back.receiver_velocity, res.receiver_velocity)
+    np.testing.assert_array_equal(back.receiver_times, res.receiver_times)
+    assert back.receiver_names == res.receiver_names
+    with h5py.File(out) as f:
+        assert f.attrs["format"] == "railcosim-results"
+        assert f.attrs["status"] == "completed"
+        assert f.attrs["kind"] == "monolithic"
+        assert json.loads(f.attrs["scenario"])["name"] == "tiny"
+        assert f["outputs/upper/contact_force"].attrs["units"] == "N"
+        assert f["outputs/lower/ground_motion"].attrs["units"] == "m, m/s"
+        assert f["time"].shape == (21,)
+        assert f["stats/monolithic/microsteps"][0] == 10
+    # receivers: one sample per microstep (0.1 ms), the mid-sleeper one on the rigid surface
+    assert res.receiver_times.shape == (200,)
+    np.testing.assert_allclose(res.receiver_times[9::10], res.times[1:], rtol=0, atol=1e-12)
+    mid = res.receiver_names.index("mid_sleeper")
+    gm = res.output("lower", "ground_motion")
+    np.testing.assert_array_equal(res.receiver_velocity[9::10, mid, 2], gm[1:, 2, 1])
+    # the wheel entered the coupling zone: the soil moved
+    assert np.max(np.abs(gm[..., 1])) > 1e-4
+
+
+def test_cli_writes_the_default_path_and_reports(tiny):
+    r = CliRunner().invoke(monolithic_command, [str(tiny), "--microstep", "2e-4"])
+    assert r.exit_code == 0, r.output
+    path = tiny.parent / "soft-monolithic.h5"
+    assert path.exists()
+    assert "peak soil velocity under the mid sleeper" in r.output
+    assert read_results(path).microstep == pytest.approx(2e-4)
+
+
+def test_cli_bad_input_names_the_problem(tiny, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(tiny.read_text().replace('material = "soft"', 'material = "mud"'))
+    r = CliRunner().invoke(monolithic_command, [str(bad), "--out", str(tmp_path / "x.h5")])
+    assert r.exit_code != 0
+    assert "soil.material" in r.output and "mud" in r.output
+    r = CliRunner().invoke(monolithic_command, [str(tiny), "--microstep", "-1"])
+    assert r.exit_code != 0
+    assert "microstep" in r.output
