@@ -131,6 +131,12 @@ class Results:
         return m if isinstance(m, str) else "custom"
 
     @property
+    def soil_integrator(self) -> str:
+        """The soil's time integrator ("explicit", "hht"; the monolithic's own otherwise)."""
+        integ = (self.scenario.get("soil") or {}).get("integrator") or {}
+        return str(integ.get("kind", "explicit"))
+
+    @property
     def verdict(self) -> Verdict | None:
         return verdict_from_mapping(self.summary.get("verdict"))
 
@@ -155,7 +161,8 @@ class Results:
             return self.kind
         short = {"gauss-seidel": "GS", "jacobi": "J"}.get(self.scheme, self.scheme)
         k = f" k={self.order}" if self.order else ""
-        return f"{short} {self.macro_step:.0e}".replace("e-0", "e-") + k
+        integ = "" if self.soil_integrator == "explicit" else f" ({self.soil_integrator.upper()})"
+        return f"{short} {self.macro_step:.0e}".replace("e-0", "e-") + k + integ
 
     # ---- data ---------------------------------------------------------------------------
 

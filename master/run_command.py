@@ -3,7 +3,8 @@
 ::
 
     railcosim run scenarios/quick.toml [--coupling x-t|x-x] [--scheme jacobi|gauss-seidel]
-        [-H 1e-3] [--order 0|1|2] [--soil-preset soft|medium|hard] [-o FILE]
+        [-H 1e-3] [--order 0|1|2] [--soil-preset soft|medium|hard]
+        [--soil-integrator explicit|hht] [-o FILE]
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
         [--keep-going] [--reference FILE ...] [--monolithic]
 
@@ -48,6 +49,9 @@ __all__ = ["EXIT_INTERRUPTED", "EXIT_UNSTABLE", "execute_run", "load", "run_comm
 log = logging.getLogger(__name__)
 
 EXIT_UNSTABLE = 3
+
+#: soil_server's integrators (soil_server.parameters: model.integrator.kind).
+SOIL_INTEGRATORS = ("explicit", "hht")
 EXIT_INTERRUPTED = 130
 
 #: The solver package served for each role when spawned locally.
@@ -177,6 +181,9 @@ def _with_security_options(f: Any) -> Any:
               help="Input extrapolation order (0 = ZOH) [default: run.order].")
 @click.option("--soil-preset", type=click.Choice(SOIL_PRESETS), default=None,
               help="Soil material preset (paper Table 3) [default: soil.material].")
+@click.option("--soil-integrator", type=click.Choice(SOIL_INTEGRATORS), default=None,
+              help="Soil time integrator: explicit central differences or the paper's "
+              "HHT-alpha [default: soil.integrator.kind].")
 @click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Results file [default: the scenario's outputs.results].")
 @click.option("--keep-going", is_flag=True, default=False,
@@ -197,7 +204,7 @@ def _with_security_options(f: Any) -> Any:
 def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None,
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
-                out: Path | None, keep_going: bool, wait: float | None,
+                soil_integrator: str | None, out: Path | None, keep_going: bool, wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
@@ -205,7 +212,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
 
     sc = load(scenario, coupling=coupling, scheme=scheme, macro_step=macro_step,
               order=None if order is None else int(order), soil=soil_preset,
-              vehicle_endpoint=vehicle_endpoint, soil_endpoint=soil_endpoint,
+              soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
+              soil_endpoint=soil_endpoint,
               results=None if out is None else str(out))
     if monolithic:
         from .reference import monolithic_unavailable

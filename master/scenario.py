@@ -645,6 +645,7 @@ class Scenario:
         macro_step: float | None = None,
         order: int | None = None,
         soil: str | None = None,
+        soil_integrator: str | None = None,
         vehicle_endpoint: str | None = None,
         soil_endpoint: str | None = None,
         results: str | None = None,
@@ -670,6 +671,9 @@ class Scenario:
                 raise ScenarioError(f"must be one of {list(SOIL_PRESETS)}, got {soil!r}",
                                     key="soil.material", file=self.source)
             soil_section["material"] = soil
+        if soil_integrator is not None:  # checked by the soil's parser in _assemble
+            soil_section["integrator"] = {**dict(soil_section.get("integrator") or {}),
+                                          "kind": soil_integrator}
         try:
             return _assemble(self.name, self.source, self.text, new_run, new_ep, new_out,
                              self.alarm, self.study, _thaw(self.vehicle_model), soil_section)

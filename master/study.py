@@ -4,7 +4,8 @@
 
     railcosim study scenarios/ci.toml [--coupling x-t --coupling x-x] [--scheme ...]
         [-H 1e-3 -H 1e-4] [--soil-preset soft ...] [-j JOBS] [-d OUT_DIR]
-        [--monolithic/--no-monolithic] [--keep-going] [--plot/--no-plot]
+        [--monolithic/--no-monolithic] [--keep-going] [--soil-integrator explicit|hht]
+        [--retries 1] [--resume] [--plot/--no-plot]
 
 The matrix is the scenario's ``[study]`` (default: the paper's, X-T/X-X x
 Jacobi/Gauss-Seidel x H = 1e-3/1e-4 s x soft/medium/hard), each list
@@ -44,6 +45,7 @@ from typing import Any
 
 import click
 
+from .run_command import SOIL_INTEGRATORS
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
 __all__ = ["plan_jobs", "study_command"]
@@ -70,6 +72,7 @@ def plan_jobs(
     monolithic_H: float | None = None,
     keep_going: bool = False,
     threads: int = 1,
+    soil_integrator: str | None = None,
 ) -> list[Any]:
     """The study's jobs (:class:`master.jobs.Job`), longest first."""
     from .jobs import Job
@@ -82,6 +85,8 @@ def plan_jobs(
                 "-o", str(out_dir / f"{c.name}.h5"), "--no-progress"]
         if keep_going:
             argv.append("--keep-going")
+        if soil_integrator is not None:
+            argv += ["--soil-integrator", soil_integrator]
         jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env)))
     for soil in monolithic_soils:
         name = f"{soil}-monolithic"
@@ -183,6 +188,9 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
               help="Also compute each soil's monolithic reference [default: study.monolithic].")
 @click.option("--keep-going", is_flag=True, default=False,
               help="Let unstable runs go to the end instead of stopping them.")
+@click.option("--soil-integrator", type=click.Choice(SOIL_INTEGRATORS), default=None,
+              help="Soil integrator of every run (hht: the paper's) [default: the "
+              "scenario's].")
 @click.option("--retries", type=click.IntRange(min=0), default=1, show_default=True,
               help="Start a failed run again up to this many times.")
 @click.option("--resume", is_flag=True, default=False,
@@ -193,14 +201,14 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
 def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...],
                   schemes: tuple[str, ...], macro_steps: tuple[float, ...],
                   soils: tuple[str, ...], jobs: int | None, out_dir: Path | None,
-                  monolithic: bool | None, keep_going: bool, retries: int, resume: bool,
-                  plot: bool) -> None:
+                  monolithic: bool | None, keep_going: bool, soil_integrator: str | None,
+                  retries: int, resume: bool, plot: bool) -> None:
     """Run the paper's study matrix and print the study table."""
     from .reference import monolithic_unavailable
     from .run_command import load
     from .study_table import format_table, study_rows, write_table
 
-    sc = load(scenario)
+    sc = load(scenario, soil_integrator=soil_integrator)
     cases = _spec(sc, couplings, schemes, macro_steps, soils)
     out_dir = out_dir or sc.results_path.parent
     use_mono = sc.study.monolithic if monolithic is None else monolithic
@@ -219,7 +227,7 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
     plan = plan_jobs(scenario, cases, out_dir,
                      monolithic_soils=soils_used if use_mono else (),
                      monolithic_H=min(c.macro_step for c in cases), keep_going=keep_going,
-                     threads=max(1, cores // parallel))
+                     threads=max(1, cores // parallel), soil_integrator=soil_integrator)
     click.echo(f"study {sc.name}: {len(cases)} runs"
                f"{f' + {len(soils_used)} monolithic' if use_mono else ''}, {parallel} at once, "
                f"into {out_dir}")

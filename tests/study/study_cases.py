@@ -33,24 +33,36 @@ _DIR = Path(tempfile.mkdtemp(prefix="railcosim-study-tests-"))
 atexit.register(shutil.rmtree, _DIR, True)
 
 
-def ci_scenario(integrator: str = "explicit") -> Scenario:
-    """The CI scenario, with the soil's integrator swapped when asked (same file otherwise)."""
-    if integrator == "explicit":
+#: The run-out variant: 40 rigid-ground sleepers after the coupling zone instead of 8, so
+#: the run goes on for 0.47 s instead of 0.24 s — about 0.33 s after the wheel has left
+#: the coupling zone (at ~0.14 s), time for an instability to grow out of the pass.
+#: Only the vehicle's rigid-ground end zone grows; the soil box and every physical
+#: parameter are the CI scenario's.
+RUN_OUT = (("n_end = 8", "n_end = 40"), ("t_end = 0.24", "t_end = 0.47"))
+
+
+def ci_scenario(integrator: str = "explicit", run_out: bool = False) -> Scenario:
+    """The CI scenario; the soil's integrator swapped and the run-out added when asked."""
+    if integrator == "explicit" and not run_out:
         return load_scenario(CI)
     text = CI.read_text()
-    old = 'kind = "explicit"'
-    if text.count(old) != 1:
-        raise RuntimeError(f"{CI} no longer has exactly one {old!r}")
-    return parse_scenario(text.replace(old, f'kind = "{integrator}"'), source=str(CI), name="ci")
+    edits = ((('kind = "explicit"', f'kind = "{integrator}"'),) + (RUN_OUT if run_out else ()))
+    for old, new in edits:
+        if text.count(old) != 1:
+            raise RuntimeError(f"{CI} no longer has exactly one {old!r}")
+        text = text.replace(old, new)
+    return parse_scenario(text, source=str(CI), name="ci")
 
 
 @functools.cache
 def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
-           integrator: str = "explicit", keep_going: bool = False) -> Results:
+           integrator: str = "explicit", run_out: bool = False,
+           keep_going: bool = False) -> Results:
     """One run of the CI scenario (cached), read back from its results file."""
-    sc = ci_scenario(integrator).with_overrides(coupling=coupling, scheme=scheme,
-                                                macro_step=H, soil=soil)
-    path = _DIR / f"{sc.run_name}-{integrator}{'-kg' if keep_going else ''}.h5"
+    sc = ci_scenario(integrator, run_out).with_overrides(coupling=coupling, scheme=scheme,
+                                                         macro_step=H, soil=soil)
+    tag = f"{integrator}{'-runout' if run_out else ''}{'-kg' if keep_going else ''}"
+    path = _DIR / f"{sc.run_name}-{tag}.h5"
     eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
            "lower": LocalEndpoint(SoilSolver(), "soil")}
     execute_run(sc, path, keep_going=keep_going, progress=False, endpoints=eps)

@@ -4,13 +4,14 @@ Every run is the CI scenario (scenarios/ci.toml: the paper's Tables 1-3 and
 300 km/h on a short track and a 14,850-DOF soil box, 0.24 s) through the
 production run path with the scenario's instability alarm (study_cases).
 Paper parameters are not tuned; where a finding does not reproduce, the test
-asserts what is measured and the paper's claim is an xfail(strict=True) with
-the evidence.
+asserts what is measured, with the evidence in its docstring.
 
 Findings checked:
 
 * Jacobi X-X at H = 1e-3 s on soft soil is stable (Figs. 7b, 11);
-* Jacobi X-T at H = 1e-3 s on soft soil is flagged unstable (Figs. 7a, 10);
+* Jacobi X-T at H = 1e-3 s on soft soil is flagged unstable (Figs. 7a, 10) — with the
+  paper's soil integrator (HHT-alpha) on a run long enough for the growth to show
+  (study_cases.RUN_OUT); with the explicit soil integrator it stays stable (measured);
 * Gauss-Seidel X-T at H = 1e-3 s gives PPV within 15 % of H = 1e-4 s at every
   receiver (Fig. 10b, §7: "comparable (slightly overestimated)");
 * X-X is more damped than X-T at H = 1e-3 s (lower peak soil velocity under the
@@ -57,34 +58,65 @@ def test_jacobi_xx_soft_stays_stable():
     assert np.max(v[res.time > 0.2]) < 0.2 * np.max(v)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "paper Fig. 7a/10: Jacobi X-T at H = 1e-3 s on soft soil is unstable. Not reproduced "
-        "with the explicit soil integrator on the CI mesh: the run completes, every coupling "
-        "variable's fitted envelope rate is negative at the end (ground velocity about "
-        "-14 1/s) and the velocity under the mid sleeper decays after the wheel passed like "
-        "the Gauss-Seidel run's. See docs/stability.md and tests/study/test_study_paper.py::"
-        "test_jacobi_xt_soft_with_hht_soil for the paper's integrator."
-    ),
-)
+def _max_ground_velocity(res, t_lo: float, t_hi: float) -> float:
+    """Largest |q_g-dot| over every coupling point and t in [t_lo, t_hi]."""
+    keep = (res.time >= t_lo) & (res.time <= t_hi)
+    return float(np.max(np.abs(res.output("lower", "ground_motion")[keep, :, 1])))
+
+
 def test_jacobi_xt_soft_is_flagged_unstable():
-    res = ci_run("x-t", "jacobi", 1e-3)
-    assert res.unstable, res.verdict.describe()
+    """Paper Figs. 7a, 10: Jacobi X-T at H = 1e-3 s on soft soil is unstable — with the
+    paper's soil integrator (ABAQUS HHT-alpha, here soil_server's HHT, alpha = -0.05) and
+    the run-out variant (study_cases.RUN_OUT) so that the growth outlives the pass.
+
+    Measured: after the wheel has left the coupling zone the ground velocity grows like
+    exp(11 t) (0.37 m/s at 0.18 s, 10.5 m/s at 0.46 s with --keep-going) and the alarm
+    stops the run at t = 0.247 s — the coupling has created half the energy it carried
+    (energy criterion)."""
+    res = ci_run("x-t", "jacobi", 1e-3, integrator="hht", run_out=True)
+    v = res.verdict
+    assert res.unstable and res.status == f"unstable: {v.describe()}"
+    assert res.time[-1] == pytest.approx(v.t_detected) and v.t_detected < 0.47  # stopped
+    assert v.reason in ("growth", "energy")
+    # The evidence: a growth rate of the coupling variables near the measured 11 1/s (the
+    # fitted envelope over the last window), and the ground moving faster at the stop than
+    # when the wheel had just left (the physical response decays there: GS, X-X below).
+    assert 5.0 < v.evidence["amplitude_rate"] < 30.0, v.evidence
+    assert _max_ground_velocity(res, v.t_detected - 0.01, v.t_detected) > \
+        _max_ground_velocity(res, 0.17, 0.19)
 
 
-def test_jacobi_xt_soft_explicit_evidence():
-    """What the explicit-soil run shows instead (the evidence in the xfail above)."""
-    res = ci_run("x-t", "jacobi", 1e-3)
+def test_jacobi_xx_soft_is_stable_with_the_same_integrator():
+    """Paper Figs. 7b, 11: the same run with X-X coupling stays stable (HHT soil, run-out):
+    the ground velocity decays to about 1 % of its peak after the pass."""
+    res = ci_run("x-x", "jacobi", 1e-3, integrator="hht", run_out=True)
+    assert res.status == "completed" and res.verdict.stable, res.verdict.describe()
+    peak = _max_ground_velocity(res, 0.0, 0.47)
+    assert _max_ground_velocity(res, 0.40, 0.47) < 0.05 * peak
+
+
+def test_jacobi_xt_soft_with_the_explicit_soil_is_stable():
+    """What does not carry over to the explicit soil integrator (central differences,
+    lumped mass, microstep = H on this mesh): the same Jacobi X-T run stays stable and
+    decays like Gauss-Seidel's, also on the run-out (0.011 m/s at 0.46 s; 0.74 m/s and
+    growing with HHT at 0.24 s). The paper's instability is a property of the coupling
+    *with* its soil integrator; the alarm rightly says stable here."""
+    res = ci_run("x-t", "jacobi", 1e-3, run_out=True)
+    assert res.status == "completed" and res.verdict.stable, res.verdict.describe()
+    peak = _max_ground_velocity(res, 0.0, 0.47)
+    assert _max_ground_velocity(res, 0.40, 0.47) < 0.05 * peak
     gs = ci_run("x-t", "gauss-seidel", 1e-3)
-    assert res.status == "completed" and res.verdict.stable
-    v, vg = np.abs(res.mid_soil_velocity), np.abs(gs.mid_soil_velocity)
-    late = res.time > 0.2
-    # Decays after the pass like GS does: no sustained growth (factor 2 of GS's tail).
-    assert np.max(v[late]) < 2.0 * np.max(vg[late]) + 1e-3
-    # Jacobi's ZOH lag adds energy at the interface relative to GS (the paper's mechanism):
-    # its peak is above GS's.
-    assert _peak_mid(res) > _peak_mid(gs)
+    # Jacobi's one-step lag still shows: its peak under the mid sleeper is above GS's.
+    assert _peak_mid(ci_run("x-t", "jacobi", 1e-3)) > _peak_mid(gs)
+
+
+@pytest.mark.slow
+def test_gauss_seidel_xt_soft_is_stable_with_the_hht_soil():
+    """The control for the flagged run: Gauss-Seidel, same integrator and run-out (decays
+    to 0.012 m/s at 0.46 s, residual 0.005 J)."""
+    res = ci_run("x-t", "gauss-seidel", 1e-3, integrator="hht", run_out=True)
+    assert res.status == "completed" and res.verdict.stable, res.verdict.describe()
+    assert _max_ground_velocity(res, 0.40, 0.47) < 0.05 * _max_ground_velocity(res, 0, 0.47)
 
 
 def test_gauss_seidel_xt_ppv_within_15_percent_of_fine_step():
