@@ -249,6 +249,12 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert r.exit_code == 2 and "run.macro_step: must be > 0 s" in r.output, r.output
     r = CliRunner().invoke(main, ["run", str(CI), "--vehicle", "localhost:5601"])
     assert r.exit_code == 2 and "endpoints.vehicle: must be 'tcp://host:port'" in r.output
+    from master.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match=r"soil\.integrator\.kind"):
+        load_scenario(CI).with_overrides(soil_integrator="rk4")
+    hht = load_scenario(CI).with_overrides(soil_integrator="hht")
+    assert hht.soil.integrator.kind == "hht" and hht.soil_section["material"] == "soft"
 
 
 def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
