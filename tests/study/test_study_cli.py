@@ -323,9 +323,13 @@ def test_ctrl_c_stops_the_servers_and_leaves_a_readable_file(tmp_path):
 def test_study_runs_the_matrix_and_writes_the_table(tmp_path):
     short = _variant(tmp_path, "short", "t_end = 0.24", "t_end = 0.05")
     out = tmp_path / "study"
+    from master.reference import monolithic_unavailable
+
+    mono = monolithic_unavailable() is None
     r = CliRunner().invoke(main, ["study", str(short), "--coupling", "x-t", "--scheme",
                                   "gauss-seidel", "-H", "1e-3", "--soil-preset", "soft",
-                                  "--no-monolithic", "-d", str(out), "-j", "2"])
+                                  "--monolithic" if mono else "--no-monolithic", "-d", str(out),
+                                  "-j", "2"])
     assert r.exit_code == 0, r.output
     # The matrix (one run) plus the paper's reference GS X-T H = 1e-4 it lacked.
     with open(out / "study.csv") as fh:
@@ -336,7 +340,14 @@ def test_study_runs_the_matrix_and_writes_the_table(tmp_path):
     assert float(ref["ppv_error_paper"]) == 0.0 and float(ref["vehicle_error_paper"]) == 0.0
     assert 0.0 < float(run["mid_velocity_error_paper"]) < 1.0
     assert run["stable"] == ref["stable"] == "yes"
-    assert run["ppv_error_monolithic"] == ""  # not asked for
+    if mono:  # the soil's monolithic reference, on the study's finest grid (1e-4 s)
+        m = read_results(out / "soft-monolithic.h5")
+        assert m.kind == "monolithic" and m.soil == "soft" and m.macro_step == 1e-4
+        assert m.receivers is not None and m.receivers.time.size > 0
+        # First-order coupling error: the 1e-4 run is closer to it than the 1e-3 run.
+        assert 0.0 < float(ref["mid_velocity_error_monolithic"]) < float(
+            run["mid_velocity_error_monolithic"])
+        assert 0.0 < float(ref["ppv_error_monolithic"]) < 0.05
     assert "soft-x-t-gauss-seidel-H0.001" in r.output and "study table" in r.output
     assert (out / "figures" / "fig10_ppv.png").exists()
     for name in byname:
