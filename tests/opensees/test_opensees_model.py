@@ -12,6 +12,11 @@ No OpenSees is needed.
 
 from __future__ import annotations
 
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -124,3 +129,27 @@ def test_what_this_server_cannot_do_is_unsupported_or_warned():
     (warning,) = p.warnings()
     assert "HHT-alpha" in warning and "explicit" in warning
     assert OpenSeesSoilParameters.from_mapping({"integrator": {"kind": "hht"}}).warnings() == []
+
+
+def test_adapter_uses_only_the_public_sdk():
+    """A third party's position: protocol's SDK, numpy, click and OpenSeesPy, nothing else
+    of this repository; and, like the built-in solvers, no ZeroMQ below the CLI edge
+    (OpenSeesPy itself is loaded only when a model is built)."""
+    root = Path(__file__).resolve().parents[2]
+    package = root / "examples" / "opensees_soil"
+    ours = {"soil_server", "vehicle_server", "oscillator_server", "master", "monolithic"}
+    found = {}
+    for path in package.glob("*.py"):
+        roots = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                roots.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                roots.add(node.module.split(".")[0])
+        if roots & ours:
+            found[path.name] = sorted(roots & ours)
+    assert not found, found
+    code = ("import sys, examples.opensees_soil.solver; "
+            "sys.exit(1 if {'zmq', 'openseespy'} & set(sys.modules) else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

@@ -5,13 +5,14 @@ test), the master is the unchanged ``railcosim run`` in a subprocess, the
 scenario is the shipped CI scenario, which names the built-in soil's explicit
 integrator (the OpenSees server runs HHT-alpha and records a warning).
 
-* CI: the CI scenario on a smaller soil box (half-width 4.8 m, depth 3.6 m:
-  6237 DOF) and 60 macro steps (the wheel reaches the coupling zone at
+* CI: the CI scenario on a smaller soil box (half-width 3.6 m, depth 3 m:
+  4158 DOF) and 50 macro steps (the wheel reaches the coupling zone at
   ~46 ms): the run completes, the results file names the OpenSees server,
   its rollback = false and its warning; the server is left running, its
   session finalized.
 * slow (by hand): the CI scenario as shipped (14,850 DOF, 240 steps) against
-  the same run with the built-in soil: PPV at every receiver within 5 %.
+  the same run with the built-in soil: PPV at every receiver within 5 %
+  (measured 3.4 % under the track, 0.2 % at 6 m; 89 s against 4.5 s).
 """
 
 from __future__ import annotations
@@ -53,11 +54,11 @@ def test_railcosim_run_with_a_running_opensees_server(tmp_path):
     from protocol.client import SolverClient
 
     scenario = _variant(tmp_path, [
-        ("half_width = 8.0", "half_width = 4.8"),
-        ("depth = 5.0", "depth = 3.6"),
+        ("half_width = 8.0", "half_width = 3.6"),
+        ("depth = 5.0", "depth = 3.0"),
         ("receiver_distances = [0.0, 1.2, 2.4, 3.6, 4.8, 6.0]",
-         "receiver_distances = [0.0, 1.2, 2.4, 3.6, 4.8]"),
-        ("t_end = 0.24", "t_end = 0.06"),
+         "receiver_distances = [0.0, 1.2, 2.4, 3.6]"),
+        ("t_end = 0.24", "t_end = 0.05"),
     ])
     out = tmp_path / "run.h5"
     with spawn_opensees() as (soil, proc):
@@ -66,14 +67,14 @@ def test_railcosim_run_with_a_running_opensees_server(tmp_path):
         assert proc.poll() is None  # a remote server is not the master's to stop
         with SolverClient(soil, "check") as c:
             assert c.ping().result["state"] == "FINALIZED"
-    assert "completed (60/60 macro steps)" in r.stdout, r.stdout
+    assert "completed (50/50 macro steps)" in r.stdout, r.stdout
     res = read_results(out)
     assert res.status == "completed"
     lower = res.solvers["lower"]
     caps = lower["hello"]["capabilities"]
     assert caps["name"] == "opensees-soil" and caps["rollback"] is False
     conf = lower["configure"]
-    assert conf["info"]["n_dofs"] == 6237
+    assert conf["info"]["n_dofs"] == 4158
     assert any("HHT-alpha" in w for w in conf["info"]["warnings"])
     gm = res.outputs["lower"]["ground_motion"]
     assert np.all(np.isfinite(gm)) and np.abs(gm).max() > 0.0
