@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from protocol.errors import CosimError
+from protocol.errors import CosimError, InvalidArgument
 
 __all__ = ["collect_results", "plot_command"]
 
@@ -53,7 +53,7 @@ def plot_command(results: tuple[Path, ...], out_dir: Path | None, formats: tuple
         figs = build_figures(runs)
     except PlotsUnavailableError as exc:
         raise click.ClickException(str(exc)) from None
-    except CosimError as exc:
+    except (CosimError, InvalidArgument) as exc:  # not a results file, missing outputs
         raise click.ClickException(str(exc)) from None
     target = out_dir or files[0].parent / "figures"
     for name, fig in figs.items():

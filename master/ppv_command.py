@@ -20,7 +20,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from protocol.errors import CosimError
+from protocol.errors import CosimError, InvalidArgument
 
 __all__ = ["ppv_command"]
 
@@ -44,7 +44,7 @@ def ppv_command(results: Path, csv_path: Path | None, bands_csv: Path | None,
         res = read_results(results)
         table = ppv_of(res)
         bands = bands_of(res, f_lo=f_lo)
-    except CosimError as exc:
+    except (CosimError, InvalidArgument) as exc:  # not a results file, no receivers
         raise click.ClickException(str(exc)) from None
     csv_path = csv_path or results.with_name(f"{results.stem}-ppv.csv")
     bands_csv = bands_csv or results.with_name(f"{results.stem}-bands.csv")

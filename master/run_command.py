@@ -39,7 +39,7 @@ from typing import Any
 
 import click
 
-from protocol.errors import CosimError
+from protocol.errors import CosimError, InvalidArgument
 from protocol.security import client_security, client_security_options
 
 from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
@@ -137,7 +137,10 @@ def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
     from .run_report import RunReport
 
     res = read_results(path)
-    refs = [read_results(p) for p in references]
+    try:
+        refs = [read_results(p) for p in references]
+    except InvalidArgument as exc:
+        raise click.UsageError(f"--reference: {exc}") from None
     if monolithic:
         from .reference import write_monolithic
 
@@ -147,7 +150,7 @@ def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
     for ref in refs:
         try:
             errors.append(run_errors(res, ref))
-        except CosimError as exc:
+        except InvalidArgument as exc:  # another scenario's receivers or coupling points
             raise click.UsageError(f"cannot compare with {ref.path}: {exc}") from None
     rep = RunReport.of(res, tuple(errors))
     add_statistics(path, *rep.statistics())

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from protocol.errors import InvalidArgument
+
 from .compare import RunErrors
 from .indicators import ppv_of
 from .ppv import PPVTable
@@ -86,7 +88,7 @@ class RunReport:
         R = res.monitors.get("residual", np.zeros(0))
         try:
             ppv = ppv_of(res)
-        except Exception:  # no receiver samples (a run stopped at once): nothing to show
+        except InvalidArgument:  # no receiver samples (a run stopped at once)
             ppv = None
         return cls(
             name=str(res.scenario.get("name", res.path.stem)),

@@ -45,6 +45,8 @@ from typing import Any
 
 import click
 
+from protocol.errors import InvalidArgument
+
 from .run_command import SOIL_INTEGRATORS
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
@@ -162,7 +164,10 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
         if rc not in (0, 3) or not path.exists():
             got[job.name] = f"failed (exit {rc}; see {job.log_file}): {_tail(job.log_file)}"
             continue
-        got[job.name] = read_results(path)
+        try:
+            got[job.name] = read_results(path)
+        except InvalidArgument as exc:  # e.g. a file cut short by a kill
+            got[job.name] = f"unreadable results: {exc}"
     mono = {k: v for k, v in got.items() if k.endswith("-monolithic")}
     runs = {k: v for k, v in got.items() if k not in mono}
     return (runs, {k.removesuffix("-monolithic"): v for k, v in mono.items()

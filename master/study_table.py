@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.errors import InvalidArgument
+
 from .compare import RunErrors, run_errors
 from .indicators import ppv_of
 from .results_reader import Results
@@ -64,7 +66,7 @@ def _errors(run: Results, ref: Results | None) -> RunErrors | None:
         return None
     try:
         return run_errors(run, ref)
-    except Exception:  # no receivers in a run stopped at once: the cells stay empty
+    except InvalidArgument:  # no receivers in a run stopped at once: the cells stay empty
         return None
 
 
@@ -84,7 +86,7 @@ def study_rows(
         v = res.verdict
         try:
             ppv_track = float(ppv_of(res).ppv_z[0])
-        except Exception:  # no receiver samples
+        except InvalidArgument:  # no receiver samples
             ppv_track = NAN
         rows.append(StudyRow(
             name=name, soil=res.soil, coupling=res.coupling, scheme=res.scheme,

@@ -134,3 +134,50 @@ def test_reader_refuses_what_is_not_a_results_file(tmp_path):
     (tmp_path / "text.h5").write_text("no hdf5 here")
     with pytest.raises(InvalidArgument, match="cannot open results file"):
         read_results(tmp_path / "text.h5")
+
+
+def _synthetic(tmp_path, name: str, distances, scale: float = 1.0):
+    """A results file with receivers on a line at ``distances`` and the mid point."""
+    n_rec = len(distances) + 1
+    t = np.arange(1, 201) * 1e-3
+    v = np.zeros((t.size, n_rec, 3))
+    v[:, :, 2] = scale * np.sin(2 * np.pi * 20 * t)[:, None] / (1.0 + np.arange(n_rec))
+    pos = np.array([[0.0, d, 0.0] for d in distances] + [[0.0, 0.0, 0.0]])
+    grid = np.arange(201) * 1e-3
+    gm = np.zeros((201, 5, 2))
+    gm[:, 2, 1] = scale * np.sin(2 * np.pi * 20 * grid)
+    return write_reference(
+        tmp_path / f"{name}.h5", kind="monolithic", config={"H": 1e-3}, scenario={},
+        time=grid, outputs={"lower": {"ground_motion": gm},
+                            "upper": {"wheel_displacement": gm[:, 2, 1:].copy()}},
+        receiver_time=t, receiver_velocity=v,
+        receiver_names=[f"y={d:g}" for d in distances] + ["mid_sleeper"],
+        receiver_positions=pos)
+
+
+def test_errors_against_a_reference(tmp_path):
+    from master.compare import run_errors
+
+    a = read_results(_synthetic(tmp_path, "a", [0.0, 1.2, 2.4]))
+    b = read_results(_synthetic(tmp_path, "b", [0.0, 1.2, 2.4], scale=1.1))
+    e = run_errors(b, a)
+    # Every measure scales with the amplitude: 10 % everywhere (rounding only).
+    np.testing.assert_allclose(e.ppv, 0.1, rtol=1e-9)
+    assert e.mid_velocity == pytest.approx(0.1, rel=1e-9)
+    assert e.vehicle_displacement == pytest.approx(0.1, rel=1e-9)
+    assert e.reference == "monolithic"
+    other = read_results(_synthetic(tmp_path, "c", [0.0, 1.2, 3.6]))
+    with pytest.raises(InvalidArgument, match=r"receiver distances .* differ"):
+        run_errors(b, other)
+
+
+def test_ppv_and_plot_refuse_a_file_that_is_not_results(tmp_path):
+    from click.testing import CliRunner
+
+    from master.cli import main
+
+    bad = tmp_path / "bad.h5"
+    bad.write_text("not hdf5")
+    for cmd in (["ppv", str(bad)], ["plot", str(bad), "-d", str(tmp_path)]):
+        r = CliRunner().invoke(main, cmd)
+        assert r.exit_code == 1 and "cannot open results file" in r.output, r.output
