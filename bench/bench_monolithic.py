@@ -106,6 +106,9 @@ INTEGRATIONS = {
     "HHT, a re-equilibrated": ({"kind": "hht"}, "equilibrium"),
     "HHT, dt = 2e-5 (~exact soil)": ({"kind": "hht", "dt": 2e-5}, "as-is"),
 }
+#: (mesh, integration) pairs left out: 50 HHT microsteps per application on a marginal
+#: spectrum take ARPACK tens of minutes on 2 cores.
+SKIP = {("0.6 m (CI/quick, m_r 416 kg)", "HHT, dt = 2e-5 (~exact soil)")}
 
 
 def box_soil(h, integrator):
@@ -118,13 +121,19 @@ def box_soil(h, integrator):
 
 def map_rate(h, integrator, restart, coupling="x-t", scheme="jacobi", H=1e-3):
     """Growth rate (1/s) of the dominant non-neutral eigenvalue of T (ARPACK)."""
-    from monolithic.cosim_map import CosimMap
+    from scipy.sparse.linalg import ArpackNoConvergence
+
+    from monolithic.cosim_map import CosimMap, SpectralResult
     from soil_server.parameters import SoilParameters
 
     T = CosimMap(BOX_VEHICLE, SoilParameters.from_mapping(box_soil(h, integrator)), coupling,
-                 scheme, H,
-                 restart=restart)
-    r = T.spectrum(k=10, tol=1e-8, ncv=60)
+                 scheme, H, restart=restart)
+    try:
+        r = T.spectrum(k=10, tol=1e-8, ncv=60, maxiter=300)
+    except ArpackNoConvergence as exc:  # marginal cases crowd |lambda| = 1: take what converged
+        r = SpectralResult(exc.eigenvalues, H)
+        if not r.eigenvalues.size:
+            return float("nan"), float("nan")
     keep = [i for i, (lam, f) in enumerate(zip(r.eigenvalues, r.frequencies, strict=True))
             if abs(abs(lam) - 1.0) > 1e-6 or f > 0.5]
     i = max(keep, key=lambda j: abs(r.eigenvalues[j]))
@@ -151,6 +160,9 @@ def stability_figure(path: str) -> None:
     rates = {}
     for mname, h in MESHES.items():
         for iname, (integ, restart) in INTEGRATIONS.items():
+            if (mname, iname) in SKIP:
+                rates[(mname, iname)] = (float("nan"), float("nan"))
+                continue
             t0 = time.perf_counter()
             rates[(mname, iname)] = map_rate(h, integ, restart)
             r, f = rates[(mname, iname)]

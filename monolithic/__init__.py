@@ -44,8 +44,12 @@ Design (and why):
   the scaled lumped mass plus a 6e-4 correction (soft soil), so Jacobi-
   preconditioned CG needs two sparse products (no factorisation, no fill-in;
   the rigid-surface response Z = A_s^-1 E_r, needed for the Schur complement,
-  is sparse and computed once). CI mesh (14,850 soil DOF): ~4 ms per
-  microstep on the shared 2-core host; the CI scenario's 0.24 s in ~40 s.
+  is sparse and computed once); about three products with K_s per microstep
+  in all. Measured on the shared 2-core host: CI mesh (14,478 reduced soil
+  DOF) ~4 ms per microstep, the CI scenario's 0.24 s (9,600 microsteps) in
+  ~40 s; quick mesh (138,780 DOF) ~50 ms per microstep on a quiet host
+  (200 ms under load), i.e. 25-90 min for its 0.7 s at the default microstep
+  — ``--microstep 5e-5`` halves it, with the margins given below.
 * **Microstep.** Default h = 2.5e-5 s (H/40 at H = 1e-3). Measured on the CI
   scenario (tests/monolithic/test_mono_cosim_convergence.py,
   bench/bench_monolithic.py): halving it changes the ground velocities by
@@ -54,6 +58,9 @@ Design (and why):
   1.4e-2 and 4e-3 — the reference's own time error is 1/90 to 1/6000 of the
   smallest co-simulation error it measures. The co-simulation converges to
   it at first order (ZOH): 13 % at H = 1e-3, 1.4 % at 1e-4, 0.7 % at 5e-5.
+  At h = 5e-5 s the margins are 1/1000 (ground velocity), 1/400 (ballast
+  force), 1/10000 (wheel displacement) and 1/10 (contact force, whose
+  largest time error is the stiff contact's start-up ringing).
 
 What the reference does and does not include:
 
@@ -64,13 +71,15 @@ What the reference does and does not include:
   central differences by default, microstep min(H, 0.9 dt_crit); or HHT-alpha)
   and the vehicle with its adaptive Newmark. Those time errors vanish with H
   like the coupling error, so a co-simulated run's error against this
-  reference is its total error — coupling plus its solvers' time errors. On
-  the CI scenario the soil's explicit time error is O(H^2) and two orders
-  below the O(H) coupling error (the measured first-order slopes 0.96-0.99
-  leave no room for it); HHT-alpha with alpha = -0.05 and dt = H adds
-  numerical damping of order alpha (omega H)^3 per step (docs/stability.md).
-  A co-simulation with the soil's HHT option at alpha = 0 and dt = h would
-  share this reference's soil time discretisation exactly.
+  reference is its total error — coupling plus its solvers' time errors. The
+  split is not clean: how a soil integrator applies the input held over a
+  macro step (explicit central differences at dt = H act half a step early,
+  HHT half a step late) is itself an O(H) effect on the coupling
+  (docs/stability.md). On the CI scenario the soil integrator shifts the
+  Gauss-Seidel X-T error at H = 1e-4 by 10-35 % per quantity; the soil's HHT
+  option at alpha = 0 and dt = h shares this reference's soil time
+  discretisation exactly, and its error (1.2e-2 in ground velocity, 8e-3 in
+  wheel displacement) is the pure coupling error.
 * the contact is the full Hertz law with loss of contact, moving with the
   wheel (not linearised); the rail profile is the scenario's.
 * receivers are sampled at the microstep ends (the explicit soil server

@@ -29,6 +29,7 @@ import numpy as np
 
 from protocol.errors import InvalidArgument
 
+from .compare import discretisation_id
 from .integrator import State, Trapezoidal
 from .model import CoupledModel, build
 
@@ -149,6 +150,7 @@ def integrate(
     log.info("monolithic: %d upper + %d lower DOF, h = %.4g s (%d per macro step), soil %s",
              nv, ns, h, sub, integ.soil.kind)
     count = 0
+    every = max(1, n_steps // 10)
     for n in range(n_steps):
         t_n = cm.t0 + n * H
         lost = False
@@ -160,6 +162,9 @@ def integrate(
                 rec.sample(s)
         s.t = t_n + H  # exact grid (no drift from summing h)
         rec.record(n + 1, s, lost)
+        if (n + 1) % every == 0:
+            log.info("monolithic: t = %.4g s (%d/%d steps, %.1f s wall)", s.t, n + 1, n_steps,
+                     time.perf_counter() - wall0)
     wall = time.perf_counter() - wall0
     times = cm.t0 + H * np.arange(n_steps + 1)
     recv = cm.soil.receivers
@@ -200,6 +205,7 @@ def run(scenario: Any, **options: Any) -> MonolithicResult:
     cm = build(_plain(scenario.vehicle_model), scenario.soil, t0=r.t0)
     res = integrate(cm, r.macro_step, r.n_steps, **options)
     res.info["scenario"] = scenario.name
+    res.info["discretisation"] = discretisation_id(scenario)
     return res
 
 

@@ -16,9 +16,9 @@ Asserted:
 
 * issue 5 acceptance: e shrinks by at least 3x from H = 1e-3 to 1e-4 s for
   every quantity; and the observed order log10(e(1e-3)/e(1e-4)) is the
-  ZOH's first order, 1 +- 0.2 (measured 0.96-0.99; the soil's explicit
-  microstep is H at both H on soft soil, whose O(H^2) time error is two orders
-  below the O(H) coupling error, see docs/stability.md);
+  ZOH's first order, 1 +- 0.2 (measured 0.97-1.02; the soil's explicit
+  microstep is H at both H on soft soil, and its handling of the held input
+  is part of the O(H) error, docs/stability.md);
 * the reference's own time error is far below what it measures: its
   Richardson estimate at h = 5e-5 s, |y(1e-4) - y(5e-5)| / 3 (second order,
   measured slope 2.00 in test_mono_two_dof), is below 1/5 of e(H = 1e-4)

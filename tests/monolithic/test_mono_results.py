@@ -17,10 +17,15 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from master.cosimulation import Cosimulation
 from master.scenario import load_scenario
 from monolithic.cli import monolithic_command
+from monolithic.compare import discretisation_id, errors, histories, run_histories
 from monolithic.reference import run
 from monolithic.results import read_results, write_results
+from protocol.local import LocalEndpoint
+from soil_server.solver import SoilSolver
+from vehicle_server.solver import VehicleSolver
 
 TINY = """
 [run]
@@ -107,3 +112,41 @@ def test_cli_bad_input_names_the_problem(tiny, tmp_path):
     r = CliRunner().invoke(monolithic_command, [str(tiny), "--microstep", "-1"])
     assert r.exit_code != 0
     assert "microstep" in r.output
+
+
+def test_discretisation_id_ignores_time_integration_only(tiny):
+    sc = load_scenario(tiny)
+    same = sc.with_overrides(macro_step=5e-4, scheme="jacobi")
+    assert discretisation_id(same) == discretisation_id(sc)
+    text = tiny.read_text()
+    hht = load_scenario_text(text + '\n[soil.integrator]\nkind = "hht"\n', tiny)
+    assert discretisation_id(hht) == discretisation_id(sc)
+    finer = load_scenario_text(text.replace("element_size = 0.6", "element_size = 0.3"), tiny)
+    assert discretisation_id(finer) != discretisation_id(sc)
+    assert discretisation_id(sc.with_overrides(soil="hard")) != discretisation_id(sc)
+
+
+def load_scenario_text(text, like):
+    p = like.parent / "variant.toml"
+    p.write_text(text)
+    return load_scenario(p)
+
+
+def test_errors_of_a_cosimulated_run_against_the_reference(tiny):
+    sc = load_scenario(tiny)
+    mono = run(sc, microstep=1e-4)
+    ref = histories(mono.times, mono.output, mono.receiver_times, mono.receiver_velocity)
+    zero = errors(ref, ref)
+    assert all(np.all(np.asarray(v) == 0.0) for v in zero.values())
+    eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
+           "lower": LocalEndpoint(SoilSolver(), "soil")}
+    rec = Cosimulation(sc.cosim_config(), eps, progress=False).run().record
+    got = run_histories(rec)
+    assert got["ppv"].shape == ref["ppv"].shape == (4,)
+    e = errors(got, ref)
+    # the same quantity by hand, on the common 1 ms grid
+    gv = rec.output("lower", "ground_motion")[..., 1]
+    by_hand = np.max(np.abs(gv - ref["ground velocity"])) / np.max(np.abs(ref["ground velocity"]))
+    assert e["ground velocity"] == pytest.approx(by_hand, rel=1e-12)
+    assert 0.0 < e["ground velocity"] < 0.5 and 0.0 < e["contact force"] < 0.5
+    assert np.all(e["ppv"] < 0.5)
