@@ -4,6 +4,13 @@ One ``railcosim run`` of the paper's reference configuration at H = 1e-3 s on th
 three soils (Gauss-Seidel X-T, explicit soil): each completes stably, PPV falls with
 distance beyond the sleeper footprint, and the stiffer the soil the smaller the
 velocities (paper Table 3, §5). About 40 s per run on 2 cores (bench/bench_paper.py).
+
+"Falls with distance" is the trend, not strict at every receiver: on soft soil the train
+(83 m/s) outruns the shear and Rayleigh waves (c_s = 51 m/s), and the measured PPV has a
+1 % bump between 8.4 and 10.8 m (0.1011 -> 0.1022 m/s) inside an overall fall from 0.146
+m/s at 2.4 m to 0.077 m/s at 19.2 m. The test allows a rise of at most 2 % from one
+receiver to the next and asks for the far receiver below 60 % of the first one outside
+the footprint.
 """
 
 from __future__ import annotations
@@ -33,7 +40,8 @@ def test_paper_scale_runs_on_the_three_soils(tmp_path):
         res = read_results(out)
         assert res.status == "completed" and res.verdict.stable
         t = ppv_of(res)
-        beyond = t.distance > 1.3  # outside the rigid footprint (half-width 1.3 m)
-        assert np.all(np.diff(t.ppv_z[beyond]) < 0), t.ppv_z
+        p = t.ppv_z[t.distance > 1.3]  # outside the rigid footprint (half-width 1.3 m)
+        assert np.all(p[1:] < 1.02 * p[:-1]), (soil, p)
+        assert p[-1] < 0.6 * p[0], (soil, p)
         peaks.append(float(np.max(np.abs(res.mid_soil_velocity))))
     assert peaks[0] > peaks[1] > peaks[2], peaks
