@@ -4,6 +4,7 @@
 Run by hand from the repository root (not a test; needs the opensees extra)::
 
     python bench/bench_opensees.py [--sizes 50e3,200e3] [--steps 10] [--H 1e-3] [--accuracy]
+                                   [--local]
 
 For each target size a soft-soil box of 0.6 m elements (the scenarios'
 element size; 21 coupling sleepers, proportions about 2 : 1 : 1) is served by
@@ -38,10 +39,12 @@ OpenSees needs about two microsteps per 1 ms macro step to match it.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -107,51 +110,88 @@ def _peak_rss(pid: int) -> float:
     return math.nan
 
 
-def bench_server(name: str, n_dofs: float, steps: int, H: float) -> dict[str, Any]:
-    argv, integrator = SERVERS[name]
-    model = model_for(n_dofs, H, integrator)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    with spawn_server([sys.executable, *argv, "--log-level", "WARNING"], timeout=120.0,
-                      env=env, cwd=ROOT) as (endpoint, proc):
-        c = SolverClient(endpoint, name, timeouts=Timeouts(
-            step=7200.0, per_op={"configure": 600.0, "initialize": 600.0, "finalize": 60.0}))
-        try:
-            c.hello()
-            w0 = time.perf_counter()
-            info = dict(c.configure(model, COUPLING).result["info"])
-            configure_s = time.perf_counter() - w0
-            c.initialize(0.0)
-            walls, outputs = [], []
-            first = first_cpu = cpu0 = 0.0
-            for k in range(steps + 1):
-                c_before = _cpu_seconds(proc.pid)
-                rep = c.step(k * H, H, {"ballast_force": ballast_forces(k * H)[None, :]})
-                wall = float(rep.result["stats"]["wall_time"])
-                micro = int(rep.result["stats"]["microsteps"])
-                outputs.append(np.array(rep.arrays["ground_motion"]))
-                if k == 0:
-                    first = wall
-                    cpu0 = _cpu_seconds(proc.pid)  # CPU ticks are 10 ms: sum over the steps
-                    first_cpu = cpu0 - c_before
-                else:
-                    walls.append(wall)
-            cpu_total = _cpu_seconds(proc.pid) - cpu0
-            # Below ~10 ticks the CPU figure says nothing: report it as unknown.
-            cpu = cpu_total / steps if cpu_total >= 0.1 else math.nan
-            rss = _peak_rss(proc.pid)
-            c.finalize()
-        finally:
-            c.close()
+def _drive(ep: Any, pid: int, name: str, model: dict[str, Any], steps: int,
+           H: float) -> dict[str, Any]:
+    """configure, initialize, 1 + ``steps`` steps of ``ep`` (served by process ``pid``)."""
+    ep.hello()
+    w0 = time.perf_counter()
+    info = dict(ep.configure(model, COUPLING).result["info"])
+    configure_s = time.perf_counter() - w0
+    ep.initialize(0.0)
+    walls, outputs = [], []
+    first = first_cpu = cpu0 = 0.0
+    micro = 0
+    for k in range(steps + 1):
+        c_before = _cpu_seconds(pid)
+        rep = ep.step(k * H, H, {"ballast_force": ballast_forces(k * H)[None, :]})
+        wall = float(rep.result["stats"]["wall_time"])
+        micro = int(rep.result["stats"]["microsteps"])
+        outputs.append(np.array(rep.arrays["ground_motion"]).tolist())
+        if k == 0:
+            first = wall
+            cpu0 = _cpu_seconds(pid)  # CPU ticks are 10 ms: sum over the timed steps
+            first_cpu = cpu0 - c_before
+        else:
+            walls.append(wall)
+    cpu_total = _cpu_seconds(pid) - cpu0
+    # Below ~10 ticks the CPU figure says nothing: report it as unknown.
+    cpu = cpu_total / steps if cpu_total >= 0.1 else math.nan
+    rss = _peak_rss(pid)
+    ep.finalize()
     dofs = int(info["n_dofs"])
     wall = statistics.median(walls)
     return {
         "server": name, "dofs": dofs, "configure_s": configure_s, "first_step_s": first,
-        "first_step_cpu_s": first_cpu,
-        "step_s": wall, "step_cpu_s": cpu, "microsteps": micro,
-        "dof_steps_per_s": dofs / wall, "peak_rss_gib": rss / 2**30,
-        "ground_motion": np.stack(outputs),
+        "first_step_cpu_s": first_cpu, "step_s": wall, "step_cpu_s": cpu, "microsteps": micro,
+        "dof_steps_per_s": dofs / wall, "peak_rss_gib": rss / 2**30, "ground_motion": outputs,
     }
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def bench_server(name: str, n_dofs: float, steps: int, H: float) -> dict[str, Any]:
+    """One server process driven over the protocol (the normal mode)."""
+    argv, integrator = SERVERS[name]
+    with spawn_server([sys.executable, *argv, "--log-level", "WARNING"], timeout=120.0,
+                      env=_env(), cwd=ROOT) as (endpoint, proc):
+        c = SolverClient(endpoint, name, timeouts=Timeouts(
+            step=7200.0, per_op={"configure": 600.0, "initialize": 600.0, "finalize": 60.0}))
+        try:
+            return _drive(c, proc.pid, name, model_for(n_dofs, H, integrator), steps, H)
+        finally:
+            c.close()
+
+
+def bench_local(name: str, n_dofs: float, steps: int, H: float) -> dict[str, Any]:
+    """The same solver in a worker process of its own, through LocalEndpoint (runtime and
+    codec, no sockets): for the large OpenSees runs, whose long first step can stall the
+    server process' ZeroMQ I/O thread past the 2 s heartbeat on a loaded host."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", name, "--sizes",
+           str(n_dofs), "--steps", str(steps), "--H", str(H)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=_env(), cwd=ROOT)
+    if proc.returncode != 0:
+        raise RuntimeError(f"worker {name} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _worker(name: str, n_dofs: float, steps: int, H: float) -> None:
+    from protocol.local import LocalEndpoint
+
+    if name == "opensees":
+        from examples.opensees_soil.solver import OpenSeesSoilSolver
+
+        solver: Any = OpenSeesSoilSolver()
+    else:
+        from soil_server.solver import SoilSolver
+
+        solver = SoilSolver()
+    model = model_for(n_dofs, H, SERVERS[name][1])
+    out = _drive(LocalEndpoint(solver, name), os.getpid(), name, model, steps, H)
+    print(json.dumps(out, allow_nan=True))
 
 
 # ---- accuracy: what "equal accuracy" means here ------------------------------------------
@@ -233,7 +273,13 @@ def main() -> None:
     ap.add_argument("--servers", default=",".join(SERVERS), help="which servers, comma-separated")
     ap.add_argument("--accuracy", action="store_true",
                     help="also the accuracy study on a small box (what equal accuracy means)")
+    ap.add_argument("--local", action="store_true",
+                    help="each solver in a worker process through LocalEndpoint (no sockets)")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker is not None:
+        _worker(args.worker, float(args.sizes), args.steps, args.H)
+        return
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stdout)
     log.setLevel(logging.INFO)  # the in-process solvers of --accuracy stay quiet
     log.info("load average at start: %.2f on %d cores (other jobs inflate every figure)",
@@ -245,7 +291,8 @@ def main() -> None:
         rows = {}
         for name in names:
             t0 = time.perf_counter()
-            rows[name] = bench_server(name, size, args.steps, args.H)
+            run = bench_local if args.local else bench_server
+            rows[name] = run(name, size, args.steps, args.H)
             log.info("  %s done in %.0f s", name, time.perf_counter() - t0)
         _report(rows, args.H)
 
@@ -267,7 +314,7 @@ def _report(rows: dict[str, dict[str, Any]], H: float) -> None:
     for name, r in rows.items():
         if name == "opensees":
             continue
-        gm, ref = r["ground_motion"], ops["ground_motion"]
+        gm, ref = np.asarray(r["ground_motion"]), np.asarray(ops["ground_motion"])
         diff = float(np.max(np.abs(gm - ref)) / max(np.max(np.abs(ref)), 1e-300))
         cpu_ratio = ops["step_cpu_s"] / r["step_cpu_s"]
         log.info("%s vs opensees: %.1fx faster per macro step (wall), %.1fx (CPU); "

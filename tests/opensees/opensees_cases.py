@@ -49,11 +49,11 @@ _PROBLEM = _opensees_problem()
 needs_opensees = pytest.mark.skipif(_PROBLEM is not None, reason=_PROBLEM or "")
 
 
-def spawn_opensees(*extra: str):  # type: ignore[no-untyped-def]
+def spawn_opensees(*extra: str, log_file: Path | None = None):  # type: ignore[no-untyped-def]
     """The OpenSees soil server in its own process, from the repository root."""
     from protocol.testing import spawn_server
 
-    return spawn_server([*SERVER_ARGV, *extra], timeout=120.0, cwd=ROOT)
+    return spawn_server([*SERVER_ARGV, *extra], timeout=120.0, cwd=ROOT, log_file=log_file)
 
 
 def small_model(n_coupling: int = 5, **integrator: Any) -> dict[str, Any]:

@@ -86,9 +86,10 @@ def test_ci_scenario_with_opensees_matches_builtin_ppv(tmp_path):
     from master.results_reader import read_results
 
     paths = {"opensees": tmp_path / "opensees.h5", "builtin": tmp_path / "builtin.h5"}
-    with spawn_opensees() as (soil, _):
+    log = tmp_path / "opensees.log"
+    with spawn_opensees("--log-level", "DEBUG", log_file=log) as (soil, proc):
         r = _run(CI, paths["opensees"], soil, timeout=7200)
-        assert r.returncode == 0, r.stderr[-3000:]
+        assert r.returncode == 0, (r.stderr[-3000:], proc.poll(), log.read_text()[-3000:])
     r = _run(CI, paths["builtin"], None, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     ppv = {}
