@@ -17,6 +17,11 @@ Prints
    Gauss-Seidel x H = 1e-3, 1e-4 s) against the monolith at h/2, and the
    ratio e(1e-3)/e(1e-4).
 
+``--soil-time`` instead measures how much of the Gauss-Seidel X-T error is the soil's
+time integration: the explicit soil, HHT (alpha -0.05 and 0) at dt = H, and HHT alpha = 0
+at the monolith's own microstep, against the monolith (the last table of
+docs/stability.md; use ``--t-end 0.1``).
+
 ``--stability FIGURE`` instead draws docs/stability.md's figure: the real
 co-simulations of the small paper-mesh box (Jacobi/GS, X-T/X-X, HHT/explicit
 soil) and the growth rate of the linearised map T for each soil time
@@ -83,9 +88,13 @@ def per_microstep(cm, repeats: int) -> None:
           f"SpMV with K_s {b * 1e3:.2f} ms; ratio {m / b:.1f} (PCG iterations/step {its:.2f})")
 
 
-def cosim(sc, coupling, scheme, H, t_end):
+def cosim(sc, coupling, scheme, H, t_end, soil_integrator=None):
     s = sc.with_overrides(coupling=coupling, scheme=scheme, macro_step=H)
-    cfg = dataclasses.replace(s.cosim_config(), t_end=t_end)
+    cfg = s.cosim_config()
+    if soil_integrator is not None:
+        lower = {**cfg.models["lower"], "integrator": soil_integrator}
+        cfg = dataclasses.replace(cfg, models={"upper": cfg.models["upper"], "lower": lower})
+    cfg = dataclasses.replace(cfg, t_end=t_end)
     eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
            "lower": LocalEndpoint(SoilSolver(), "soil")}
     t0 = time.perf_counter()
@@ -101,7 +110,7 @@ MESHES = {"0.6 m (CI/quick, m_r 416 kg)": [0.6, 0.6, 0.6],
           "0.3/0.6/0.6 m (paper, m_r 208 kg)": [0.3, 0.6, 0.6]}
 INTEGRATIONS = {
     "explicit, dt = H (default)": ({"kind": "explicit"}, "as-is"),
-    "explicit, dt ~ H/8": ({"kind": "explicit", "safety": 0.02}, "as-is"),
+    "explicit, safety 0.02 (dt < H)": ({"kind": "explicit", "safety": 0.02}, "as-is"),
     "HHT a=-0.05, dt = H (paper)": ({"kind": "hht"}, "as-is"),
     "HHT, a re-equilibrated": ({"kind": "hht"}, "equilibrium"),
     "HHT, dt = 2e-5 (~exact soil)": ({"kind": "hht", "dt": 2e-5}, "as-is"),
@@ -134,8 +143,10 @@ def map_rate(h, integrator, restart, coupling="x-t", scheme="jacobi", H=1e-3):
         r = SpectralResult(exc.eigenvalues, H)
         if not r.eigenvalues.size:
             return float("nan"), float("nan")
+    # neutral static modes of the dashpot-held box: |lambda| = 1 at 0 Hz (to ARPACK's
+    # accuracy when capped at maxiter)
     keep = [i for i, (lam, f) in enumerate(zip(r.eigenvalues, r.frequencies, strict=True))
-            if abs(abs(lam) - 1.0) > 1e-6 or f > 0.5]
+            if abs(abs(lam) - 1.0) > 1e-4 or f > 0.5]
     i = max(keep, key=lambda j: abs(r.eigenvalues[j]))
     return float(r.rates[i]), float(r.frequencies[i])
 
@@ -199,6 +210,21 @@ def stability_figure(path: str) -> None:
     print(f"figure -> {path}")
 
 
+def soil_time(sc, t_end: float) -> None:
+    cm = build(_plain(sc.vehicle_model), sc.soil)
+    ref = extract(integrate(cm, 1e-3, round(t_end / 1e-3), microstep=DEFAULT_MICROSTEP).output)
+    cases = [(1e-3, {"kind": "explicit"}), (1e-3, {"kind": "hht"}),
+             (1e-4, {"kind": "explicit"}), (1e-4, {"kind": "hht"}),
+             (1e-4, {"kind": "hht", "alpha": 0.0}),
+             (1e-4, {"kind": "hht", "alpha": 0.0, "dt": DEFAULT_MICROSTEP})]
+    print(f"GS X-T vs monolith over {t_end:g} s: " + ", ".join(QUANTITIES))
+    for H, integ in cases:
+        out, wall = cosim(sc, "x-t", "gauss-seidel", H, t_end, integ)
+        e = rel(out, ref)
+        print(f"H = {H:g} soil {integ}: " + " ".join(f"{e[q]:.3e}" for q in QUANTITIES)
+              + f"  ({wall:.0f} s)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="scenarios/ci.toml")
@@ -206,9 +232,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cosim", action="store_true")
     ap.add_argument("--stability", metavar="FIGURE", default=None)
+    ap.add_argument("--soil-time", action="store_true")
     a = ap.parse_args()
     if a.stability:
         stability_figure(a.stability)
+        return
+    if a.soil_time:
+        soil_time(load_scenario(a.scenario), a.t_end or 0.1)
         return
     sc = load_scenario(a.scenario)
     t_end = a.t_end or sc.run.t_end

@@ -49,8 +49,8 @@ QUANTITIES = ("ground velocity", "ballast force", "wheel displacement", "contact
 _cache: dict = {}
 
 
-def scenario():
-    return load_scenario("scenarios/ci.toml")
+def scenario(name: str = "ci"):
+    return load_scenario(f"scenarios/{name}.toml")
 
 
 def extract(out) -> dict[str, np.ndarray]:
@@ -62,10 +62,10 @@ def extract(out) -> dict[str, np.ndarray]:
     }
 
 
-def cosim(H: float, t_end: float = T_END) -> dict[str, np.ndarray]:
-    key = ("cosim", H, t_end)
+def cosim(H: float, t_end: float = T_END, name: str = "ci") -> dict[str, np.ndarray]:
+    key = ("cosim", H, t_end, name)
     if key not in _cache:
-        sc = scenario().with_overrides(scheme="gauss-seidel", coupling="x-t", macro_step=H)
+        sc = scenario(name).with_overrides(scheme="gauss-seidel", coupling="x-t", macro_step=H)
         cfg = dataclasses.replace(sc.cosim_config(), t_end=t_end)
         eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
                "lower": LocalEndpoint(SoilSolver(), "soil")}
@@ -75,10 +75,10 @@ def cosim(H: float, t_end: float = T_END) -> dict[str, np.ndarray]:
     return _cache[key]
 
 
-def mono(h: float, t_end: float = T_END) -> dict[str, np.ndarray]:
-    key = ("mono", h, t_end)
+def mono(h: float, t_end: float = T_END, name: str = "ci") -> dict[str, np.ndarray]:
+    key = ("mono", h, t_end, name)
     if key not in _cache:
-        sc = scenario()
+        sc = scenario(name)
         cm = build(_plain(sc.vehicle_model), sc.soil)
         res = integrate(cm, 1e-3, round(t_end / 1e-3), microstep=h)
         _cache[key] = extract(res.output)
@@ -123,4 +123,16 @@ def test_default_microstep_over_the_whole_ci_run():
         print(f"{q}: halving the microstep changes {own:.2e}; e(1e-3) = {e3[q]:.2e}, "
               f"e(1e-4) = {e4[q]:.2e}")
         assert own < e4[q] / 50.0
+        assert e3[q] / e4[q] >= 3.0
+
+
+@pytest.mark.slow
+def test_quick_scenario_converges_to_its_monolith():
+    """The quick scenario (101 sleepers, 138,780 soil DOF) over its first 0.1 s (the wheel
+    3.3 m into the coupling zone): the same >= 3x per decade of H (measured FILL)."""
+    ref = mono(2.5e-5, 0.1, "quick")
+    e3, e4 = error(cosim(1e-3, 0.1, "quick"), ref), error(cosim(1e-4, 0.1, "quick"), ref)
+    for q in QUANTITIES:
+        print(f"quick {q}: e(1e-3) = {e3[q]:.3e}, e(1e-4) = {e4[q]:.3e}, "
+              f"ratio {e3[q] / e4[q]:.2f}")
         assert e3[q] / e4[q] >= 3.0
