@@ -40,8 +40,8 @@ import numpy as np
 from master.cosimulation import Cosimulation
 from master.scenario import load_scenario
 from monolithic.integrator import State, Trapezoidal
-from monolithic.model import build
-from monolithic.reference import DEFAULT_MICROSTEP, _plain, integrate
+from monolithic.model import from_scenario
+from monolithic.reference import DEFAULT_MICROSTEP, integrate
 from protocol.local import LocalEndpoint
 from soil_server.solver import SoilSolver
 from vehicle_server.solver import VehicleSolver
@@ -211,7 +211,7 @@ def stability_figure(path: str) -> None:
 
 
 def soil_time(sc, t_end: float) -> None:
-    cm = build(_plain(sc.vehicle_model), sc.soil)
+    cm = from_scenario(sc)
     ref = extract(integrate(cm, 1e-3, round(t_end / 1e-3), microstep=DEFAULT_MICROSTEP).output)
     cases = [(1e-3, {"kind": "explicit"}), (1e-3, {"kind": "hht"}),
              (1e-4, {"kind": "explicit"}), (1e-4, {"kind": "hht"}),
@@ -242,7 +242,7 @@ def main() -> None:
         return
     sc = load_scenario(a.scenario)
     t_end = a.t_end or sc.run.t_end
-    cm = build(_plain(sc.vehicle_model), sc.soil)
+    cm = from_scenario(sc)
     per_microstep(cm, a.repeats)
     n = round(t_end / 1e-3)
     runs = {}

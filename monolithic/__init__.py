@@ -15,6 +15,7 @@ soil_solve.py       solves with the soil block (PCG, or a sparse direct factor)
 integrator.py       one trapezoidal rule for both, contact condensed, Schur on the upper
 reference.py        ``run(scenario)``: outputs on the co-simulation's grid
 results.py          the results file (master.results format) and its reader
+compare.py          a run's error against the reference; the discretisation id
 cli.py              ``railcosim monolithic SCENARIO --out FILE``
 cosim_map.py        the linearised co-simulation map T (stability: docs/stability.md)
 ==================  ========================================================
@@ -87,7 +88,8 @@ What the reference does and does not include:
   directly.
 
 Entry points: :func:`run` (scenario -> :class:`MonolithicResult`),
-:func:`write_results` / :func:`read_results`, and the click command
+:func:`write_results` / :func:`read_results`, monolithic.compare
+(``discretisation_id``, ``run_histories``, ``errors``) and the click command
 ``monolithic.cli.monolithic_command``.
 """
 

@@ -10,6 +10,7 @@ re-derived here: the same discretisations the co-simulation runs.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,7 +24,7 @@ from vehicle_server.statics import StaticState
 
 from .system import CoupledSystem, LowerBlock, UpperBlock
 
-__all__ = ["CoupledModel", "VehicleContact", "build"]
+__all__ = ["CoupledModel", "VehicleContact", "build", "from_scenario"]
 
 
 class VehicleContact:
@@ -92,3 +93,17 @@ def build(vehicle_model: Any, soil: SoilParameters, t0: float = 0.0) -> CoupledM
     )
     system = CoupledSystem(upper, lower, kb, db, VehicleContact(vm, t0), t0)
     return CoupledModel(system, vm, ss, red, st, t0)
+
+
+def from_scenario(scenario: Any) -> CoupledModel:
+    """The coupled system of a parsed :class:`master.scenario.Scenario`."""
+    return build(_plain(scenario.vehicle_model), scenario.soil, t0=scenario.run.t0)
+
+
+def _plain(obj: Any) -> Any:
+    """Frozen scenario maps (MappingProxyType, tuples) back to dicts and lists."""
+    if isinstance(obj, Mapping):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [_plain(v) for v in obj]
+    return obj

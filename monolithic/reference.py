@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +30,7 @@ from protocol.errors import InvalidArgument
 
 from .compare import discretisation_id
 from .integrator import State, Trapezoidal
-from .model import CoupledModel, build
+from .model import CoupledModel, from_scenario
 
 __all__ = ["DEFAULT_MICROSTEP", "MonolithicResult", "integrate", "run"]
 
@@ -202,16 +201,9 @@ def run(scenario: Any, **options: Any) -> MonolithicResult:
     ``options``: microstep (s), receiver_every, soil_solver, rtol (see :func:`integrate`).
     """
     r = scenario.run
-    cm = build(_plain(scenario.vehicle_model), scenario.soil, t0=r.t0)
+    cm = from_scenario(scenario)
     res = integrate(cm, r.macro_step, r.n_steps, **options)
     res.info["scenario"] = scenario.name
     res.info["discretisation"] = discretisation_id(scenario)
     return res
 
-
-def _plain(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {k: _plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple):
-        return [_plain(v) for v in obj]
-    return obj

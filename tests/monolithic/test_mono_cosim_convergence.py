@@ -38,8 +38,8 @@ import pytest
 
 from master.cosimulation import Cosimulation
 from master.scenario import load_scenario
-from monolithic.model import build
-from monolithic.reference import _plain, integrate
+from monolithic.model import from_scenario
+from monolithic.reference import integrate
 from protocol.local import LocalEndpoint
 from soil_server.solver import SoilSolver
 from vehicle_server.solver import VehicleSolver
@@ -79,7 +79,7 @@ def mono(h: float, t_end: float = T_END, name: str = "ci") -> dict[str, np.ndarr
     key = ("mono", h, t_end, name)
     if key not in _cache:
         sc = scenario(name)
-        cm = build(_plain(sc.vehicle_model), sc.soil)
+        cm = from_scenario(sc)
         res = integrate(cm, 1e-3, round(t_end / 1e-3), microstep=h)
         _cache[key] = extract(res.output)
     return _cache[key]
