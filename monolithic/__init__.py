@@ -46,11 +46,13 @@ Design (and why):
   preconditioned CG needs two sparse products (no factorisation, no fill-in;
   the rigid-surface response Z = A_s^-1 E_r, needed for the Schur complement,
   is sparse and computed once); about three products with K_s per microstep
-  in all. Measured on the shared 2-core host: CI mesh (14,478 reduced soil
-  DOF) ~4 ms per microstep, the CI scenario's 0.24 s (9,600 microsteps) in
-  ~40 s; quick mesh (138,780 DOF) ~50 ms per microstep on a quiet host
-  (200 ms under load), i.e. 25-90 min for its 0.7 s at the default microstep
-  — ``--microstep 5e-5`` halves it, with the margins given below.
+  in all. Measured (bench/bench_monolithic.py, quiet 2-core host): CI mesh
+  (14,478 reduced soil DOF) 4.7 ms per microstep against 0.64 ms for one
+  product with K_s (ratio 7.3: ~3 products plus Python overhead), the CI
+  scenario's 0.24 s (9,600 microsteps) in ~45 s; quick mesh (138,780 DOF)
+  43 ms per microstep against 10 ms per product (ratio 4.2), its 0.7 s in
+  ~20 min at the default microstep (3-4x that on a loaded host);
+  ``--microstep 5e-5`` halves it, with the margins given below.
 * **Microstep.** Default h = 2.5e-5 s (H/40 at H = 1e-3). Measured on the CI
   scenario (tests/monolithic/test_mono_cosim_convergence.py,
   bench/bench_monolithic.py): halving it changes the ground velocities by

@@ -129,7 +129,9 @@ def test_default_microstep_over_the_whole_ci_run():
 @pytest.mark.slow
 def test_quick_scenario_converges_to_its_monolith():
     """The quick scenario (101 sleepers, 138,780 soil DOF) over its first 0.1 s (the wheel
-    3.3 m into the coupling zone): the same >= 3x per decade of H (measured FILL)."""
+    3.3 m into the coupling zone): the same >= 3x per decade of H (measured 9.4-10.5;
+    errors at 1e-4: ground velocity 1.4e-2, ballast force 6.2e-3, wheel 8.5e-3, contact
+    force 3.2e-3). About 3 minutes on 2 cores."""
     ref = mono(2.5e-5, 0.1, "quick")
     e3, e4 = error(cosim(1e-3, 0.1, "quick"), ref), error(cosim(1e-4, 0.1, "quick"), ref)
     for q in QUANTITIES:
