@@ -55,12 +55,14 @@ Design (and why):
   ``--microstep 5e-5`` halves it, with the margins given below.
 * **Microstep.** Default h = 2.5e-5 s (H/40 at H = 1e-3). Measured on the CI
   scenario (tests/monolithic/test_mono_cosim_convergence.py,
-  bench/bench_monolithic.py): halving it changes the ground velocities by
-  2e-6 and the contact force (the stiffest output) by 5e-5 of their peaks,
-  while the Gauss-Seidel X-T co-simulation at H = 1e-4 differs from it by
-  1.4e-2 and 4e-3 — the reference's own time error is 1/90 to 1/6000 of the
-  smallest co-simulation error it measures. The co-simulation converges to
-  it at first order (ZOH): 13 % at H = 1e-3, 1.4 % at 1e-4, 0.7 % at 5e-5.
+  bench/bench_monolithic.py): over the whole 0.24 s, halving it changes the
+  ground velocities by 2.7e-6, the wheel displacement by 5e-7 and the contact
+  force (the stiffest output) by 3.4e-5 of their peaks, while the
+  Gauss-Seidel X-T co-simulation at H = 1e-4 differs from it by 1.8e-2,
+  1.8e-2 and 1.2e-2 — the reference's own time error is 1/360 to 1/34000 of
+  the smallest co-simulation error it measures. The co-simulation converges to
+  it at first order (ZOH): ground velocity 13 % at H = 1e-3, 1.4 % at 1e-4,
+  0.7 % at 5e-5 (first 0.15 s).
   At h = 5e-5 s the margins are 1/1000 (ground velocity), 1/400 (ballast
   force), 1/10000 (wheel displacement) and 1/10 (contact force, whose
   largest time error is the stiff contact's start-up ringing).

@@ -113,7 +113,8 @@ def test_reference_time_error_is_far_below_the_coupling_error():
 @pytest.mark.slow
 def test_default_microstep_over_the_whole_ci_run():
     """The default microstep (2.5e-5 s) against its half over the full 0.24 s: the change is
-    below 1/50 of the GS X-T H = 1e-4 error (measured 1/90 for the contact force)."""
+    below 1/50 of the GS X-T H = 1e-4 error (measured 1/360 for the contact force, 1/6800
+    for the ground velocity)."""
     t_end = scenario().run.t_end
     a, b = mono(2.5e-5, t_end), mono(1.25e-5, t_end)
     e4 = error(cosim(1e-4, t_end), b)
