@@ -124,20 +124,6 @@ def solver_endpoints(
             stack.callback(client.close)
             eps[role] = client
         yield eps
-        with _expected_disconnects():
-            for role in spawned:  # polite shutdown of ours; the stack kills what remains
-                with contextlib.suppress(CosimError):
-                    eps[role].shutdown()
-
-
-@contextlib.contextmanager
-def _expected_disconnects() -> Iterator[None]:
-    """A server told to shut down closes its connection, and the client reports that as
-    a lost server (WARNING) when it sees it before the reply is handled: not news here."""
-    client_log = logging.getLogger("protocol.client")
-    level = client_log.level
-    client_log.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        client_log.setLevel(level)
+        for role in spawned:  # polite shutdown of ours; the stack kills what remains
+            with contextlib.suppress(CosimError):
+                eps[role].shutdown()

@@ -133,6 +133,7 @@ class SolverClient(EndpointMethods):
         self.connected = False
         self._handshaken = False  # a ZMTP (and CURVE) handshake has succeeded once
         self._closed = False
+        self._shutting_down = False
 
     @property
     def lost(self) -> str | None:
@@ -184,6 +185,7 @@ class SolverClient(EndpointMethods):
 
     def shutdown(self) -> None:
         """Ask the server to exit; a server already gone is not an error."""
+        self._shutting_down = True  # the server closing its end is now expected, not news
         try:
             self.call("shutdown")
         except ServerLost:
@@ -265,7 +267,8 @@ class SolverClient(EndpointMethods):
 
     def _lose(self, why: str) -> None:
         if self._lost is None:
-            log.warning("%s at %s: %s", self.name, self.address, why)
+            level = logging.DEBUG if self._shutting_down else logging.WARNING
+            log.log(level, "%s at %s: %s", self.name, self.address, why)
             self._lost = why
         for rid, op in list(self._pending.items()):
             cls = ServerUnreachable if op == "hello" else ServerLost

@@ -75,6 +75,11 @@ DTYPES: dict[str, np.dtype[Any]] = {
     "bool": np.dtype("?"),
 }
 
+# numpy returns this very object as the dtype of every native float64 array on a
+# little-endian host (the encoder's identity test; anything else takes the general path).
+_F8 = np.dtype(np.float64) if np.dtype(np.float64) == DTYPES["float64"] else None
+_BOOL = DTYPES["bool"]
+
 #: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
 PROTOCOL_VERSION: tuple[int, int] = (1, 0)
 
@@ -222,13 +227,18 @@ def _array_frames(
     if not arrays:
         return descs, frames
     for name, value in arrays.items():
-        a = np.asarray(value)
-        dname = _wire_dtype_name(a.dtype)
-        wire = DTYPES[dname]
-        if a.dtype != wire:  # big-endian or native alias: convert (copies)
-            a = a.astype(wire)
-        if not a.flags.c_contiguous:  # (np.ascontiguousarray would turn 0-d into 1-d)
-            a = a.copy(order="C")
+        if type(value) is np.ndarray and value.dtype is _F8 and value.flags.c_contiguous:
+            # The hot path (float64 outputs and inputs): already what the wire wants.
+            a = value
+            dname = "float64"
+        else:
+            a = np.asarray(value)
+            dname = _wire_dtype_name(a.dtype)
+            wire = DTYPES[dname]
+            if a.dtype != wire:  # big-endian or native alias: convert (copies)
+                a = a.astype(wire)
+            if not a.flags.c_contiguous:  # (np.ascontiguousarray would turn 0-d into 1-d)
+                a = a.copy(order="C")
         descs.append({"name": str(name), "dtype": dname, "shape": list(a.shape)})
         # A flat byte view on the array's memory (no copy); empty arrays have no buffer to view.
         frames.append(memoryview(a).cast("B") if a.size else b"")  # type: ignore[arg-type]
@@ -339,7 +349,10 @@ def _nbytes(frame: Any) -> int:
 
 def message_size(frames: Sequence[Any]) -> int:
     """Total bytes of all frames (the quantity ``max_message_bytes`` caps)."""
-    return sum(_nbytes(f) for f in frames)
+    total = 0
+    for f in frames:
+        total += len(f) if type(f) is bytes else _nbytes(f)
+    return total
 
 
 def _reject_ext(code: int, data: bytes) -> Any:
@@ -367,6 +380,12 @@ def _unpack(header: Any, limits: Limits) -> Any:
 
 def _depth_ok(value: Any, max_depth: int) -> bool:
     """True when maps/arrays in ``value`` nest at most ``max_depth`` deep (iterative)."""
+    if type(value) is dict and max_depth >= 1:
+        for v in value.values():
+            if type(v) is dict or type(v) is list:
+                break
+        else:  # a flat map (every step's args): depth 1
+            return True
     stack: list[tuple[Any, int]] = [(value, 1)]
     while stack:
         v, d = stack.pop()
@@ -431,19 +450,22 @@ def _common_fields(
     min_id, min_op = (0, 0) if reply else (1, 1)
     rid: Any = header.get("id")
     op: Any = header.get("op")
-    ctx = _peek(header)
     v: Any = header.get("v")
-    if not (isinstance(v, list) and len(v) == 2 and all(_is_int(x) and x >= 0 for x in v)):
+    if not (
+        type(v) is list and len(v) == 2 and _is_int(v[0]) and _is_int(v[1]) and v[0] >= 0
+        and v[1] >= 0
+    ):
         raise BadHeaderError(
-            f"header.v must be [major, minor] (non-negative ints), got {v!r}", **ctx
+            f"header.v must be [major, minor] (non-negative ints), got {v!r}", **_peek(header)
         )
     if not (_is_int(rid) and min_id <= rid <= MAX_ID):
         raise BadHeaderError(
-            f"header.id must be an integer in {min_id}..2**63-1, got {rid!r}", **ctx
+            f"header.id must be an integer in {min_id}..2**63-1, got {rid!r}", **_peek(header)
         )
-    if not (isinstance(op, str) and min_op <= len(op) <= MAX_OP_LEN):
+    if not (type(op) is str and min_op <= len(op) <= MAX_OP_LEN):
         raise BadHeaderError(
-            f"header.op must be a string of {min_op}..{MAX_OP_LEN} chars, got {op!r}", **ctx
+            f"header.op must be a string of {min_op}..{MAX_OP_LEN} chars, got {op!r}",
+            **_peek(header),
         )
     return (v[0], v[1]), rid, op
 
@@ -471,10 +493,63 @@ def _shape_bytes(
     return nbytes
 
 
+_Layout = list[tuple[str, np.dtype[Any], tuple[int, ...], int]]
+
+
+class _LayoutMemo:
+    """The last few validated descriptor lists, with their decoded layout.
+
+    A solver's step requests (and a master's step replies) carry the same
+    descriptor list every macro step; a list *equal* to one already validated
+    under the same limits is valid, so its layout is reused instead of checking
+    every name, dtype and shape again (equality plus a type test of the shape
+    entries, since 2.0 == 2 in Python); a few entries, most recent first.
+    """
+
+    size = 8
+
+    def __init__(self) -> None:
+        self._entries: list[tuple[Limits, list[Any], _Layout]] = []
+
+    def get(self, descs: list[Any], limits: Limits) -> _Layout | None:
+        for lim, known, layout in self._entries:
+            if known == descs and lim is limits:
+                # == is not type-exact for numbers (2.0 == 2, True == 1): a shape must
+                # still hold ints only. Names and dtypes compare equal only as str.
+                for d in descs:
+                    for n in d["shape"]:
+                        if type(n) is not int:
+                            return None
+                return layout
+        return None
+
+    def put(self, descs: list[Any], limits: Limits, layout: _Layout) -> None:
+        # A copy: the caller's header may be changed later; the layout's tuples are immutable.
+        entry = (limits, [dict(d) | {"shape": list(d["shape"])} for d in descs], layout)
+        self._entries.insert(0, entry)
+        del self._entries[self.size :]
+
+
+_MEMO = _LayoutMemo()
+
+
 def _descriptors(
     header: dict[str, Any], limits: Limits, ctx: dict[str, Any]
 ) -> list[tuple[str, np.dtype[Any], tuple[int, ...], int]]:
     descs = header.get("arrays", [])
+    if type(descs) is list and descs:
+        layout = _MEMO.get(descs, limits)
+        if layout is not None:
+            return layout
+        layout = _validate_descriptors(descs, limits, ctx)
+        _MEMO.put(descs, limits, layout)
+        return layout
+    return _validate_descriptors(descs, limits, ctx)
+
+
+def _validate_descriptors(
+    descs: Any, limits: Limits, ctx: dict[str, Any]
+) -> list[tuple[str, np.dtype[Any], tuple[int, ...], int]]:
     if type(descs) is not list:
         raise BadHeaderError(f"header.arrays must be a list, got {type(descs).__name__}", **ctx)
     if len(descs) > limits.max_arrays:
@@ -526,7 +601,7 @@ def _arrays(
         if not a.flags.aligned:
             a = a.copy()
         a.flags.writeable = False  # a view on a received frame is nobody's to change
-        if dtype.kind == "b" and a.size and a.view(np.uint8).max() > 1:
+        if dtype is _BOOL and a.size and a.view(np.uint8).max() > 1:
             raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
         arrays[name] = a
     return arrays

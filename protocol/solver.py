@@ -216,6 +216,7 @@ class Solver(ABC):
         self.coupling: CouplingSpec | None = None
         self.config: ConfigureResult | None = None
         self.last_outputs: dict[str, np.ndarray] = {}
+        self._input_shapes: dict[str, tuple[int, ...]] = {}
         self.counters: dict[str, float] = {}
         self._reset_counters()
 
@@ -263,6 +264,8 @@ class Solver(ABC):
             )
         self.coupling = coupling
         self.config = result
+        # What every step's inputs must look like, computed once (the per-step check compares).
+        self._input_shapes = {v: variable_shape(v, result.n_points) for v in coupling.inputs}
         self.time = None
         self.last_outputs = {}
         self._reset_counters()
@@ -372,23 +375,22 @@ class Solver(ABC):
     def _check_inputs(
         self, coupling: CouplingSpec, inputs: Mapping[str, InputSignal], t: float, H: float
     ) -> None:
-        expected = set(coupling.inputs)
-        got = set(inputs)
-        if got != expected:
+        shapes = self._input_shapes
+        if len(inputs) != len(shapes) or any(name not in shapes for name in inputs):
             raise InvalidArgument(
                 "inputs",
-                f"expected inputs {sorted(expected)}, got {sorted(got)}",
+                f"expected inputs {sorted(shapes)}, got {sorted(inputs)}",
             )
-        n = self.config.n_points if self.config is not None else 0
+        orders = self.capabilities.input_orders
         for name, sig in inputs.items():
-            want = variable_shape(name, n)
-            if tuple(sig.shape) != want:
+            want = shapes[name]
+            if sig.shape != want:
                 raise BadShape(
                     f"inputs.{name}", f"expected shape {want} per sample, got {tuple(sig.shape)}"
                 )
-            if sig.order > MAX_ORDER or sig.order not in self.capabilities.input_orders:
+            if sig.order > MAX_ORDER or sig.order not in orders:
                 raise Unsupported(f"inputs.{name}", f"input order {sig.order} not supported")
-            if not np.all(np.isfinite(sig.samples)):
+            if not np.isfinite(sig.samples).all():
                 raise NonFinite(f"inputs.{name}", "contains NaN or infinity")
             if not (_time_matches(sig.t, t) and _time_matches(sig.H, H)):
                 raise InvalidArgument(f"inputs.{name}", "signal interval differs from the step")
@@ -399,7 +401,7 @@ class Solver(ABC):
             if name not in outputs:
                 raise SolverFailure(f"solver did not return required output {name!r}", t=t)
         for name, arr in outputs.items():
-            a = np.asarray(arr)
-            if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            a = arr if type(arr) is np.ndarray else np.asarray(arr)
+            if a.dtype.kind == "f" and not np.isfinite(a).all():
                 # The run cannot go on from a non-finite state; say which output and when.
                 raise Divergence(f"output {name!r} is not finite", t=t, output=name)

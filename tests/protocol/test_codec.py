@@ -201,6 +201,28 @@ def test_array_frames_are_checked_against_descriptors(descs, payload, match):
     assert info.value.request_id == 7
 
 
+@pytest.mark.parametrize("shape", [[2.0], [True, 2], [2, 1.0]])
+def test_a_remembered_layout_does_not_admit_equal_but_non_int_shapes(shape):
+    # The decoder reuses the layout of a descriptor list equal to one already validated;
+    # 2.0 == 2 and True == 1 in Python, so equality alone must not let these through.
+    good = [_arr(shape=[2]) if len(shape) == 1 else _arr(shape=[1, 2])]
+    for _ in range(3):  # validated once, then served from the memo
+        req = decode_request(_raw(_header(arrays=good), b"\0" * 16), LIMITS)
+        assert req.arrays["a"].shape == tuple(good[0]["shape"])
+    with pytest.raises(BadArraysError, match="non-negative ints"):
+        decode_request(_raw(_header(arrays=[_arr(shape=shape)]), b"\0" * 16), LIMITS)
+
+
+def test_a_remembered_layout_is_not_changed_by_the_caller_mutating_its_header():
+    descs = [_arr(shape=[2])]
+    header = _header(arrays=descs)
+    decode_request(_raw(header, b"\0" * 16), LIMITS)
+    descs[0]["shape"][0] = 3  # the memo holds its own copy
+    with pytest.raises(BadArraysError, match="needs 24"):
+        decode_request(_raw(_header(arrays=descs), b"\0" * 16), LIMITS)
+    assert decode_request(_raw(_header(arrays=[_arr(shape=[2])]), b"\0" * 16), LIMITS)
+
+
 def test_duplicate_array_names_are_rejected():
     with pytest.raises(BadHeaderError, match="twice"):
         decode_request(_raw(_header(arrays=[_arr(), _arr()]), b"\0" * 16, b"\0" * 16), LIMITS)

@@ -332,3 +332,17 @@ def test_serve_cli_exit_after_session_shutdown_and_sigterm():
     with spawn_server(SERVER) as (ep, proc):
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=5) == 0
+
+
+def test_a_requested_shutdown_is_not_reported_as_a_lost_server(caplog):
+    # The server closes its connection right after answering shutdown; the client sees
+    # the disconnect next to the reply, and that is expected, not a WARNING. Repeated,
+    # because which of the two events the client handles first is a race.
+    for _ in range(3):
+        with spawn_server(SERVER) as (ep, proc):
+            c = SolverClient(ep, "decay")
+            c.hello()
+            with caplog.at_level("DEBUG", logger="protocol.client"):
+                c.shutdown()
+            assert proc.wait(timeout=5) == 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text
