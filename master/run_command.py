@@ -4,7 +4,7 @@
 
     railcosim run scenarios/quick.toml [--coupling x-t|x-x] [--scheme jacobi|gauss-seidel]
         [-H 1e-3] [--order 0|1|2] [--soil-preset soft|medium|hard]
-        [--soil-integrator explicit|hht] [-o FILE]
+        [--soil-integrator explicit|hht] [--soil-solver builtin|opensees] [-o FILE]
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
         [--keep-going] [--reference FILE ...] [--monolithic]
 
@@ -14,7 +14,8 @@
    process starts.
 2. Solvers: an endpoint (flag, else ``[endpoints]``) is a remote server,
    driven and left running; without one the server is spawned here on a free
-   loopback port and stopped afterwards, also on Ctrl-C or a failure
+   loopback port (the soil: this project's, or ``--soil-solver opensees``) and
+   stopped afterwards, also on Ctrl-C or a failure
    (:mod:`master.servers`); spawned servers' logs go beside the results file
    (``<results>.vehicle.log``, ``.soil.log``). ``[endpoints]``
    ``connect_timeout`` bounds the handshake (an unreachable endpoint fails
@@ -57,6 +58,33 @@ EXIT_INTERRUPTED = 130
 #: The solver package served for each role when spawned locally.
 SERVER_MODULES = {"upper": ("vehicle", "vehicle_server"), "lower": ("soil", "soil_server")}
 
+#: Soil solvers ``--soil-solver`` can spawn: name -> (module, what it needs, how to get it).
+#: ``opensees`` is the third-party example (examples/opensees_soil, OpenSeesPy), served
+#: from this checkout: it is not part of the installed distribution.
+SOIL_SOLVERS: dict[str, tuple[str, str | None, str]] = {
+    "builtin": ("soil_server", None, ""),
+    "opensees": ("examples.opensees_soil", "openseespy",
+                 "pip install -e '.[opensees]' in a checkout (Debian also needs libblas3 "
+                 "liblapack3)"),
+}
+
+#: The checkout this master runs from (the parent of master/): examples/ lives there.
+CHECKOUT = Path(__file__).resolve().parent.parent
+
+
+def soil_solver_unavailable(name: str) -> str | None:
+    """Why ``--soil-solver name`` cannot be spawned here, or None when it can."""
+    import importlib.util
+
+    module, needs, how = SOIL_SOLVERS[name]
+    top = module.split(".")[0]
+    if top == "examples" and not (CHECKOUT / Path(*module.split("."))).is_dir():
+        return (f"{module} is not in {CHECKOUT} (it is served from a checkout of the "
+                "repository, not from an installed package)")
+    if needs is not None and importlib.util.find_spec(needs) is None:
+        return f"the {name} soil server needs the Python package {needs!r}: {how}"
+    return None
+
 
 def load(path: Path, **overrides: Any) -> Scenario:
     """Parse ``path`` and apply the overrides; a :class:`click.UsageError` naming key and line."""
@@ -69,16 +97,26 @@ def load(path: Path, **overrides: Any) -> Scenario:
         raise click.UsageError(str(exc)) from None
 
 
-def _specs(sc: Scenario, path: Path, security: dict[str, Any]) -> dict[str, Any]:
+def _specs(sc: Scenario, path: Path, security: dict[str, Any],
+           soil_solver: str = "builtin") -> dict[str, Any]:
+    import os
+
     from .servers import ServerSpec, server_argv
 
     specs = {}
     for role, (name, module) in SERVER_MODULES.items():
         address = getattr(sc.endpoints, name)
+        env: dict[str, str] = {}
+        if role == "lower":
+            module = SOIL_SOLVERS[soil_solver][0]
+            if module.startswith("examples."):  # served from the checkout (not installed)
+                env["PYTHONPATH"] = os.pathsep.join(
+                    p for p in (str(CHECKOUT), os.environ.get("PYTHONPATH")) if p)
         specs[role] = ServerSpec(
             name=name,
             argv=tuple(server_argv(module)),
             address=address,
+            env=env,
             log_file=None if address else path.with_name(f"{path.name}.{name}.log"),
             security=security.get(name),
         )
@@ -94,11 +132,14 @@ def execute_run(
     progress: bool | None = None,
     security: dict[str, Any] | None = None,
     endpoints: dict[str, Any] | None = None,
+    soil_solver: str = "builtin",
 ) -> Any:
     """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
 
     ``endpoints``: role -> :class:`protocol.endpoint.Endpoint` to drive instead of
     the scenario's servers (e.g. :class:`protocol.local.LocalEndpoint` in tests).
+    ``soil_solver``: which soil server to spawn when the scenario names no soil
+    endpoint (:data:`SOIL_SOLVERS`).
 
     Raises :class:`protocol.errors.CosimError` (solver or connection failure),
     :class:`protocol.testing.ServerStartError` (a local server did not start)
@@ -122,7 +163,8 @@ def execute_run(
     if endpoints is not None:
         return run(endpoints)
     ep = sc.endpoints
-    with solver_endpoints(_specs(sc, path, security or {}), connect_timeout=ep.connect_timeout,
+    with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
+                          connect_timeout=ep.connect_timeout,
                           step_timeout=ep.step_timeout, wait=wait) as eps:
         return run(eps)
 
@@ -187,6 +229,10 @@ def _with_security_options(f: Any) -> Any:
 @click.option("--soil-integrator", type=click.Choice(SOIL_INTEGRATORS), default=None,
               help="Soil time integrator: explicit central differences or the paper's "
               "HHT-alpha [default: soil.integrator.kind].")
+@click.option("--soil-solver", type=click.Choice(sorted(SOIL_SOLVERS)), default="builtin",
+              show_default=True,
+              help="Soil server to spawn: this project's, or the OpenSees one "
+              "(examples/opensees_soil; HHT-alpha, no rollback). Not with --soil.")
 @click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Results file [default: the scenario's outputs.results].")
 @click.option("--keep-going", is_flag=True, default=False,
@@ -207,7 +253,8 @@ def _with_security_options(f: Any) -> Any:
 def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None,
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
-                soil_integrator: str | None, out: Path | None, keep_going: bool, wait: float | None,
+                soil_integrator: str | None, soil_solver: str, out: Path | None,
+                keep_going: bool, wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
@@ -224,11 +271,19 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
         reason = monolithic_unavailable()
         if reason is not None:
             raise click.UsageError(f"--monolithic: {reason}")
+    if soil_solver != "builtin":
+        if sc.endpoints.soil is not None:
+            raise click.UsageError(
+                f"--soil-solver {soil_solver} spawns a soil server, but the soil is the running "
+                f"server at {sc.endpoints.soil} (--soil or [endpoints] soil): drop one")
+        reason = soil_solver_unavailable(soil_solver)
+        if reason is not None:
+            raise click.UsageError(f"--soil-solver {soil_solver}: {reason}")
     security = dict(client_security(curve_secret_key, curve_server_keys, ["vehicle", "soil"]))
     path = sc.results_path
     try:
         result = execute_run(sc, path, keep_going=keep_going, wait=wait, progress=progress,
-                             security=security)
+                             security=security, soil_solver=soil_solver)
     except KeyboardInterrupt:
         click.echo(f"interrupted: servers stopped; partial results in {path}", err=True)
         ctx.exit(EXIT_INTERRUPTED)

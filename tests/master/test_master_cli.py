@@ -45,8 +45,9 @@ def test_python_m_oscillator_server_help():
 
 
 def test_oscillator_demo_end_to_end(tmp_path):
-    # The README's main job (scripts/main_job.py runs exactly this command):
-    # spawns both servers, co-simulates, prints the error vs exact, writes HDF5.
+    # The oscillator demo (the first main job; the README's is now the quick scenario,
+    # tests/study/test_study_main_job.py): spawns both servers, co-simulates, prints the
+    # error vs exact, writes HDF5.
     path = tmp_path / "demo.h5"
     r = CliRunner().invoke(
         cli.main,

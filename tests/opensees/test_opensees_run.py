@@ -1,4 +1,5 @@
-"""``railcosim run SCENARIO --soil ENDPOINT`` with a running OpenSees soil server.
+"""``railcosim run SCENARIO --soil ENDPOINT`` with a running OpenSees soil server, and
+``--soil-solver opensees`` (the master spawns it).
 
 The user's route: the OpenSees server is started by hand (here: spawned by the
 test), the master is the unchanged ``railcosim run`` in a subprocess, the
@@ -78,6 +79,31 @@ def test_railcosim_run_with_a_running_opensees_server(tmp_path):
     assert any("HHT-alpha" in w for w in conf["info"]["warnings"])
     gm = res.outputs["lower"]["ground_motion"]
     assert np.all(np.isfinite(gm)) and np.abs(gm).max() > 0.0
+
+
+def test_railcosim_run_spawns_the_opensees_soil_with_soil_solver_flag(tmp_path):
+    """``--soil-solver opensees``: the master spawns the OpenSees server itself (from the
+    checkout, whatever the working directory) and stops it afterwards. Ten macro steps
+    on the small box: the route, not the physics (the test above checks those)."""
+    from master.results_reader import read_results
+
+    scenario = _variant(tmp_path, [
+        ("half_width = 8.0", "half_width = 3.6"),
+        ("depth = 5.0", "depth = 3.0"),
+        ("receiver_distances = [0.0, 1.2, 2.4, 3.6, 4.8, 6.0]",
+         "receiver_distances = [0.0, 1.2, 2.4, 3.6]"),
+        ("t_end = 0.24", "t_end = 0.01"),
+    ])
+    out = tmp_path / "run.h5"
+    argv = [*CLI, "run", str(scenario), "-o", str(out), "--no-progress",
+            "--soil-solver", "opensees"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "completed (10/10 macro steps)" in r.stdout, r.stdout
+    res = read_results(out)
+    assert res.solvers["lower"]["hello"]["capabilities"]["name"] == "opensees-soil"
+    assert res.solvers["lower"]["configure"]["info"]["n_dofs"] == 4158
+    assert (tmp_path / "run.h5.soil.log").exists()
 
 
 @pytest.mark.slow

@@ -257,6 +257,29 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert hht.soil.integrator.kind == "hht" and hht.soil_section["material"] == "soft"
 
 
+def test_soil_solver_flag_is_checked_before_any_process_starts(tmp_path, no_servers,
+                                                              monkeypatch):
+    import master.run_command as rc
+
+    out = str(tmp_path / "x.h5")
+    r = CliRunner().invoke(main, ["run", str(CI), "--soil-solver", "opensees", "--soil",
+                                  "tcp://127.0.0.1:5602", "-o", out])
+    assert r.exit_code == 2 and "drop one" in r.output and "127.0.0.1:5602" in r.output
+    r = CliRunner().invoke(main, ["run", str(CI), "--soil-solver", "abaqus", "-o", out])
+    assert r.exit_code == 2 and "'abaqus' is not one of" in r.output, r.output
+    # An engine that is not installed: the error says what is missing and how to get it.
+    monkeypatch.setitem(rc.SOIL_SOLVERS, "opensees",
+                        ("examples.opensees_soil", "no_such_package_here", "pip install it"))
+    r = CliRunner().invoke(main, ["run", str(CI), "--soil-solver", "opensees", "-o", out])
+    assert r.exit_code == 2, r.output
+    assert "needs the Python package 'no_such_package_here': pip install it" in r.output
+    # A master installed without the checkout has no examples/ to serve.
+    monkeypatch.setattr(rc, "CHECKOUT", tmp_path)
+    assert "served from a checkout" in rc.soil_solver_unavailable("opensees")
+    assert rc.soil_solver_unavailable("builtin") is None
+    assert not (tmp_path / "x.h5").exists()
+
+
 def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
     sc = _variant(tmp_path, "remote", "[outputs]",
                   "[endpoints]\nconnect_timeout = 2.0\n\n[outputs]")
