@@ -21,8 +21,13 @@ Part 2 - the two-mass oscillator (DESIGN §6), Gauss-Seidel, ZOH, X-T,
 through railcosim (two oscillator servers) and through mosaik 3 (the same
 OscillatorSolver physics wrapped as two mosaik simulators started as
 separate processes, mass 2 time-shifted). Both compute the same numbers
-(checked); reported: time per step and the ratio. Target: mosaik >= 10x
-railcosim.
+(checked). Both are timed over the stepping loop only (railcosim: the sum of
+the macro steps' wall times; mosaik: ``world.run``; start-up, handshakes and
+finalize excluded on both sides). The overhead per step is that time minus the
+physics (the two solvers' ``Solver.step`` times, measured in both
+implementations, summed: Gauss-Seidel runs them one after the other).
+Reported: time per step, physics per step, overhead per step and the overhead
+ratio. Target: mosaik's overhead >= 10x railcosim's.
 
 A breakdown without sockets follows part 1: the master alone (endpoints
 that answer at once) and the master plus the protocol's codec and runtime
@@ -351,8 +356,10 @@ def mosaik_sim_main(argv: list[str]) -> None:
             sig = InputSignal(t, self.H, np.asarray(value, dtype=float)[None])
             self.out = self.solver.step(t, self.H, {self.input: sig}).outputs
             if time + 1 == self.steps and self.out_path:  # final state, for the check
-                Path(self.out_path).write_text(
-                    json.dumps({k: v.tolist() for k, v in self.out.items()}))
+                Path(self.out_path).write_text(json.dumps({
+                    "outputs": {k: v.tolist() for k, v in self.out.items()},
+                    "physics": self.solver.counters["wall_time"],  # all Solver.step calls
+                }))
             return time + 1
 
         def get_data(self, outputs):
@@ -363,7 +370,7 @@ def mosaik_sim_main(argv: list[str]) -> None:
 
 
 def mosaik_run(steps: int, H: float):
-    """Seconds per step, and the final outputs of both masses."""
+    """Seconds per step, physics seconds per step, and the final outputs of both masses."""
     import mosaik
     from loguru import logger
 
@@ -386,7 +393,8 @@ def mosaik_run(steps: int, H: float):
         world.run(until=steps, print_progress=False)
         wall = time.perf_counter() - t0
         final = {r: json.loads(Path(f).read_text()) for r, f in outs.items()}
-    return wall / steps, final
+    physics = sum(f["physics"] for f in final.values())
+    return wall / steps, physics / steps, {r: f["outputs"] for r, f in final.items()}
 
 
 def railcosim_oscillator(steps: int, H: float):
@@ -405,10 +413,11 @@ def railcosim_oscillator(steps: int, H: float):
         models={"upper": p, "lower": p},
     )
     with spawn_oscillators() as eps:
-        t0 = time.perf_counter()
         res = Cosimulation(cfg, eps, progress=False).run()
-        wall = time.perf_counter() - t0
-    return wall / steps, res
+    steps_done = res.record.steps
+    wall = sum(s.master_wall_time for s in steps_done)  # the stepping loop, as world.run
+    physics = sum(s.stats[r].wall_time for s in steps_done for r in ("upper", "lower"))
+    return wall / len(steps_done), physics / len(steps_done), res
 
 
 def part2(steps: int, repeats: int) -> None:
@@ -419,20 +428,26 @@ def part2(steps: int, repeats: int) -> None:
         return
     H = 1e-3
     print(f"== part 2: two-mass oscillator, Gauss-Seidel, ZOH, X-T, {steps} steps, H = {H}")
-    ours, theirs = [], []
-    for _ in range(repeats):
-        t_ours, res = railcosim_oscillator(steps, H)
-        t_mosaik, final = mosaik_run(steps, H)
-        ours.append(t_ours)
-        theirs.append(t_mosaik)
+    rows: dict[str, list[tuple[float, float]]] = {"railcosim": [], "mosaik": []}
+    for _ in range(repeats):  # interleaved, so both see the same machine
+        t_ours, p_ours, res = railcosim_oscillator(steps, H)
+        t_mosaik, p_mosaik, final = mosaik_run(steps, H)
+        rows["railcosim"].append((t_ours, p_ours))
+        rows["mosaik"].append((t_mosaik, p_mosaik))
     # the same computation: mass 1 and mass 2 at t_end agree
     same = all(
         np.allclose(res.record.steps[-1].outputs[r][v], final[r][v], rtol=1e-9, atol=1e-12)
         for r, v in (("upper", "sleeper_motion"), ("lower", "ground_motion"))
     )
-    a, b = statistics.median(ours), statistics.median(theirs)
-    print(f"  railcosim {a * 1e6:9.1f} us/step   mosaik {b * 1e6:9.1f} us/step   "
-          f"mosaik/railcosim = {b / a:5.1f}x   same final state: {same}")
+    print(f"{'':>10s} {'us/step':>9s} {'physics':>9s} {'overhead':>9s}   (medians of {repeats})")
+    over = {}
+    for name, got in rows.items():
+        step = statistics.median(g[0] for g in got)
+        phys = statistics.median(g[1] for g in got)
+        over[name] = statistics.median(g[0] - g[1] for g in got)
+        print(f"{name:>10s} {step * 1e6:9.1f} {phys * 1e6:9.1f} {over[name] * 1e6:9.1f}")
+    print(f"  overhead mosaik / railcosim = {over['mosaik'] / over['railcosim']:5.1f}x "
+          f"(target >= 10x)   same final state: {same}")
 
 
 def main(argv: list[str]) -> None:
