@@ -107,6 +107,21 @@ class CouplingSpec:
             v = d.get(key)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
                 raise InvalidArgument(f"coupling.{key}", f"must be an integer, got {v!r}")
+        for key in ("type", "role"):
+            if key in d and not isinstance(d[key], str):
+                raise InvalidArgument(f"coupling.{key}", f"must be a string, got {d[key]!r}")
+        for key in ("inputs", "outputs"):
+            names = d.get(key)
+            if key not in d:
+                continue  # reported below as a malformed description
+            # A coupling without inputs or outputs couples nothing; a string would be
+            # taken letter by letter; a repeated name is a master bug.
+            if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
+                raise InvalidArgument(
+                    f"coupling.{key}", f"must be a non-empty list of variable names, got {names!r}"
+                )
+            if len(set(names)) != len(names):
+                raise InvalidArgument(f"coupling.{key}", f"names a variable twice: {names!r}")
         try:
             return cls(
                 type=str(d["type"]),

@@ -315,6 +315,28 @@ def test_error_messages_name_the_field():
     assert rep.error["details"]["field"] == "args.model"
 
 
+@pytest.mark.parametrize(
+    ("over", "field"),
+    [
+        ({"outputs": []}, "coupling.outputs"),
+        ({"inputs": []}, "coupling.inputs"),
+        ({"inputs": "ballast_force"}, "coupling.inputs"),  # not taken letter by letter
+        ({"outputs": ["ground_motion", 3]}, "coupling.outputs"),
+        ({"outputs": ["ground_motion", "ground_motion"]}, "coupling.outputs"),
+        ({"type": 1}, "coupling.type"),
+        ({"role": None}, "coupling.role"),
+    ],
+)
+def test_malformed_coupling_description_is_refused_naming_the_field(over, field):
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    rep = raw("configure", {"model": dict(CONFORMANCE_MODEL),
+                            "coupling": {**CONFORMANCE_COUPLING.to_wire(), **over}})
+    assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT, rep.error
+    assert rep.error["details"]["field"] == field
+    assert raw("ping").result["state"] == State.GREETED.value
+
+
 def test_failed_configure_needs_a_new_configure():
     raw = Raw(SolverRuntime(DecaySolver()))
     _to_state(raw, State.CONFIGURED)
