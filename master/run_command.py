@@ -165,7 +165,8 @@ def execute_run(
     ep = sc.endpoints
     with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
                           connect_timeout=ep.connect_timeout,
-                          step_timeout=ep.step_timeout, wait=wait) as eps:
+                          step_timeout=ep.step_timeout, wait=wait,
+                          heartbeat_timeout=ep.heartbeat_timeout) as eps:
         return run(eps)
 
 

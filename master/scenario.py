@@ -8,7 +8,7 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  macro_step H (s), t_end (s), t0 (s, default 0),
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
-                 locally), connect_timeout, step_timeout (s)
+                 locally), connect_timeout, step_timeout, heartbeat_timeout (s)
     [vehicle]    the vehicle server's configure ``model`` map, sections as in
                  vehicle_server.parameters: wheelset, contact, rail, railpad,
                  sleeper, ballast, integrator (+ gravity, profile); paper
@@ -351,17 +351,19 @@ def _address(key: str, value: str | None) -> None:
 class EndpointsSection:
     """[endpoints]: remote solver servers; an absent address means spawn locally."""
 
-    UNITS: ClassVar[dict[str, str]] = {"connect_timeout": "s", "step_timeout": "s"}
+    UNITS: ClassVar[dict[str, str]] = {"connect_timeout": "s", "step_timeout": "s",
+                                       "heartbeat_timeout": "s"}
 
     vehicle: str | None = None
     soil: str | None = None
     connect_timeout: float = 10.0
     step_timeout: float = 600.0
+    heartbeat_timeout: float = 2.0
 
     def __post_init__(self) -> None:
         _address("endpoints.vehicle", self.vehicle)
         _address("endpoints.soil", self.soil)
-        for name in ("connect_timeout", "step_timeout"):
+        for name in ("connect_timeout", "step_timeout", "heartbeat_timeout"):
             v = getattr(self, name)
             _check(v > 0.0, f"endpoints.{name}", f"must be > 0 s, got {v!r}")
 

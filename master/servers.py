@@ -15,6 +15,7 @@ started it. ``wait`` (s) first waits for every remote server to answer
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import sys
@@ -90,6 +91,7 @@ def solver_endpoints(
     step_timeout: float = 600.0,
     wait: float | None = None,
     start_timeout: float = 60.0,
+    heartbeat_timeout: float | None = None,
 ) -> Iterator[dict[str, Endpoint]]:
     """Connected clients ``role -> SolverClient`` for ``specs`` (module doc).
 
@@ -97,9 +99,19 @@ def solver_endpoints(
     :class:`protocol.errors.ServerUnreachable` naming it within that time);
     ``step_timeout`` every later call but configure/initialize, which get
     the larger of it and two minutes (a large soil assembles and factorises).
+    ``heartbeat_timeout`` (s, default the protocol's 2 s): silence after which a
+    connection counts as lost, on the clients and on the servers spawned here
+    (``--heartbeat-timeout``); a remote server keeps its own setting.
     """
     from protocol.client import SolverClient, Timeouts
+    from protocol.transport import Heartbeat
     from protocol.wait import wait_for_servers
+
+    heartbeat = None if heartbeat_timeout is None else Heartbeat.for_timeout(heartbeat_timeout)
+    if heartbeat_timeout is not None:
+        specs = {r: s if s.address is not None else dataclasses.replace(
+            s, argv=(*s.argv, "--heartbeat-timeout", repr(float(heartbeat_timeout))))
+            for r, s in specs.items()}
 
     setup = max(step_timeout, 120.0)
     timeouts = Timeouts(
@@ -118,7 +130,7 @@ def solver_endpoints(
         for role, spec in specs.items():
             address = spec.address or spawned[role]
             client = SolverClient(
-                address, spec.name, timeouts=timeouts,
+                address, spec.name, timeouts=timeouts, heartbeat=heartbeat,
                 security=spec.security if spec.address is not None else None,
             )
             stack.callback(client.close)

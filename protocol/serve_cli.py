@@ -34,6 +34,7 @@ from .codec import Limits
 from .security import server_security, server_security_options
 from .server import SolverServer
 from .solver import Solver
+from .transport import Heartbeat
 
 __all__ = ["make_serve_command", "write_ready_file"]
 
@@ -74,6 +75,7 @@ def _serve(
         on_session_end="exit" if opts["exit_after_session"] else "accept",
         security=security,
         exit_with_parent=opts["exit_with_parent"],
+        heartbeat=Heartbeat.for_timeout(opts["heartbeat_timeout"]),
     )
 
     def _stop(signum: int, frame: Any) -> None:
@@ -143,6 +145,14 @@ def make_serve_command(
             is_flag=True,
             default=False,
             help="Exit when the parent process dies (for servers a master spawns itself).",
+        ),
+        click.Option(
+            ["--heartbeat-timeout"],
+            type=click.FloatRange(min=0.1),
+            default=Heartbeat().timeout,
+            show_default=True,
+            help="Seconds of silence after which a master's connection counts as lost "
+            "(ZMTP heartbeat; advertised in hello). Raise it on hosts starved of CPU.",
         ),
         click.Option(
             ["--max-message-bytes"],

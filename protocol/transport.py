@@ -45,6 +45,17 @@ class Heartbeat:
         if not (self.ivl > 0 and self.timeout > 0 and self.ttl > 0):
             raise ValueError(f"heartbeat times must be > 0, got {self}")
 
+    @classmethod
+    def for_timeout(cls, timeout: float) -> Heartbeat:
+        """Settings that drop a silent peer after ``timeout`` s (PING every min(0.5, t/4) s).
+
+        The default 2 s tells a frozen server within 2-3 s; a host whose processes can be
+        starved of CPU for longer (heavily overloaded, swapping) needs more.
+        """
+        if not timeout > 0:
+            raise ValueError(f"heartbeat timeout must be > 0 s, got {timeout!r}")
+        return cls(ivl=min(0.5, timeout / 4.0), timeout=float(timeout), ttl=float(timeout))
+
     def apply(self, sock: zmq.Socket) -> None:
         sock.setsockopt(zmq.HEARTBEAT_IVL, int(self.ivl * 1000))
         sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, int(self.timeout * 1000))

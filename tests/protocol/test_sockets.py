@@ -346,3 +346,24 @@ def test_a_requested_shutdown_is_not_reported_as_a_lost_server(caplog):
                 c.shutdown()
             assert proc.wait(timeout=5) == 0
     assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text
+
+
+def test_a_longer_heartbeat_timeout_rides_out_a_freeze_the_default_would_not():
+    # A host starved of CPU can stall a server process for longer than the default 2 s;
+    # --heartbeat-timeout on the server and the same on the client keep the link.
+    assert Heartbeat.for_timeout(0.4) == Heartbeat(ivl=0.1, timeout=0.4, ttl=0.4)
+    with pytest.raises(ValueError, match="must be > 0"):
+        Heartbeat.for_timeout(0.0)
+    with (
+        spawn_server([*SERVER, "--heartbeat-timeout", "8"]) as (ep, proc),
+        SolverClient(ep, "decay", heartbeat=Heartbeat.for_timeout(8.0)) as c,
+    ):
+        limits = c.hello().result["limits"]
+        assert limits["heartbeat_timeout"] == 8.0 and limits["heartbeat_ivl"] == 0.5
+        os.kill(proc.pid, signal.SIGSTOP)  # 3 s: past the default timeout, within 8 s
+        try:
+            time.sleep(3.0)
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        assert c.ping().result["state"] == "GREETED"
+        assert c.lost is None
