@@ -18,7 +18,7 @@ from protocol.solver import COUPLING_ROLES
 
 __all__ = ["ConfigError", "CosimConfig"]
 
-STARTUP_POLICIES = ("iterate", "reduced")
+STARTUP_POLICIES = ("auto", "iterate", "reduced")
 
 
 class ConfigError(SetupError):
@@ -43,8 +43,10 @@ class CosimConfig:
       the paper's choice).
     * ``startup``: "iterate" repeats the first macro steps (save/restore)
       while the output history is too short for ``order`` so that the start
-      does not lower the global order (see :mod:`master.cosimulation`);
-      "reduced" just extrapolates with the points available.
+      does not lower the global order (see :mod:`master.cosimulation`), and
+      is refused at set-up when a solver declares no rollback; "reduced" just
+      extrapolates with the points available; "auto" (default) iterates when
+      both solvers can roll back and otherwise starts reduced, with a warning.
     * ``models``: the configure ``model`` map sent to each role.
     """
 
@@ -55,7 +57,7 @@ class CosimConfig:
     scheme: str = "gauss-seidel"
     order: int = 0
     first: str = "upper"
-    startup: str = "iterate"
+    startup: str = "auto"
     models: Mapping[str, Mapping[str, Any]] = field(
         default_factory=lambda: _frozen_models({r: {} for r in COUPLING_ROLES})
     )

@@ -14,14 +14,15 @@
 Start-up. An input of order k needs k+1 history points; at macro step n only
 n+1 exist. Extrapolating with fewer points at step 0 gives an input error
 O(H) there, hence a one-off state error O(H^2) that would cap the global
-order at 2 (order k = 2 expects 3). With ``startup = "iterate"`` and
-solvers that declare exact rollback, each macro step n < k-1 is therefore
-repeated ``k+1`` times with save/restore: every repeat interpolates through
-the previous pass's outputs at t_{n+1}, which reduces the input error by a
-factor O(H) per pass (waveform iteration), so after k+1 passes the one-off
-error is below O(H^(k+1)). Otherwise (``"reduced"`` or no rollback) the
-start uses the points available, and a warning says the start is of lower
-order.
+order at 2 (order k = 2 expects 3). With ``startup = "auto"`` (default) or
+``"iterate"`` and solvers that declare exact rollback, each macro step
+n < k-1 is therefore repeated ``k+1`` times with save/restore: every repeat
+interpolates through the previous pass's outputs at t_{n+1}, which reduces
+the input error by a factor O(H) per pass (waveform iteration), so after k+1
+passes the one-off error is below O(H^(k+1)). ``"reduced"`` uses the points
+available; so does ``"auto"`` when a solver declares no rollback, with a
+warning that the start is of lower order; ``"iterate"`` then is refused at
+set-up (:class:`~protocol.errors.CapabilityMismatch` naming the solver).
 
 The master reaches the solvers only through :class:`protocol.endpoint.Endpoint`.
 Every :class:`~protocol.errors.CosimError` raised in the loop is completed
@@ -50,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from protocol.endpoint import Endpoint, Reply
-from protocol.errors import CosimError, RunError, SetupError
+from protocol.errors import CapabilityMismatch, CosimError, RunError, SetupError
 from protocol.solver import COUPLING_ROLES
 
 from .config import CosimConfig
@@ -146,6 +147,15 @@ class Cosimulation:
             self.solvers[role] = SolverInfo(role, ep.name, ep.address, caps)
         self.coupling.check_capabilities(self.solvers, cfg.order)
         self._rollback = all(bool(s.capabilities.get("rollback")) for s in self.solvers.values())
+        if cfg.startup == "iterate" and cfg.order >= 2 and not self._rollback:
+            lacking = [s.describe() for s in self.solvers.values()
+                       if not s.capabilities.get("rollback")]
+            raise CapabilityMismatch(
+                f"startup = 'iterate' repeats the first macro steps with save/restore, but "
+                f"{' and '.join(lacking)} declares rollback = false: use startup = 'auto' "
+                "(reduced start, one-off O(H^2) error) or 'reduced', or a solver with rollback",
+                op="hello",
+            )
         for role in COUPLING_ROLES:
             ep = self.endpoints[role]
             spec = self.coupling.spec(role, cfg.order)
@@ -244,8 +254,8 @@ class Cosimulation:
         self.monitor = EnergyMonitor(self.coupling)
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
-        iterate = cfg.startup == "iterate" and cfg.order >= 2
-        if iterate and not self._rollback:
+        iterate = cfg.startup in ("iterate", "auto") and cfg.order >= 2
+        if iterate and not self._rollback:  # "auto" (setup refused "iterate")
             log.warning(
                 "start-up iteration needs rollback on both solvers; starting with "
                 "reduced order (one-off O(H^2) error)"

@@ -7,6 +7,7 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  order 0..2 (input extrapolation; 0 = the paper's ZOH),
                  macro_step H (s), t_end (s), t0 (s, default 0),
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
+                 "auto" | "iterate" | "reduced" (order-2 start, master.cosimulation)
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
                  locally), connect_timeout, step_timeout, heartbeat_timeout (s)
     [vehicle]    the vehicle server's configure ``model`` map, sections as in
@@ -78,7 +79,7 @@ COUPLINGS = ("x-t", "x-x")
 SCHEMES = ("jacobi", "gauss-seidel")
 ORDERS = (0, 1, 2)
 FIRST = {"vehicle": "upper", "soil": "lower"}
-STARTUP = ("iterate", "reduced")
+STARTUP = ("auto", "iterate", "reduced")
 SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; soil_server.parameters.PRESETS
 
 # Placeholders allowed in output path templates.
@@ -311,7 +312,7 @@ class RunSection:
     t_end: float
     t0: float = 0.0
     first: str = "vehicle"
-    startup: str = "iterate"
+    startup: str = "auto"
 
     def __post_init__(self) -> None:
         _choice("run.coupling", self.coupling, COUPLINGS)

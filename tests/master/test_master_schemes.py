@@ -175,11 +175,25 @@ def test_startup_iteration_repeats_first_step_with_save_restore(scheme):
     np.testing.assert_allclose(inputs[var][-1], value_at("upper", var, H, 3))
 
 
-def test_no_rollback_falls_back_to_reduced_start(caplog):
-    res, _, eps, _ = run("jacobi", "x-t", 2, startup="iterate", rollback=False)
+def test_no_rollback_falls_back_to_reduced_start_under_auto(caplog):
+    res, _, eps, _ = run("jacobi", "x-t", 2, startup="auto", rollback=False)
     assert list(res.record.passes) == [1] * 6
     assert "reduced order" in caplog.text
     assert not any(c[0] == "save" for c in eps["upper"].calls)
+
+
+def test_explicit_iterate_without_rollback_is_refused_before_configure():
+    with pytest.raises(CapabilityMismatch, match=r"rollback = false: use startup = 'auto'"):
+        run("jacobi", "x-t", 2, startup="iterate", rollback=False)
+    # Order < 2 needs no start-up iteration: nothing to refuse.
+    res, _, _, _ = run("jacobi", "x-t", 1, startup="iterate", rollback=False)
+    assert list(res.record.passes) == [1] * 6
+
+
+def test_auto_iterates_when_both_solvers_can_roll_back():
+    res, _, eps, _ = run("gauss-seidel", "x-t", 2, startup="auto")
+    assert list(res.record.passes)[:1] == [3]
+    assert any(c[0] == "save" for c in eps["upper"].calls)
 
 
 def test_capability_mismatch_stops_before_configure():

@@ -91,12 +91,17 @@ def test_cosimulation_matches_the_builtin_soil(opensees):
 
 def test_no_rollback_means_reduced_start_and_no_save(opensees, caplog):
     caplog.set_level(logging.WARNING, logger="master.cosimulation")
-    cfg = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="iterate")
+    cfg = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="auto")
     res, gm, _, _ = _run(cfg, opensees)
     assert list(res.record.passes) == [1] * 5  # no step repeated: nothing was saved/restored
     assert "needs rollback" in caplog.text and "reduced order" in caplog.text
     assert res.solvers["lower"].capabilities["rollback"] is False
     assert np.all(np.isfinite(gm))
+    # Asking for the iteration explicitly is refused at set-up, naming the server.
+    strict = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="iterate")
+    with pytest.raises(CapabilityMismatch, match=r"rollback = false") as ei:
+        _run(strict, opensees)
+    assert opensees.address in str(ei.value)
 
 
 def test_undeclared_role_is_refused_before_configure(opensees):
