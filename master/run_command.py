@@ -45,7 +45,15 @@ from protocol.security import client_security, client_security_options
 
 from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
 
-__all__ = ["EXIT_INTERRUPTED", "EXIT_UNSTABLE", "execute_run", "load", "run_command"]
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "EXIT_UNSTABLE",
+    "SOIL_SOLVERS",
+    "check_soil_solver",
+    "execute_run",
+    "load",
+    "run_command",
+]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +92,19 @@ def soil_solver_unavailable(name: str) -> str | None:
     if needs is not None and importlib.util.find_spec(needs) is None:
         return f"the {name} soil server needs the Python package {needs!r}: {how}"
     return None
+
+
+def check_soil_solver(name: str, sc: Scenario) -> None:
+    """A :class:`click.UsageError` when ``--soil-solver name`` cannot serve ``sc`` here."""
+    if name == "builtin":
+        return
+    if sc.endpoints.soil is not None:
+        raise click.UsageError(
+            f"--soil-solver {name} spawns a soil server, but the soil is the running "
+            f"server at {sc.endpoints.soil} (--soil or [endpoints] soil): drop one")
+    reason = soil_solver_unavailable(name)
+    if reason is not None:
+        raise click.UsageError(f"--soil-solver {name}: {reason}")
 
 
 def load(path: Path, **overrides: Any) -> Scenario:
@@ -272,14 +293,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
         reason = monolithic_unavailable()
         if reason is not None:
             raise click.UsageError(f"--monolithic: {reason}")
-    if soil_solver != "builtin":
-        if sc.endpoints.soil is not None:
-            raise click.UsageError(
-                f"--soil-solver {soil_solver} spawns a soil server, but the soil is the running "
-                f"server at {sc.endpoints.soil} (--soil or [endpoints] soil): drop one")
-        reason = soil_solver_unavailable(soil_solver)
-        if reason is not None:
-            raise click.UsageError(f"--soil-solver {soil_solver}: {reason}")
+    check_soil_solver(soil_solver, sc)
     security = dict(client_security(curve_secret_key, curve_server_keys, ["vehicle", "soil"]))
     path = sc.results_path
     try:

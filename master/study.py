@@ -47,7 +47,7 @@ import click
 
 from protocol.errors import InvalidArgument
 
-from .run_command import SOIL_INTEGRATORS
+from .run_command import SOIL_INTEGRATORS, SOIL_SOLVERS, check_soil_solver
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
 __all__ = ["plan_jobs", "study_command"]
@@ -75,6 +75,7 @@ def plan_jobs(
     keep_going: bool = False,
     threads: int = 1,
     soil_integrator: str | None = None,
+    soil_solver: str = "builtin",
 ) -> list[Any]:
     """The study's jobs (:class:`master.jobs.Job`), longest first."""
     from .jobs import Job
@@ -89,6 +90,8 @@ def plan_jobs(
             argv.append("--keep-going")
         if soil_integrator is not None:
             argv += ["--soil-integrator", soil_integrator]
+        if soil_solver != "builtin":
+            argv += ["--soil-solver", soil_solver]
         jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env)))
     for soil in monolithic_soils:
         name = f"{soil}-monolithic"
@@ -196,6 +199,8 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
 @click.option("--soil-integrator", type=click.Choice(SOIL_INTEGRATORS), default=None,
               help="Soil integrator of every run (hht: the paper's) [default: the "
               "scenario's].")
+@click.option("--soil-solver", type=click.Choice(sorted(SOIL_SOLVERS)), default="builtin",
+              show_default=True, help="Soil server every run spawns (as railcosim run).")
 @click.option("--retries", type=click.IntRange(min=0), default=1, show_default=True,
               help="Start a failed run again up to this many times.")
 @click.option("--resume", is_flag=True, default=False,
@@ -207,13 +212,14 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
                   schemes: tuple[str, ...], macro_steps: tuple[float, ...],
                   soils: tuple[str, ...], jobs: int | None, out_dir: Path | None,
                   monolithic: bool | None, keep_going: bool, soil_integrator: str | None,
-                  retries: int, resume: bool, plot: bool) -> None:
+                  soil_solver: str, retries: int, resume: bool, plot: bool) -> None:
     """Run the paper's study matrix and print the study table."""
     from .reference import monolithic_unavailable
     from .run_command import load
     from .study_table import format_table, study_rows, write_table
 
     sc = load(scenario, soil_integrator=soil_integrator)
+    check_soil_solver(soil_solver, sc)
     cases = _spec(sc, couplings, schemes, macro_steps, soils)
     out_dir = out_dir or sc.results_path.parent
     use_mono = sc.study.monolithic if monolithic is None else monolithic
@@ -232,7 +238,8 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
     plan = plan_jobs(scenario, cases, out_dir,
                      monolithic_soils=soils_used if use_mono else (),
                      monolithic_H=min(c.macro_step for c in cases), keep_going=keep_going,
-                     threads=max(1, cores // parallel), soil_integrator=soil_integrator)
+                     threads=max(1, cores // parallel), soil_integrator=soil_integrator,
+                     soil_solver=soil_solver)
     click.echo(f"study {sc.name}: {len(cases)} runs"
                f"{f' + {len(soils_used)} monolithic' if use_mono else ''}, {parallel} at once, "
                f"into {out_dir}")

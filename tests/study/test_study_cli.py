@@ -280,6 +280,26 @@ def test_soil_solver_flag_is_checked_before_any_process_starts(tmp_path, no_serv
     assert not (tmp_path / "x.h5").exists()
 
 
+def test_study_passes_the_soil_solver_to_every_run_and_checks_it_first(tmp_path, no_servers):
+    from master.scenario import load_scenario
+    from master.study import _spec, plan_jobs
+
+    sc = load_scenario(CI)
+    cases = _spec(sc, ("x-t",), ("gauss-seidel",), (1e-3,), ("soft",))
+    plan = plan_jobs(CI, cases, tmp_path, soil_solver="opensees",
+                     monolithic_soils=("soft",))
+    runs = [j for j in plan if "monolithic" not in j.name]
+    assert runs and all(j.argv[-2:] == ("--soil-solver", "opensees") for j in runs)
+    assert all("--soil-solver" not in j.argv for j in plan if "monolithic" in j.name)
+    assert all("--soil-solver" not in j.argv for j in plan_jobs(CI, cases, tmp_path))
+    sc_remote = tmp_path / "remote.toml"
+    sc_remote.write_text(CI.read_text() + '\n[endpoints]\nsoil = "tcp://127.0.0.1:5602"\n')
+    r = CliRunner().invoke(main, ["study", str(sc_remote), "--soil-solver", "opensees",
+                                  "-d", str(tmp_path / "s")])
+    assert r.exit_code == 2 and "drop one" in r.output, r.output
+    assert not (tmp_path / "s").exists()
+
+
 def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
     sc = _variant(tmp_path, "remote", "[outputs]",
                   "[endpoints]\nconnect_timeout = 2.0\n\n[outputs]")
