@@ -34,8 +34,12 @@ that answer at once) and the master plus the protocol's codec and runtime
 in-process (LocalEndpoint + no-op solver), so the remainder of part 1 is
 the sockets and the server loop.
 
-Medians over ``--repeats`` runs of the per-run mean (and, for railcosim,
-the per-step median within a run).
+Part 1 alternates short blocks of raw and master steps (4 x ``--repeats``
+pairs of ``--steps``/4 steps each): the ratio is the median of the per-pair
+ratios, with its quartiles, so a drift of the machine's speed over minutes
+(large on the shared VM this was written on) compares neighbours in time.
+Part 2: medians over ``--repeats`` runs of the per-run mean (and, for
+railcosim, the per-step median within a run).
 """
 
 from __future__ import annotations
@@ -233,21 +237,27 @@ def part1(steps: int, repeats: int) -> None:
                       f"{np.median(pings) * 1e6:10.1f} {np.median(pings) / np.median(raw1):6.2f}"
                       "   <- SolverClient.ping vs raw round trip")
             for scheme in ("jacobi", "gauss-seidel"):
-                r_raw, r_master, r_res = [], [], []
-                for _ in range(repeats):
-                    r_raw.append(
-                        np.median(raw_steps(raws, [size["upper"], size["lower"]], scheme, n_steps))
-                    )
-                    r_master.append(np.median(master_steps(eps, n_points, scheme, n_steps)))
+                # Short alternating blocks (raw, master, raw, master, ...): the machine's
+                # speed drifts over minutes, so each ratio compares neighbours in time.
+                block = max(100, n_steps // 4)
+                r_raw, r_master, r_res, ratios = [], [], [], []
+                for _ in range(4 * repeats):
+                    a = np.median(raw_steps(raws, [size["upper"], size["lower"]], scheme, block))
+                    b = np.median(master_steps(eps, n_points, scheme, block))
+                    r_raw.append(a)
+                    r_master.append(b)
+                    ratios.append(b / a)
                 with tempfile.TemporaryDirectory() as tmp:
                     r_res.append(
                         np.median(master_steps(eps, n_points, scheme, n_steps, Path(tmp) / "r.h5"))
                     )
                 raw = statistics.median(r_raw)
                 mst = statistics.median(r_master)
+                q1, q3 = np.percentile(ratios, [25, 75])
                 print(
                     f"{label:>14s} {scheme:>13s} {raw * 1e6:9.1f} {mst * 1e6:10.1f} "
-                    f"{mst / raw:6.2f} {statistics.median(r_res) * 1e6:12.1f}"
+                    f"{statistics.median(ratios):6.2f} {statistics.median(r_res) * 1e6:12.1f}"
+                    f"   (ratio quartiles {q1:.2f}-{q3:.2f} over {len(ratios)} block pairs)"
                 )
 
 
