@@ -9,6 +9,8 @@
 #   RESULTS (quick.h5)                      results file name, in ./results on the host
 #   WAIT_TIMEOUT (300)                      seconds the master waits for both servers
 #   RAILCOSIM_UID (1000)                    uid the master writes ./results as
+#   HEARTBEAT_TIMEOUT (2.0)                 seconds of silence before a connection counts
+#                                           as lost, on all three (raise on an overloaded host)
 #
 # Start order is not readiness: the master first runs `railcosim wait`, which
 # blocks until both servers answer hello (or fails after WAIT_TIMEOUT s), then
@@ -28,8 +30,8 @@ services:
   vehicle:
     build: .
     image: railcosim:latest
-    command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session"]
-    # CURVE command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session", "--curve-secret-key", "/keys/vehicle/vehicle.key_secret", "--curve-clients-dir", "/keys/clients"]
+    command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
+    # CURVE command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}", "--curve-secret-key", "/keys/vehicle/vehicle.key_secret", "--curve-clients-dir", "/keys/clients"]
     # volumes: ["./keys:/keys:ro"]
     expose:
       - "${VEHICLE_PORT:-5601}"
@@ -37,8 +39,8 @@ services:
   soil:
     build: .
     image: railcosim:latest
-    command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session"]
-    # CURVE command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session", "--curve-secret-key", "/keys/soil/soil.key_secret", "--curve-clients-dir", "/keys/clients"]
+    command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
+    # CURVE command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}", "--curve-secret-key", "/keys/soil/soil.key_secret", "--curve-clients-dir", "/keys/clients"]
     # volumes: ["./keys:/keys:ro"]
     expose:
       - "${SOIL_PORT:-5602}"
@@ -60,5 +62,5 @@ services:
         --timeout ${WAIT_TIMEOUT:-300}
         && exec railcosim run ${SCENARIO:-scenarios/quick.toml}
         --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602}
-        --out /results/${RESULTS:-quick.h5}
-    # CURVE command: ["railcosim wait vehicle=tcp://vehicle:${VEHICLE_PORT:-5601} soil=tcp://soil:${SOIL_PORT:-5602} --timeout ${WAIT_TIMEOUT:-300} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key && exec railcosim run ${SCENARIO:-scenarios/quick.toml} --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602} --out /results/${RESULTS:-quick.h5} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key"]
+        --out /results/${RESULTS:-quick.h5} --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0}
+    # CURVE command: ["railcosim wait vehicle=tcp://vehicle:${VEHICLE_PORT:-5601} soil=tcp://soil:${SOIL_PORT:-5602} --timeout ${WAIT_TIMEOUT:-300} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key && exec railcosim run ${SCENARIO:-scenarios/quick.toml} --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602} --out /results/${RESULTS:-quick.h5} --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key"]

@@ -259,6 +259,10 @@ def _with_security_options(f: Any) -> Any:
               help="Results file [default: the scenario's outputs.results].")
 @click.option("--keep-going", is_flag=True, default=False,
               help="Do not stop a run the instability alarm finds unstable.")
+@click.option("--heartbeat-timeout", type=float, default=None, metavar="SECONDS",
+              help="Silence after which a server connection counts as lost (ZMTP heartbeat) "
+              "[default: endpoints.heartbeat_timeout, 2 s]; remote servers need the same "
+              "--heartbeat-timeout.")
 @click.option("--wait-for-servers", "wait", type=click.FloatRange(min=0), default=None,
               metavar="SECONDS", help="Wait up to SECONDS for remote servers to answer hello.")
 @click.option("--reference", "references", multiple=True,
@@ -276,7 +280,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
-                keep_going: bool, wait: float | None,
+                keep_going: bool, heartbeat_timeout: float | None, wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
@@ -285,7 +289,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
     sc = load(scenario, coupling=coupling, scheme=scheme, macro_step=macro_step,
               order=None if order is None else int(order), soil=soil_preset,
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
-              soil_endpoint=soil_endpoint,
+              soil_endpoint=soil_endpoint, heartbeat_timeout=heartbeat_timeout,
               results=None if out is None else str(out))
     if monolithic:
         from .reference import monolithic_unavailable

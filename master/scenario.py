@@ -651,6 +651,7 @@ class Scenario:
         soil_integrator: str | None = None,
         vehicle_endpoint: str | None = None,
         soil_endpoint: str | None = None,
+        heartbeat_timeout: float | None = None,
         results: str | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and re-validated."""
@@ -658,7 +659,8 @@ class Scenario:
                                     ("macro_step", macro_step), ("order", order))
                   if v is not None}
         ep_kw: dict[str, Any] = {
-            k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint))
+            k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint),
+                              ("heartbeat_timeout", heartbeat_timeout))
             if v is not None
         }
         try:

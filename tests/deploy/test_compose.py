@@ -92,9 +92,11 @@ def commands(variant: str, env: dict[str, str] | None = None) -> dict[str, list[
 
 @pytest.mark.skipif(shutil.which("docker-compose") is None, reason="docker-compose not installed")
 def test_docker_compose_v1_accepts_the_file_and_resolves_the_settings():
-    env = {**os.environ, "VEHICLE_PORT": "7001", "SOIL_PORT": "7002", "SCENARIO": "s.toml"}
+    env = {**os.environ, "VEHICLE_PORT": "7001", "SOIL_PORT": "7002", "SCENARIO": "s.toml",
+           "HEARTBEAT_TIMEOUT": "7.5"}
     for e in (
-        {k: v for k, v in os.environ.items() if k not in ("VEHICLE_PORT", "SOIL_PORT")},
+        {k: v for k, v in os.environ.items()
+         if k not in ("VEHICLE_PORT", "SOIL_PORT", "HEARTBEAT_TIMEOUT")},
         env,
     ):
         r = subprocess.run(
@@ -113,6 +115,8 @@ def test_docker_compose_v1_accepts_the_file_and_resolves_the_settings():
     assert resolved["vehicle"]["command"][3] == "tcp://*:7001"
     assert "tcp://soil:7002" in resolved["master"]["command"][0]
     assert "run s.toml" in resolved["master"]["command"][0]
+    assert "--heartbeat-timeout 7.5" in resolved["master"]["command"][0]
+    assert resolved["soil"]["command"][-2:] == ["--heartbeat-timeout", "7.5"]
     assert resolved["master"]["volumes"][0].endswith(":/results:rw")
 
 
@@ -125,6 +129,9 @@ def test_defaults_master_waits_for_both_servers_then_runs_on_the_volume():
         assert wait[:3] == ["wait", "vehicle=tcp://vehicle:5601", "soil=tcp://soil:5602"]
         assert run[:2] == ["run", "scenarios/quick.toml"]
         assert run[run.index("--out") + 1].startswith("/results/")
+        # One heartbeat timeout on all three ends (the link's is set by both).
+        for args in (cmds["vehicle"][0], cmds["soil"][0], run):
+            assert args[args.index("--heartbeat-timeout") + 1] == "2.0"
         assert (ROOT / run[1]).is_file()  # the default scenario exists in the image's tree
 
 

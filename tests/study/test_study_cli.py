@@ -249,7 +249,12 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert r.exit_code == 2 and "run.macro_step: must be > 0 s" in r.output, r.output
     r = CliRunner().invoke(main, ["run", str(CI), "--vehicle", "localhost:5601"])
     assert r.exit_code == 2 and "endpoints.vehicle: must be 'tcp://host:port'" in r.output
+    r = CliRunner().invoke(main, ["run", str(CI), "--heartbeat-timeout", "0"])
+    assert r.exit_code == 2 and "endpoints.heartbeat_timeout: must be > 0 s" in r.output
     from master.scenario import ScenarioError, load_scenario
+
+    assert load_scenario(CI).with_overrides(heartbeat_timeout=9.0).endpoints.heartbeat_timeout \
+        == 9.0
 
     with pytest.raises(ScenarioError, match=r"soil\.integrator\.kind"):
         load_scenario(CI).with_overrides(soil_integrator="rk4")
