@@ -80,13 +80,17 @@ SOIL_SOLVERS: dict[str, tuple[str, str | None, str]] = {
 CHECKOUT = Path(__file__).resolve().parent.parent
 
 
+def _from_checkout(module: str) -> bool:
+    """True for a module served from the checkout (examples/), not installed."""
+    return module.split(".")[0] == "examples"
+
+
 def soil_solver_unavailable(name: str) -> str | None:
     """Why ``--soil-solver name`` cannot be spawned here, or None when it can."""
     import importlib.util
 
     module, needs, how = SOIL_SOLVERS[name]
-    top = module.split(".")[0]
-    if top == "examples" and not (CHECKOUT / Path(*module.split("."))).is_dir():
+    if _from_checkout(module) and not (CHECKOUT / Path(*module.split("."))).is_dir():
         return (f"{module} is not in {CHECKOUT} (it is served from a checkout of the "
                 "repository, not from an installed package)")
     if needs is not None and importlib.util.find_spec(needs) is None:
@@ -130,7 +134,7 @@ def _specs(sc: Scenario, path: Path, security: dict[str, Any],
         env: dict[str, str] = {}
         if role == "lower":
             module = SOIL_SOLVERS[soil_solver][0]
-            if module.startswith("examples."):  # served from the checkout (not installed)
+            if _from_checkout(module):
                 env["PYTHONPATH"] = os.pathsep.join(
                     p for p in (str(CHECKOUT), os.environ.get("PYTHONPATH")) if p)
         specs[role] = ServerSpec(

@@ -107,11 +107,12 @@ def solver_endpoints(
     from protocol.transport import Heartbeat
     from protocol.wait import wait_for_servers
 
-    heartbeat = None if heartbeat_timeout is None else Heartbeat.for_timeout(heartbeat_timeout)
+    heartbeat = None
     if heartbeat_timeout is not None:
-        specs = {r: s if s.address is not None else dataclasses.replace(
-            s, argv=(*s.argv, "--heartbeat-timeout", repr(float(heartbeat_timeout))))
-            for r, s in specs.items()}
+        heartbeat = Heartbeat.for_timeout(heartbeat_timeout)
+        flag = ("--heartbeat-timeout", repr(float(heartbeat_timeout)))
+        specs = {r: s if s.address is not None else dataclasses.replace(s, argv=(*s.argv, *flag))
+                 for r, s in specs.items()}
 
     setup = max(step_timeout, 120.0)
     timeouts = Timeouts(

@@ -259,7 +259,7 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
     rows = study_rows(runs, refs, mono)
     table = write_table(out_dir / "study.csv", rows)
     click.echo(format_table(rows))
-    for name, r in [*runs.items(), *((k, v) for k, v in failed_mono.items())]:
+    for name, r in [*runs.items(), *failed_mono.items()]:
         if isinstance(r, str):
             click.echo(f"{name}: {r}", err=True)
     click.echo(f"study table: {table}")

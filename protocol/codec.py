@@ -513,7 +513,7 @@ class _LayoutMemo:
 
     def get(self, descs: list[Any], limits: Limits) -> _Layout | None:
         for lim, known, layout in self._entries:
-            if known == descs and lim is limits:
+            if lim is limits and known == descs:
                 # == is not type-exact for numbers (2.0 == 2, True == 1): a shape must
                 # still hold ints only. Names and dtypes compare equal only as str.
                 for d in descs:

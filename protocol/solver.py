@@ -111,9 +111,9 @@ class CouplingSpec:
             if key in d and not isinstance(d[key], str):
                 raise InvalidArgument(f"coupling.{key}", f"must be a string, got {d[key]!r}")
         for key in ("inputs", "outputs"):
-            names = d.get(key)
             if key not in d:
                 continue  # reported below as a malformed description
+            names = d[key]
             # A coupling without inputs or outputs couples nothing; a string would be
             # taken letter by letter; a repeated name is a master bug.
             if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
@@ -391,7 +391,7 @@ class Solver(ABC):
         self, coupling: CouplingSpec, inputs: Mapping[str, InputSignal], t: float, H: float
     ) -> None:
         shapes = self._input_shapes
-        if len(inputs) != len(shapes) or any(name not in shapes for name in inputs):
+        if inputs.keys() != shapes.keys():
             raise InvalidArgument(
                 "inputs",
                 f"expected inputs {sorted(shapes)}, got {sorted(inputs)}",

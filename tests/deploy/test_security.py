@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from deploy_support import OSC_ARGV, spawn_all
+from deploy_support import OSC_ARGV, spawn_all, wait_for_log
 
 from master import cli
 from oscillator_server.solver import example_configure
@@ -35,16 +35,6 @@ from protocol.solver import CouplingSpec
 from protocol.testing import spawn_server
 
 CONNECT = 3.0  # s: connect timeout of the refused clients; refusals must come well before it
-
-
-def _wait_for_log(path, needle, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        text = path.read_text(errors="replace")
-        if needle in text:
-            return text
-        time.sleep(0.05)
-    return path.read_text(errors="replace")
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +134,7 @@ def test_unknown_client_key_is_refused_and_logged(servers, keyring):
         assert "authentication failed or server unreachable" in str(info.value)
         assert info.value.server == name and info.value.endpoint == ep
     key = load_public_key(keyring.public("intruder")).decode()
-    text = _wait_for_log(log, f"refused CURVE client {key}")
+    text = wait_for_log(log, f"refused CURVE client {key}", timeout=3.0)
     assert "WARNING protocol.security[" in text and f"refused CURVE client {key}" in text
     # The admitted master is still served.
     admitted = CurveClient(keyring.master_secret(), keyring.public("upper"))
@@ -162,7 +152,8 @@ def test_wrong_server_key_fails_the_handshake_within_the_connect_timeout(servers
     assert time.monotonic() - t0 < CONNECT
     msg = str(info.value)
     assert "authentication failed or server unreachable" in msg and "wrong server key" in msg
-    assert "handshake with a client failed" in _wait_for_log(log, "handshake with a client failed")
+    text = wait_for_log(log, "handshake with a client failed", timeout=3.0)
+    assert "handshake with a client failed" in text
     # `railcosim wait` gives up at once on a failed handshake instead of retrying.
     t0 = time.monotonic()
     r = CliRunner().invoke(
