@@ -59,6 +59,7 @@ from types import MappingProxyType
 from typing import Any, ClassVar
 
 from protocol.errors import InvalidArgument
+from protocol.transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT
 
 from .config import ConfigError, CosimConfig
 
@@ -367,6 +368,10 @@ class EndpointsSection:
         for name in ("connect_timeout", "step_timeout", "heartbeat_timeout"):
             v = getattr(self, name)
             _check(v > 0.0, f"endpoints.{name}", f"must be > 0 s, got {v!r}")
+        hb = self.heartbeat_timeout
+        _check(MIN_HEARTBEAT_TIMEOUT <= hb <= MAX_HEARTBEAT_TIMEOUT,
+               "endpoints.heartbeat_timeout",
+               f"must be in {MIN_HEARTBEAT_TIMEOUT}..{MAX_HEARTBEAT_TIMEOUT} s, got {hb!r}")
 
 
 def _path_template(key: str, value: str | None) -> None:

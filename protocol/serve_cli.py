@@ -34,7 +34,7 @@ from .codec import Limits
 from .security import server_security, server_security_options
 from .server import SolverServer
 from .solver import Solver
-from .transport import Heartbeat
+from .transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT, Heartbeat
 
 __all__ = ["make_serve_command", "write_ready_file"]
 
@@ -148,7 +148,7 @@ def make_serve_command(
         ),
         click.Option(
             ["--heartbeat-timeout"],
-            type=click.FloatRange(min=0.1),
+            type=click.FloatRange(min=MIN_HEARTBEAT_TIMEOUT, max=MAX_HEARTBEAT_TIMEOUT),
             default=Heartbeat().timeout,
             show_default=True,
             help="Seconds of silence after which a master's connection counts as lost "

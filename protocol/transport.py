@@ -31,6 +31,12 @@ __all__ = ["Heartbeat", "SocketSecurity", "make_dealer", "make_router"]
 SocketSecurity = Callable[[zmq.Socket], None]
 
 
+#: Bounds of a heartbeat timeout (s): ZMTP carries the TTL in units of 100 ms, and the
+#: socket options are milliseconds in a C int.
+MIN_HEARTBEAT_TIMEOUT = 0.1
+MAX_HEARTBEAT_TIMEOUT = 3600.0
+
+
 @dataclass(frozen=True)
 class Heartbeat:
     """ZMTP heartbeat settings in seconds (ZMQ_HEARTBEAT_IVL/TIMEOUT/TTL)."""
@@ -52,8 +58,11 @@ class Heartbeat:
         The default 2 s tells a frozen server within 2-3 s; a host whose processes can be
         starved of CPU for longer (heavily overloaded, swapping) needs more.
         """
-        if not timeout > 0:
-            raise ValueError(f"heartbeat timeout must be > 0 s, got {timeout!r}")
+        if not MIN_HEARTBEAT_TIMEOUT <= timeout <= MAX_HEARTBEAT_TIMEOUT:  # also NaN
+            raise ValueError(
+                f"heartbeat timeout must be in {MIN_HEARTBEAT_TIMEOUT}..{MAX_HEARTBEAT_TIMEOUT} "
+                f"s, got {timeout!r}"
+            )
         return cls(ivl=min(0.5, timeout / 4.0), timeout=float(timeout), ttl=float(timeout))
 
     def apply(self, sock: zmq.Socket) -> None:

@@ -34,3 +34,10 @@ def test_scenario_heartbeat_timeout_is_parsed_and_checked(tmp_path):
     bad.write_text(text + "\n[endpoints]\nheartbeat_timeout = 0\n")
     with pytest.raises(ScenarioError, match=r"endpoints\.heartbeat_timeout: must be > 0 s"):
         load_scenario(bad)
+    # Beyond what the socket options can carry (ms in a C int; TTL in 100 ms units).
+    for v in ("inf", "0.05", "1e6"):
+        bad.write_text(text + f"\n[endpoints]\nheartbeat_timeout = {v}\n")
+        with pytest.raises(ScenarioError, match=r"endpoints\.heartbeat_timeout"):
+            load_scenario(bad)
+    with pytest.raises(ScenarioError, match=r"must be in 0\.1\.\.3600\.0 s, got inf"):
+        load_scenario(CI).with_overrides(heartbeat_timeout=float("inf"))

@@ -352,8 +352,9 @@ def test_a_longer_heartbeat_timeout_rides_out_a_freeze_the_default_would_not():
     # A host starved of CPU can stall a server process for longer than the default 2 s;
     # --heartbeat-timeout on the server and the same on the client keep the link.
     assert Heartbeat.for_timeout(0.4) == Heartbeat(ivl=0.1, timeout=0.4, ttl=0.4)
-    with pytest.raises(ValueError, match="must be > 0"):
-        Heartbeat.for_timeout(0.0)
+    for bad in (0.0, 0.05, float("inf"), float("nan"), 1e6):
+        with pytest.raises(ValueError, match=r"must be in 0\.1\.\.3600\.0 s"):
+            Heartbeat.for_timeout(bad)
     with (
         spawn_server([*SERVER, "--heartbeat-timeout", "8"]) as (ep, proc),
         SolverClient(ep, "decay", heartbeat=Heartbeat.for_timeout(8.0)) as c,
