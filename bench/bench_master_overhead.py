@@ -17,10 +17,20 @@ trip after the other). Payload: ground_motion of n points = 2n floats, so
 n = 81 gives the paper's 162 floats and n = 50000 gives 1e5 floats.
 Target: master <= 3x raw.
 
-Part 2 - the two-mass oscillator (DESIGN §6), Gauss-Seidel, ZOH, X-T,
-through railcosim (two oscillator servers) and through mosaik 3 (the same
-OscillatorSolver physics wrapped as two mosaik simulators started as
-separate processes, mass 2 time-shifted). Both compute the same numbers
+Both sides are measured with two ways of waiting for a reply: blocking
+(``poll`` with a timeout; ``spin_wait = 0``) and railcosim's default
+spin-then-block (:mod:`protocol.spin`: poll without waiting, yielding the
+CPU, for up to the spin budget, then block), the raw client waiting the
+same way; ratios compare like with like. On a VM whose idle vCPUs halt,
+the spin is worth several hundred microseconds per exchange
+(bench/bench_wakeup.py).
+
+Part 2 - the two-mass oscillator (DESIGN §6), ZOH, X-T, Gauss-Seidel and
+Jacobi, through railcosim (two oscillator servers; spin-then-block and, for
+comparison, blocking) and through mosaik 3 (the same OscillatorSolver
+physics wrapped as two mosaik simulators started as separate processes;
+Gauss-Seidel: mass 2's motion time-shifted; Jacobi: both links
+time-shifted, so mosaik steps both simulators at once). Both compute the same numbers
 (checked). Both are timed over the stepping loop only (railcosim: the sum of
 the macro steps' wall times; mosaik: ``world.run``; start-up, handshakes and
 finalize excluded on both sides). The overhead per step is that time minus the
@@ -144,8 +154,14 @@ def spawn(argv: list[str], *, raw: bool = False):
             proc.wait()
 
 
-def raw_steps(endpoints, request_sizes, scheme, steps):
-    """Per-step wall times of the raw exchange (same frames, same pattern)."""
+def raw_steps(endpoints, request_sizes, scheme, steps, spin_budget=0.0):
+    """Per-step wall times of the raw exchange (same frames, same pattern).
+
+    ``spin_budget`` > 0: wait for replies as a railcosim client does
+    (protocol.spin: poll without waiting, yielding, for up to the budget, then block).
+    """
+    from protocol.spin import spin
+
     ctx = zmq.Context.instance()
     socks = []
     for ep in endpoints:
@@ -153,6 +169,14 @@ def raw_steps(endpoints, request_sizes, scheme, steps):
         s.linger = 0
         s.connect(ep)
         socks.append(s)
+    far = time.monotonic() + 3600
+
+    def wait_for(group):  # then a blocking receive of each
+        if spin_budget > 0:
+            spin(lambda: all(g.poll(0) for g in group), lambda: None, spin_budget, far)
+        for g in group:
+            g.recv_multipart(copy=False)
+
     header = b"\x80" * 120
     payloads = [np.ones(n // 8) for n in request_sizes]
     times = []
@@ -161,12 +185,11 @@ def raw_steps(endpoints, request_sizes, scheme, steps):
         if scheme == "jacobi":
             for s, p in zip(socks, payloads, strict=True):
                 s.send_multipart([b"", header, p], copy=False)
-            for s in socks:
-                s.recv_multipart(copy=False)
+            wait_for(socks)
         else:
             for s, p in zip(socks, payloads, strict=True):
                 s.send_multipart([b"", header, p], copy=False)
-                s.recv_multipart(copy=False)
+                wait_for([s])
         if i >= 50:  # warm-up excluded
             times.append(time.perf_counter() - t0)
     for s in socks:
@@ -174,10 +197,15 @@ def raw_steps(endpoints, request_sizes, scheme, steps):
     return np.array(times)
 
 
-def master_steps(endpoints, n_points, scheme, steps, results_path=None):
+def master_steps(endpoints, n_points, scheme, steps, results_path=None, spin_budget=None):
     from master.config import CosimConfig
     from master.cosimulation import Cosimulation
     from master.results import ResultsWriter
+    from protocol.spin import LatencyEstimate, SpinWait
+
+    if spin_budget is not None:
+        for ep in endpoints.values():
+            ep.latency = LatencyEstimate(SpinWait(spin_budget))
 
     model = {"n_points": n_points}
     cfg = CosimConfig(
@@ -196,11 +224,15 @@ def master_steps(endpoints, n_points, scheme, steps, results_path=None):
 def part1(steps: int, repeats: int) -> None:
     from master.couplings import COUPLING_TYPES
     from protocol.client import SolverClient
+    from protocol.spin import DEFAULT_SPIN_BUDGET
 
     ct = COUPLING_TYPES["x-t"]()
+    spin = DEFAULT_SPIN_BUDGET
     print("== part 1: master per-step time vs raw DEALER/ROUTER (same frames, same pattern)")
+    print(f"   wait: 'block' = poll with a timeout (spin_wait = 0); 'spin' = railcosim's "
+          f"default spin-then-block, budget {spin * 1e3:g} ms (raw client waits the same way)")
     print(
-        f"{'payload':>14s} {'scheme':>13s} {'raw us':>9s} {'master us':>10s} "
+        f"{'payload':>14s} {'scheme':>13s} {'wait':>6s} {'raw us':>9s} {'master us':>10s} "
         f"{'ratio':>6s} {'+results us':>12s}"
     )
     for n_points, label in ((81, "162 floats"), (50000, "1e5 floats")):
@@ -232,33 +264,40 @@ def part1(steps: int, repeats: int) -> None:
                     t0 = time.perf_counter()
                     eps["upper"].ping()
                     pings.append(time.perf_counter() - t0)
-                raw1 = raw_steps(raws[:1], [8], "gauss-seidel", n_steps)
-                print(f"{'(ping, no data)':>14s} {'one server':>13s} {np.median(raw1) * 1e6:9.1f} "
-                      f"{np.median(pings) * 1e6:10.1f} {np.median(pings) / np.median(raw1):6.2f}"
+                raw1 = raw_steps(raws[:1], [8], "gauss-seidel", n_steps, spin)
+                print(f"{'(ping, no data)':>14s} {'one server':>13s} {'spin':>6s} "
+                      f"{np.median(raw1) * 1e6:9.1f} {np.median(pings) * 1e6:10.1f} "
+                      f"{np.median(pings) / np.median(raw1):6.2f}"
                       "   <- SolverClient.ping vs raw round trip")
             for scheme in ("jacobi", "gauss-seidel"):
-                # Short alternating blocks (raw, master, raw, master, ...): the machine's
-                # speed drifts over minutes, so each ratio compares neighbours in time.
+                # Short alternating blocks (raw, master, raw, master, ...; both ways of
+                # waiting): the machine's speed drifts over minutes, so each ratio
+                # compares neighbours in time.
                 block = max(100, n_steps // 4)
-                r_raw, r_master, r_res, ratios = [], [], [], []
+                rows = {w: ([], [], []) for w in ("block", "spin")}
                 for _ in range(4 * repeats):
-                    a = np.median(raw_steps(raws, [size["upper"], size["lower"]], scheme, block))
-                    b = np.median(master_steps(eps, n_points, scheme, block))
-                    r_raw.append(a)
-                    r_master.append(b)
-                    ratios.append(b / a)
+                    for wait, budget in (("block", 0.0), ("spin", spin)):
+                        r_raw, r_master, ratios = rows[wait]
+                        sizes = [size["upper"], size["lower"]]
+                        a = np.median(raw_steps(raws, sizes, scheme, block, budget))
+                        b = np.median(master_steps(eps, n_points, scheme, block,
+                                                   spin_budget=budget))
+                        r_raw.append(a)
+                        r_master.append(b)
+                        ratios.append(b / a)
                 with tempfile.TemporaryDirectory() as tmp:
-                    r_res.append(
-                        np.median(master_steps(eps, n_points, scheme, n_steps, Path(tmp) / "r.h5"))
+                    with_results = np.median(master_steps(
+                        eps, n_points, scheme, n_steps, Path(tmp) / "r.h5", spin_budget=spin))
+                for wait, (r_raw, r_master, ratios) in rows.items():
+                    q1, q3 = np.percentile(ratios, [25, 75])
+                    res = f"{with_results * 1e6:12.1f}" if wait == "spin" else f"{'':>12s}"
+                    print(
+                        f"{label:>14s} {scheme:>13s} {wait:>6s} "
+                        f"{statistics.median(r_raw) * 1e6:9.1f} "
+                        f"{statistics.median(r_master) * 1e6:10.1f} "
+                        f"{statistics.median(ratios):6.2f} {res}"
+                        f"   (ratio quartiles {q1:.2f}-{q3:.2f} over {len(ratios)} block pairs)"
                     )
-                raw = statistics.median(r_raw)
-                mst = statistics.median(r_master)
-                q1, q3 = np.percentile(ratios, [25, 75])
-                print(
-                    f"{label:>14s} {scheme:>13s} {raw * 1e6:9.1f} {mst * 1e6:10.1f} "
-                    f"{statistics.median(ratios):6.2f} {statistics.median(r_res) * 1e6:12.1f}"
-                    f"   (ratio quartiles {q1:.2f}-{q3:.2f} over {len(ratios)} block pairs)"
-                )
 
 
 def breakdown(steps: int) -> None:
@@ -379,12 +418,14 @@ def mosaik_sim_main(argv: list[str]) -> None:
     mosaik_api_v3.start_simulation(MosaikMass())
 
 
-def mosaik_run(steps: int, H: float):
+def mosaik_run(steps: int, H: float, scheme: str):
     """Seconds per step, physics seconds per step, and the final outputs of both masses."""
     import mosaik
     from loguru import logger
 
     from oscillator_server.params import OscillatorParams
+    from oscillator_server.solver import ROLES, OscillatorSolver
+    from protocol.solver import CouplingSpec
 
     logger.remove()
     p = OscillatorParams()
@@ -394,39 +435,56 @@ def mosaik_run(steps: int, H: float):
         world = mosaik.World({"Mass": {"cmd": cmd}})
         up = world.start("Mass", H=H, out=outs["upper"], steps=steps).Mass(role="upper")
         lo = world.start("Mass", H=H, out=outs["lower"], steps=steps).Mass(role="lower")
-        # Gauss-Seidel, upper first: mass 2 uses mass 1's new force in the same
-        # step; mass 1 uses mass 2's motion from the previous step (time-shifted).
-        world.connect(up, lo, "ballast_force")
+        if scheme == "gauss-seidel":
+            # Upper first: mass 2 uses mass 1's new force in the same step; mass 1
+            # uses mass 2's motion from the previous step (time-shifted).
+            world.connect(up, lo, "ballast_force")
+        else:
+            # Jacobi: both use the other's outputs at t_n; mosaik steps both at once.
+            r = ROLES[("x-t", "upper")]
+            s0 = OscillatorSolver()
+            s0.configure(p.to_mapping(), CouplingSpec("x-t", "upper", r.inputs, r.outputs, 0, 1))
+            f0 = s0.initialize(0.0)["ballast_force"].tolist()
+            world.connect(up, lo, "ballast_force", time_shifted=True,
+                          initial_data={"ballast_force": f0})
         world.connect(lo, up, "ground_motion", time_shifted=True,
                       initial_data={"ground_motion": [[p.x0[1], p.v0[1]]]})
         t0 = time.perf_counter()
         world.run(until=steps, print_progress=False)
         wall = time.perf_counter() - t0
         final = {r: json.loads(Path(f).read_text()) for r, f in outs.items()}
-    physics = sum(f["physics"] for f in final.values())
+    phys = [f["physics"] for f in final.values()]
+    # Gauss-Seidel runs the two solvers one after the other, Jacobi at the same time.
+    physics = sum(phys) if scheme == "gauss-seidel" else max(phys)
     return wall / steps, physics / steps, {r: f["outputs"] for r, f in final.items()}
 
 
-def railcosim_oscillator(steps: int, H: float):
+def railcosim_oscillator(steps: int, H: float, scheme: str = "gauss-seidel",
+                         spin_budget: float | None = None):
     from master.config import CosimConfig
     from master.cosimulation import Cosimulation
     from master.oscillator_demo import spawn_oscillators
     from oscillator_server.params import OscillatorParams
+    from protocol.spin import LatencyEstimate, SpinWait
 
     p = OscillatorParams().to_mapping()
     cfg = CosimConfig(
         t_end=steps * H,
         H=H,
         coupling="x-t",
-        scheme="gauss-seidel",
+        scheme=scheme,
         order=0,
         models={"upper": p, "lower": p},
     )
     with spawn_oscillators() as eps:
+        if spin_budget is not None:
+            for ep in eps.values():
+                ep.latency = LatencyEstimate(SpinWait(spin_budget))
         res = Cosimulation(cfg, eps, progress=False).run()
     steps_done = res.record.steps
     wall = sum(s.master_wall_time for s in steps_done)  # the stepping loop, as world.run
-    physics = sum(s.stats[r].wall_time for s in steps_done for r in ("upper", "lower"))
+    both = [[s.stats[r].wall_time for r in ("upper", "lower")] for s in steps_done]
+    physics = sum(sum(b) if scheme == "gauss-seidel" else max(b) for b in both)
     return wall / len(steps_done), physics / len(steps_done), res
 
 
@@ -436,28 +494,34 @@ def part2(steps: int, repeats: int) -> None:
     except ImportError:
         print("== part 2 skipped: mosaik is not installed (pip install -e '.[bench]')")
         return
+    from protocol.spin import DEFAULT_SPIN_BUDGET
+
     H = 1e-3
-    print(f"== part 2: two-mass oscillator, Gauss-Seidel, ZOH, X-T, {steps} steps, H = {H}")
-    rows: dict[str, list[tuple[float, float]]] = {"railcosim": [], "mosaik": []}
-    for _ in range(repeats):  # interleaved, so both see the same machine
-        t_ours, p_ours, res = railcosim_oscillator(steps, H)
-        t_mosaik, p_mosaik, final = mosaik_run(steps, H)
-        rows["railcosim"].append((t_ours, p_ours))
-        rows["mosaik"].append((t_mosaik, p_mosaik))
-    # the same computation: mass 1 and mass 2 at t_end agree
-    same = all(
-        np.allclose(res.record.steps[-1].outputs[r][v], final[r][v], rtol=1e-9, atol=1e-12)
-        for r, v in (("upper", "sleeper_motion"), ("lower", "ground_motion"))
-    )
-    print(f"{'':>10s} {'us/step':>9s} {'physics':>9s} {'overhead':>9s}   (medians of {repeats})")
-    over = {}
-    for name, got in rows.items():
-        step = statistics.median(g[0] for g in got)
-        phys = statistics.median(g[1] for g in got)
-        over[name] = statistics.median(g[0] - g[1] for g in got)
-        print(f"{name:>10s} {step * 1e6:9.1f} {phys * 1e6:9.1f} {over[name] * 1e6:9.1f}")
-    print(f"  overhead mosaik / railcosim = {over['mosaik'] / over['railcosim']:5.1f}x "
-          f"(target >= 10x)   same final state: {same}")
+    for scheme in ("gauss-seidel", "jacobi"):
+        print(f"== part 2: two-mass oscillator, {scheme}, ZOH, X-T, {steps} steps, H = {H}")
+        runs = {"railcosim": DEFAULT_SPIN_BUDGET, "railcosim, spin_wait=0": 0.0}
+        rows: dict[str, list[tuple[float, float]]] = {**{k: [] for k in runs}, "mosaik": []}
+        for _ in range(repeats):  # interleaved, so all see the same machine
+            for name, budget in runs.items():
+                t_ours, p_ours, res = railcosim_oscillator(steps, H, scheme, budget)
+                rows[name].append((t_ours, p_ours))
+            t_mosaik, p_mosaik, final = mosaik_run(steps, H, scheme)
+            rows["mosaik"].append((t_mosaik, p_mosaik))
+        # the same computation: mass 1 and mass 2 at t_end agree
+        same = all(
+            np.allclose(res.record.steps[-1].outputs[r][v], final[r][v], rtol=1e-9, atol=1e-12)
+            for r, v in (("upper", "sleeper_motion"), ("lower", "ground_motion"))
+        )
+        print(f"{'':>24s} {'us/step':>9s} {'physics':>9s} {'overhead':>9s} {'mosaik/this':>12s}"
+              f"   (medians of {repeats})")
+        over = {name: statistics.median(g[0] - g[1] for g in got) for name, got in rows.items()}
+        for name, got in rows.items():
+            step = statistics.median(g[0] for g in got)
+            phys = statistics.median(g[1] for g in got)
+            print(f"{name:>24s} {step * 1e6:9.1f} {phys * 1e6:9.1f} {over[name] * 1e6:9.1f} "
+                  f"{over['mosaik'] / over[name]:11.1f}x")
+        print(f"  overhead mosaik / railcosim = {over['mosaik'] / over['railcosim']:5.1f}x "
+              f"(target >= 10x)   same final state: {same}")
 
 
 def main(argv: list[str]) -> None:

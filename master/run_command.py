@@ -191,7 +191,8 @@ def execute_run(
     with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
                           connect_timeout=ep.connect_timeout,
                           step_timeout=ep.step_timeout, wait=wait,
-                          heartbeat_timeout=ep.heartbeat_timeout) as eps:
+                          heartbeat_timeout=ep.heartbeat_timeout,
+                          spin_wait=ep.spin_wait) as eps:
         return run(eps)
 
 
@@ -267,6 +268,9 @@ def _with_security_options(f: Any) -> Any:
               help="Silence after which a server connection counts as lost (ZMTP heartbeat) "
               "[default: endpoints.heartbeat_timeout, 2 s]; remote servers need the same "
               "--heartbeat-timeout.")
+@click.option("--spin-wait", type=float, default=None, metavar="SECONDS",
+              help="How long the master may busy-wait (yielding the CPU) for a fast server's "
+              "reply before it blocks, 0 = never [default: endpoints.spin_wait, 0.002 s].")
 @click.option("--wait-for-servers", "wait", type=click.FloatRange(min=0), default=None,
               metavar="SECONDS", help="Wait up to SECONDS for remote servers to answer hello.")
 @click.option("--reference", "references", multiple=True,
@@ -284,7 +288,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
-                keep_going: bool, heartbeat_timeout: float | None, wait: float | None,
+                keep_going: bool, heartbeat_timeout: float | None, spin_wait: float | None,
+                wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
@@ -294,6 +299,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
               order=None if order is None else int(order), soil=soil_preset,
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
               soil_endpoint=soil_endpoint, heartbeat_timeout=heartbeat_timeout,
+              spin_wait=spin_wait,
               results=None if out is None else str(out))
     if monolithic:
         from .reference import monolithic_unavailable

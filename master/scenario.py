@@ -9,7 +9,9 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
                  "auto" | "iterate" | "reduced" (order-2 start, master.cosimulation)
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
-                 locally), connect_timeout, step_timeout, heartbeat_timeout (s)
+                 locally), connect_timeout, step_timeout, heartbeat_timeout (s),
+                 spin_wait (s the master may busy-wait for a fast solver's
+                 reply before blocking; 0 = never; protocol.spin)
     [vehicle]    the vehicle server's configure ``model`` map, sections as in
                  vehicle_server.parameters: wheelset, contact, rail, railpad,
                  sleeper, ballast, integrator (+ gravity, profile); paper
@@ -59,6 +61,7 @@ from types import MappingProxyType
 from typing import Any, ClassVar
 
 from protocol.errors import InvalidArgument
+from protocol.spin import DEFAULT_SPIN_BUDGET, MAX_SPIN_BUDGET
 from protocol.transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT
 
 from .config import ConfigError, CosimConfig
@@ -354,13 +357,14 @@ class EndpointsSection:
     """[endpoints]: remote solver servers; an absent address means spawn locally."""
 
     UNITS: ClassVar[dict[str, str]] = {"connect_timeout": "s", "step_timeout": "s",
-                                       "heartbeat_timeout": "s"}
+                                       "heartbeat_timeout": "s", "spin_wait": "s"}
 
     vehicle: str | None = None
     soil: str | None = None
     connect_timeout: float = 10.0
     step_timeout: float = 600.0
     heartbeat_timeout: float = 2.0
+    spin_wait: float = DEFAULT_SPIN_BUDGET
 
     def __post_init__(self) -> None:
         _address("endpoints.vehicle", self.vehicle)
@@ -372,6 +376,9 @@ class EndpointsSection:
         _check(MIN_HEARTBEAT_TIMEOUT <= hb <= MAX_HEARTBEAT_TIMEOUT,
                "endpoints.heartbeat_timeout",
                f"must be in {MIN_HEARTBEAT_TIMEOUT}..{MAX_HEARTBEAT_TIMEOUT} s, got {hb!r}")
+        sw = self.spin_wait
+        _check(0.0 <= sw <= MAX_SPIN_BUDGET, "endpoints.spin_wait",
+               f"must be in 0..{MAX_SPIN_BUDGET} s (0 = never busy-wait), got {sw!r}")
 
 
 def _path_template(key: str, value: str | None) -> None:
@@ -657,6 +664,7 @@ class Scenario:
         vehicle_endpoint: str | None = None,
         soil_endpoint: str | None = None,
         heartbeat_timeout: float | None = None,
+        spin_wait: float | None = None,
         results: str | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and re-validated."""
@@ -665,7 +673,8 @@ class Scenario:
                   if v is not None}
         ep_kw: dict[str, Any] = {
             k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint),
-                              ("heartbeat_timeout", heartbeat_timeout))
+                              ("heartbeat_timeout", heartbeat_timeout),
+                              ("spin_wait", spin_wait))
             if v is not None
         }
         try:

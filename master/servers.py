@@ -92,6 +92,7 @@ def solver_endpoints(
     wait: float | None = None,
     start_timeout: float = 60.0,
     heartbeat_timeout: float | None = None,
+    spin_wait: float | None = None,
 ) -> Iterator[dict[str, Endpoint]]:
     """Connected clients ``role -> SolverClient`` for ``specs`` (module doc).
 
@@ -102,11 +103,15 @@ def solver_endpoints(
     ``heartbeat_timeout`` (s, default the protocol's 2 s): silence after which a
     connection counts as lost, on the clients and on the servers spawned here
     (``--heartbeat-timeout``); a remote server keeps its own setting.
+    ``spin_wait`` (s, default :data:`protocol.spin.DEFAULT_SPIN_BUDGET`): how
+    long the clients may busy-wait for a fast server's reply (0: never).
     """
     from protocol.client import SolverClient, Timeouts
+    from protocol.spin import SpinWait
     from protocol.transport import Heartbeat
     from protocol.wait import wait_for_servers
 
+    spin = SpinWait() if spin_wait is None else SpinWait.checked(spin_wait)
     heartbeat = None
     if heartbeat_timeout is not None:
         heartbeat = Heartbeat.for_timeout(heartbeat_timeout)
@@ -131,7 +136,7 @@ def solver_endpoints(
         for role, spec in specs.items():
             address = spec.address or spawned[role]
             client = SolverClient(
-                address, spec.name, timeouts=timeouts, heartbeat=heartbeat,
+                address, spec.name, timeouts=timeouts, heartbeat=heartbeat, spin_wait=spin,
                 security=spec.security if spec.address is not None else None,
             )
             stack.callback(client.close)

@@ -17,7 +17,11 @@ Guarantees (PROTOCOL.md §11):
 * replies whose id is not pending (late replies to calls that timed out)
   are dropped;
 * error replies re-raise through :func:`protocol.errors.remote_error`,
-  naming the server, endpoint, op and :attr:`SolverClient.macro_step`.
+  naming the server, endpoint, op and :attr:`SolverClient.macro_step`;
+* a fast server's reply is waited for by busy-polling (yielding the CPU)
+  for up to :attr:`protocol.spin.SpinWait.budget` before blocking, which
+  spares the wake-up of an idle CPU; a slow server's reply is blocked on at
+  once (:mod:`protocol.spin`).
 
 :func:`gather` waits for pending replies of several clients with one
 :class:`zmq.Poller` and one deadline, so Jacobi solvers compute at the same
@@ -49,6 +53,7 @@ from .errors import (
     remote_error,
 )
 from .ops import EndpointMethods, protocol_failure
+from .spin import LatencyEstimate, SpinWait, spin
 from .transport import Heartbeat, SocketSecurity, make_dealer
 
 __all__ = ["SolverClient", "Timeouts", "gather"]
@@ -111,6 +116,7 @@ class SolverClient(EndpointMethods):
         context: zmq.Context | None = None,
         security: SocketSecurity | None = None,
         reply_limits: Limits = REPLY_LIMITS,
+        spin_wait: SpinWait | None = None,
     ):
         self.name = name
         self.address = endpoint
@@ -127,6 +133,9 @@ class SolverClient(EndpointMethods):
         self._poller.register(self._monitor, zmq.POLLIN)
         self._next_id = 1
         self._pending: dict[int, str] = {}  # id -> op
+        self._sent_at: dict[int, float] = {}  # id -> monotonic time sent (latency estimate)
+        #: This server's reply latency, and how long a wait may spin (protocol.spin).
+        self.latency = LatencyEstimate(spin_wait or SpinWait())
         self._done: dict[int, Reply | CosimError] = {}
         self._lost: str | None = None  # why the connection is gone
         #: True once the monitor has seen the connection come up (informative).
@@ -161,6 +170,7 @@ class SolverClient(EndpointMethods):
         except zmq.Again:
             raise ServerLost("no connection to the server (send would block)", **ctx) from None
         self._pending[rid] = op
+        self._sent_at[rid] = time.monotonic()
         return rid
 
     def receive(self, request_id: int, timeout: float | None = None) -> Reply:
@@ -227,6 +237,12 @@ class SolverClient(EndpointMethods):
     def _wait_one(self, rid: int, deadline: float) -> None:
         """receive's fast path: this client's own poller, no bookkeeping per call."""
         poll = self._poller.poll
+
+        def poll_once() -> None:
+            for sock, _ in poll(0):
+                self._service(sock)
+
+        spin(lambda: rid in self._done, poll_once, self.latency.budget(), deadline)
         while rid not in self._done:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -274,9 +290,11 @@ class SolverClient(EndpointMethods):
             cls = ServerUnreachable if op == "hello" else ServerLost
             self._done[rid] = cls(why, **self._context_kw(op))
             del self._pending[rid]
+            self._sent_at.pop(rid, None)
 
     def _on_reply(self) -> None:
         frames = self._socket.recv_multipart(copy=False)
+        now = time.monotonic()
         try:
             msg = decode_reply(frames, self._reply_limits)
         except Exception as exc:
@@ -289,6 +307,7 @@ class SolverClient(EndpointMethods):
         if op is None:
             log.info("%s: dropped stale reply id %d (%s)", self.name, msg.id, msg.op)
             return
+        self.latency.observe(now - self._sent_at.pop(msg.id, now))
         if msg.ok:
             self._done[msg.id] = Reply(op=op, id=msg.id, result=msg.result, arrays=msg.arrays)
         else:
@@ -308,6 +327,8 @@ class SolverClient(EndpointMethods):
 
     def _expire(self, rid: int, limit: float) -> None:
         op = self._pending.pop(rid)
+        self._sent_at.pop(rid, None)
+        self.latency.observe(limit)  # at least this slow: stop spinning for it
         ctx = self._context_kw(op)
         if op == "hello":
             self._done[rid] = ServerUnreachable(
@@ -339,6 +360,13 @@ def _wait(
     def outstanding() -> bool:
         return any(rid not in c._done for c, ids in wanted.items() for rid in ids)
 
+    def poll_once() -> None:
+        for sock, _ in poller.poll(0):
+            owner[sock]._service(sock)
+
+    # Spin only if every server waited for is fast: the slowest one sets the wait.
+    budget = min((c.latency.budget() for c in wanted), default=0.0)
+    spin(lambda: not outstanding(), poll_once, budget, deadline)
     while outstanding():
         remaining = deadline - time.monotonic()
         if remaining <= 0:

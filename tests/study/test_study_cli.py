@@ -251,10 +251,14 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert r.exit_code == 2 and "endpoints.vehicle: must be 'tcp://host:port'" in r.output
     r = CliRunner().invoke(main, ["run", str(CI), "--heartbeat-timeout", "0"])
     assert r.exit_code == 2 and "endpoints.heartbeat_timeout: must be > 0 s" in r.output
+    r = CliRunner().invoke(main, ["run", str(CI), "--spin-wait", "inf"])
+    assert r.exit_code == 2 and "endpoints.spin_wait: must be in 0..0.1 s" in r.output
     from master.scenario import ScenarioError, load_scenario
 
     assert load_scenario(CI).with_overrides(heartbeat_timeout=9.0).endpoints.heartbeat_timeout \
         == 9.0
+    assert load_scenario(CI).endpoints.spin_wait == 2e-3  # the protocol's default
+    assert load_scenario(CI).with_overrides(spin_wait=0.0).endpoints.spin_wait == 0.0
 
     with pytest.raises(ScenarioError, match=r"soil\.integrator\.kind"):
         load_scenario(CI).with_overrides(soil_integrator="rk4")
