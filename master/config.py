@@ -10,13 +10,16 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from protocol.errors import SetupError
 from protocol.signals import MAX_ORDER
 from protocol.solver import COUPLING_ROLES
 
-__all__ = ["ConfigError", "CosimConfig"]
+if TYPE_CHECKING:
+    from .iteration import IterationConfig
+
+__all__ = ["ConfigError", "CosimConfig", "known_keys_only"]
 
 STARTUP_POLICIES = ("auto", "iterate", "reduced")
 
@@ -47,6 +50,10 @@ class CosimConfig:
       is refused at set-up when a solver declares no rollback; "reduced" just
       extrapolates with the points available; "auto" (default) iterates when
       both solvers can roll back and otherwise starts reduced, with a warning.
+    * ``iteration``: None (the paper's explicit coupling: one pass per macro
+      step) or a :class:`master.iteration.IterationConfig` (or its map):
+      every macro step iterated to convergence with save/restore and an
+      acceleration; needs rollback on both solvers.
     * ``models``: the configure ``model`` map sent to each role.
     """
 
@@ -58,6 +65,7 @@ class CosimConfig:
     order: int = 0
     first: str = "upper"
     startup: str = "auto"
+    iteration: IterationConfig | None = None
     models: Mapping[str, Mapping[str, Any]] = field(
         default_factory=lambda: _frozen_models({r: {} for r in COUPLING_ROLES})
     )
@@ -92,6 +100,7 @@ class CosimConfig:
             raise ConfigError(f"config.order: at most {MAX_ORDER}, got {self.order}")
         _choice("first", self.first, COUPLING_ROLES)
         _choice("startup", self.startup, STARTUP_POLICIES)
+        self._check_iteration()
         if not isinstance(self.models, Mapping):
             raise ConfigError(f"config.models: must be a map role -> model, got {self.models!r}")
         for role in self.models:
@@ -103,6 +112,16 @@ class CosimConfig:
                 raise ConfigError(f"config.models.{role}: must be a map")
         full = {r: dict(self.models.get(r, {})) for r in COUPLING_ROLES}
         object.__setattr__(self, "models", _frozen_models(full))
+
+    def _check_iteration(self) -> None:
+        from .iteration import IterationConfig
+
+        if isinstance(self.iteration, Mapping):
+            object.__setattr__(self, "iteration", IterationConfig.from_mapping(self.iteration))
+        elif self.iteration is not None and not isinstance(self.iteration, IterationConfig):
+            raise ConfigError(
+                f"config.iteration: must be a map or IterationConfig, got {self.iteration!r}"
+            )
 
     @property
     def n_steps(self) -> int:
@@ -116,12 +135,7 @@ class CosimConfig:
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any], prefix: str = "config") -> CosimConfig:
         """Parse a plain map (scenario file, CLI); unknown keys rejected by name."""
-        if not isinstance(d, Mapping):
-            raise ConfigError(f"{prefix}: must be a map, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        for key in d:
-            if key not in known:
-                raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {sorted(known)}")
+        known_keys_only(d, cls, prefix)
         for key in ("t_end", "H"):
             if key not in d:
                 raise ConfigError(f"{prefix}.{key}: required")
@@ -132,8 +146,22 @@ class CosimConfig:
         out: dict[str, Any] = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            out[f.name] = {r: dict(m) for r, m in v.items()} if f.name == "models" else v
+            if f.name == "models":
+                v = {r: dict(m) for r, m in v.items()}
+            elif f.name == "iteration":
+                v = None if v is None else v.to_mapping()
+            out[f.name] = v
         return out
+
+
+def known_keys_only(d: Any, cls: type, prefix: str) -> None:
+    """ConfigError naming ``prefix.key`` unless ``d`` is a map whose keys are fields of ``cls``."""
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"{prefix}: must be a map, got {type(d).__name__}")
+    known = {f.name for f in fields(cls)}
+    for key in d:
+        if key not in known:
+            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {sorted(known)}")
 
 
 def _choice(name: str, value: Any, allowed: Any) -> None:

@@ -30,6 +30,14 @@ with the macro step, the results file is closed with status
 ``"failed: <message>"`` holding every completed step, the other solver's
 session is finalized (best effort), and the error is re-raised.
 
+Iterative coupling (:mod:`master.iteration`). With ``config.iteration``
+every macro step is saved, stepped, judged and, until the iterated coupling
+outputs at t_{n+1} converge, restored and stepped again with inputs that
+interpolate through the accelerated iterate (the start-up repeats above are
+then unnecessary: every step iterates). Both solvers must declare rollback
+(a :class:`~protocol.errors.CapabilityMismatch` at set-up otherwise). The
+record keeps each step's passes and final relative residual.
+
 Instability alarm (:mod:`master.stability`). With ``alarm``, every macro
 step feeds it the coupling variables at t_{n+1} (both roles, catalogue
 variables only), the energy residual R and the lower side's interface work;
@@ -43,6 +51,7 @@ verdict (stable or not) in every case.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -59,6 +68,7 @@ from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
 from .energy import EnergyMonitor
 from .extrapolation import EXTRAPOLATIONS
 from .history import OutputHistory
+from .iteration import CouplingIteration
 from .macro_step import MacroStep, with_step_context
 from .progress import ProgressBar
 from .record import RunRecord, StepRecord
@@ -132,6 +142,16 @@ class Cosimulation:
         self._hello: dict[str, Mapping[str, Any]] = {}
         self._configure: dict[str, Reply] = {}
         self._rollback = False
+        self.iteration: CouplingIteration | None = None
+        if config.iteration is not None:
+            sources = {r: self.coupling.sources(r) for r in COUPLING_ROLES}
+            self.iteration = CouplingIteration(config.iteration, sources,
+                                               self.scheme.iterated_roles)
+            if config.iteration.acceleration == "aitken" and self.scheme.PARALLEL:
+                log.warning(
+                    "aitken relaxation with the %s scheme: one factor cannot damp the "
+                    "interface modes of both signs a parallel scheme has and may not "
+                    "converge; iqn-ils is the robust choice (master.iteration)", config.scheme)
 
     # ---- set-up ---------------------------------------------------------------------
 
@@ -147,15 +167,15 @@ class Cosimulation:
             self.solvers[role] = SolverInfo(role, ep.name, ep.address, caps)
         self.coupling.check_capabilities(self.solvers, cfg.order)
         self._rollback = all(bool(s.capabilities.get("rollback")) for s in self.solvers.values())
-        if cfg.startup == "iterate" and cfg.order >= 2 and not self._rollback:
-            lacking = [s.describe() for s in self.solvers.values()
-                       if not s.capabilities.get("rollback")]
-            raise CapabilityMismatch(
-                f"startup = 'iterate' repeats the first macro steps with save/restore, but "
-                f"{' and '.join(lacking)} declares rollback = false: use startup = 'auto' "
-                "(reduced start, one-off O(H^2) error) or 'reduced', or a solver with rollback",
-                op="hello",
-            )
+        if cfg.startup == "iterate" and cfg.order >= 2:
+            self._require_rollback(
+                "startup = 'iterate' repeats the first macro steps",
+                "use startup = 'auto' (reduced start, one-off O(H^2) error) or 'reduced', "
+                "or a solver with rollback")
+        if cfg.iteration is not None:
+            self._require_rollback(
+                f"iterative coupling ({cfg.iteration.acceleration}) repeats every macro step",
+                "run without [iteration], or use a solver with rollback")
         for role in COUPLING_ROLES:
             ep = self.endpoints[role]
             spec = self.coupling.spec(role, cfg.order)
@@ -174,6 +194,18 @@ class Cosimulation:
             log.info("configured %s as %s in %s (%s points)", ep.name, role, cfg.coupling, n)
         self.coupling.check_points(self.solvers)
         return dict(self.solvers)
+
+    def _require_rollback(self, what: str, advice: str) -> None:
+        """CapabilityMismatch naming the solvers that cannot roll back, if any."""
+        if self._rollback:
+            return
+        lacking = [s.describe() for s in self.solvers.values()
+                   if not s.capabilities.get("rollback")]
+        raise CapabilityMismatch(
+            f"{what} with save/restore, but {' and '.join(lacking)} declares "
+            f"rollback = false: {advice}",
+            op="hello",
+        )
 
     # ---- the run --------------------------------------------------------------------
 
@@ -227,6 +259,12 @@ class Cosimulation:
             "solver_time": {r: float(np.sum(record.stat(r, "wall_time"))) for r in COUPLING_ROLES},
             "master_step_time": float(sum(s.master_wall_time for s in record.steps)),
         }
+        if self.iteration is not None:
+            summary["iteration"] = {
+                "passes_total": int(sum(s.passes for s in record.steps)),
+                "passes_max": int(max((s.passes for s in record.steps), default=0)),
+                "unconverged_steps": self.iteration.unconverged_steps,
+            }
         if verdict is not None:
             summary["verdict"] = verdict.to_mapping()
         self.results.close(status, summary=summary, solver_summaries=summaries)
@@ -255,7 +293,9 @@ class Cosimulation:
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
         iterate = cfg.startup in ("iterate", "auto") and cfg.order >= 2
-        if iterate and not self._rollback:  # "auto" (setup refused "iterate")
+        if self.iteration is not None:
+            iterate = False  # every step iterates to convergence anyway
+        elif iterate and not self._rollback:  # "auto" (setup refused "iterate")
             log.warning(
                 "start-up iteration needs rollback on both solvers; starting with "
                 "reduced order (one-off O(H^2) error)"
@@ -267,6 +307,8 @@ class Cosimulation:
         try:
             for n in range(cfg.n_steps):
                 passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
+                if cfg.iteration is not None:
+                    passes = cfg.iteration.max_iterations
                 rec = self._macro_step(n, history, passes)
                 record.append(rec)
                 if self.alarm is None:
@@ -298,29 +340,8 @@ class Cosimulation:
         cfg = self.config
         t = cfg.time(n)
         w0 = time.perf_counter()
-        tag = f"startup-{n}"
         try:
-            history.clear_provisional()
-            if passes > 1:
-                for role in COUPLING_ROLES:
-                    self.endpoints[role].macro_step = n
-                    self.endpoints[role].save(tag)
-            for p in range(passes):
-                if p > 0:
-                    for role in COUPLING_ROLES:
-                        self.endpoints[role].restore(tag)
-                ms = MacroStep(
-                    n=n,
-                    t=t,
-                    H=cfg.H,
-                    order=cfg.order,
-                    coupling=self.coupling,
-                    extrapolation=self.extrapolation,
-                    history=history,
-                    endpoints=self.endpoints,
-                    n_points=self._n_points,
-                )
-                self.scheme.advance(ms)
+            ms, done, residual = self._passes(n, t, history, passes)
         except CosimError as exc:
             raise with_step_context(exc, n) from exc
         start = {r: history.latest(r)[1] for r in COUPLING_ROLES}
@@ -335,13 +356,60 @@ class Cosimulation:
             inputs=ms.inputs_sent,
             outputs=end,
             stats={r: ms.replies[r].stats for r in COUPLING_ROLES},
-            passes=passes,
+            passes=done,
             monitor=monitor,
+            coupling_residual=residual,
             master_wall_time=time.perf_counter() - w0,
         )
         if self.results is not None:
             self.results.append(rec)
         return rec
+
+    def _passes(self, n: int, t: float, history: OutputHistory,
+                passes: int) -> tuple[MacroStep, int, float]:
+        """Step n once, or up to ``passes`` times with save/restore (start-up repeats,
+        coupling iteration); returns the accepted pass, the passes done and the
+        iteration's final residual (NaN without iteration)."""
+        cfg = self.config
+        it = self.iteration
+        tag = "coupling-iteration" if it is not None else f"startup-{n}"  # one slot, reused
+        residual = math.nan
+        history.clear_provisional()
+        if passes > 1:
+            for role in COUPLING_ROLES:
+                self.endpoints[role].macro_step = n
+                self.endpoints[role].save(tag)
+        if it is not None:
+            it.begin()
+        for p in range(passes):
+            if p > 0:
+                for role in COUPLING_ROLES:
+                    self.endpoints[role].restore(tag)
+            ms = MacroStep(
+                n=n,
+                t=t,
+                H=cfg.H,
+                order=cfg.order,
+                coupling=self.coupling,
+                extrapolation=self.extrapolation,
+                history=history,
+                endpoints=self.endpoints,
+                n_points=self._n_points,
+            )
+            self.scheme.advance(ms)
+            if it is None:
+                continue
+            verdict = it.judge(n, ms.inputs_sent, {r: ms.replies[r].arrays
+                                                   for r in COUPLING_ROLES})
+            residual = verdict.residual
+            if verdict.converged:
+                return ms, p + 1, residual
+            if p == passes - 1:
+                it.give_up(n, verdict)
+                break
+            for role, outs in verdict.provisional.items():
+                history.set_provisional(role, ms.t_next, outs)
+        return ms, passes, residual
 
     # ---- helpers ----------------------------------------------------------------------
 

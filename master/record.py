@@ -29,6 +29,8 @@ class StepRecord:
     passes: int
     monitor: Mapping[str, float]
     master_wall_time: float
+    #: Relative residual of the coupling iteration's last pass (NaN: explicit coupling).
+    coupling_residual: float = float("nan")
 
     @property
     def t_next(self) -> float:

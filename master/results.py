@@ -11,7 +11,7 @@ Layout (every dataset has a ``units`` attribute)::
     /outputs/<role>/<var>  (N+1, *shape) every output of every solver
     /inputs/<role>/<var>   (N, order+1, *shape) the input samples sent
     /stats/<role>/<field>  (N,)  microsteps, iterations, wall_time, wall_start, wall_end
-    /steps/t_start, /steps/passes, /steps/master_wall_time  (N,)
+    /steps/t_start, /steps/passes, /steps/coupling_residual, /steps/master_wall_time  (N,)
     /monitor/<name>        (N,)  power_*, work_*, residual at t_{n+1}
     /receivers/velocity    (S, n_rec, 3) m/s  every receiver sample of the run, concatenated
     /receivers/time        (S,)  s    the sample times (strictly increasing)
@@ -272,6 +272,7 @@ class ResultsWriter:
         self._add("time", rec.t_next)
         self._add("steps/t_start", rec.t)
         self._add("steps/passes", rec.passes)
+        self._add("steps/coupling_residual", rec.coupling_residual)
         self._add("steps/master_wall_time", rec.master_wall_time)
         for role, outs in rec.outputs.items():
             for var, arr in outs.items():
@@ -385,7 +386,13 @@ class ResultsWriter:
             (),
             "1",
             dtype=np.int64,
-            description="passes of this macro step (>1: repeated start-up step)",
+            description="passes of this macro step (>1: repeated start-up step or "
+            "coupling iteration)",
+        )
+        self._series["steps/coupling_residual"] = _Series(
+            g, "coupling_residual", (), "1",
+            description="relative residual of the coupling iteration's last pass "
+            "(NaN: explicit coupling)",
         )
         self._series["steps/master_wall_time"] = _Series(g, "master_wall_time", (), "s")
         for role, ins in rec.inputs.items():

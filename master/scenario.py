@@ -23,6 +23,11 @@ A scenario names everything one run (or one study) needs; SI units throughout
     [outputs]    results (HDF5 path template), receiver_distances (m),
                  receiver_x (m), receiver_sample_every (soil microsteps),
                  ppv_csv, bands_csv, figures (optional paths)
+    [iteration]  optional: iterate every macro step to convergence (implicit
+                 coupling, master.iteration.IterationConfig fields: acceleration
+                 "constant" | "aitken" | "iqn-ils", max_iterations, tolerance,
+                 absolute_tolerance, omega, require_convergence); absent = the
+                 paper's explicit coupling
     [alarm]      optional: the instability alarm (master.stability.AlarmCriteria
                  fields, plus enabled and keep_going)
     [study]      optional: the matrix of ``railcosim study`` (StudySpec)
@@ -432,6 +437,31 @@ class OutputsSection:
 
 
 @dataclass(frozen=True)
+class IterationSection:
+    """[iteration]: iterative coupling; the fields of :class:`master.iteration.IterationConfig`."""
+
+    acceleration: str = "iqn-ils"
+    max_iterations: int = 20
+    tolerance: float = 1e-8
+    absolute_tolerance: float = 1e-12
+    omega: float = 0.5
+    require_convergence: bool = True
+
+    def __post_init__(self) -> None:
+        try:
+            self.config()
+        except ConfigError as exc:  # "iteration.<key>: ..." from IterationConfig
+            key, _, msg = str(exc).partition(": ")
+            raise _fail(key, msg) from None
+
+    def config(self) -> Any:
+        """The :class:`master.iteration.IterationConfig` of this section."""
+        from .iteration import IterationConfig
+
+        return IterationConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass(frozen=True)
 class AlarmSection:
     """[alarm]: the instability alarm (master.stability); keys beyond ``enabled`` and
     ``keep_going`` are :class:`master.stability.AlarmCriteria` fields."""
@@ -570,7 +600,7 @@ _SOIL_DERIVED = {
     "receivers": "receivers are set in [outputs] (receiver_distances, receiver_x, "
     "receiver_sample_every)",
 }
-_SECTIONS = ("run", "endpoints", "vehicle", "soil", "outputs", "alarm", "study")
+_SECTIONS = ("run", "endpoints", "vehicle", "soil", "outputs", "iteration", "alarm", "study")
 _REQUIRED = ("run", "vehicle", "soil", "outputs")
 
 
@@ -614,6 +644,7 @@ class Scenario:
     soil_dofs: int = 0
     source: str | None = None
     text: str | None = field(default=None, repr=False)
+    iteration: IterationSection | None = None  # None: explicit coupling (the paper's)
 
     @property
     def soil_name(self) -> str:
@@ -649,6 +680,7 @@ class Scenario:
         return CosimConfig(
             t_end=r.t_end, H=r.macro_step, t0=r.t0, coupling=r.coupling, scheme=r.scheme,
             order=r.order, first=FIRST[r.first], startup=r.startup,
+            iteration=None if self.iteration is None else self.iteration.config(),
             models={"upper": _thaw(self.vehicle_model), "lower": _thaw(self.soil_model)},
         )
 
@@ -695,7 +727,8 @@ class Scenario:
                                           "kind": soil_integrator}
         try:
             return _assemble(self.name, self.source, self.text, new_run, new_ep, new_out,
-                             self.alarm, self.study, _thaw(self.vehicle_model), soil_section)
+                             self.alarm, self.study, _thaw(self.vehicle_model), soil_section,
+                             self.iteration)
         except ScenarioError as exc:
             raise exc.located(self.source, None) from None
 
@@ -705,6 +738,9 @@ class Scenario:
         for sec in ("run", "endpoints", "outputs", "alarm", "study"):
             out[sec] = {f.name: _thaw(getattr(getattr(self, sec), f.name))
                         for f in fields(getattr(self, sec))}
+        out["iteration"] = (None if self.iteration is None else
+                            {f.name: getattr(self.iteration, f.name)
+                             for f in fields(self.iteration)})
         out["vehicle"] = _thaw(self.vehicle_model)
         out["soil"] = _thaw(self.soil_model)
         out["soil_dofs"] = self.soil_dofs
@@ -751,6 +787,8 @@ def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str
     endpoints = _build(EndpointsSection, data.get("endpoints", {}), "endpoints")
     outputs = _build(OutputsSection, data["outputs"], "outputs")
     alarm = _build(AlarmSection, data.get("alarm", {}), "alarm")
+    iteration = (_build(IterationSection, data["iteration"], "iteration")
+                 if "iteration" in data else None)
     study = _build(StudySpec, data.get("study", {}), "study")
     vehicle = data["vehicle"]
     if not isinstance(vehicle, dict):
@@ -766,7 +804,8 @@ def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str
     if "material" not in soil:
         raise _fail("soil.material",
                     f"required: a preset {list(SOIL_PRESETS)} or a table {{E, nu, rho, beta}}")
-    sc = _assemble(name, source, text, run, endpoints, outputs, alarm, study, vehicle, soil)
+    sc = _assemble(name, source, text, run, endpoints, outputs, alarm, study, vehicle, soil,
+                   iteration)
     study.expand(sc)  # refuse a matrix the time grid cannot carry, before anything runs
     return sc
 
@@ -810,6 +849,7 @@ def _assemble(
     study: StudySpec,
     vehicle: Mapping[str, Any],
     soil: Mapping[str, Any],
+    iteration: IterationSection | None = None,
 ) -> Scenario:
     """Validate the solver sections with the servers' parsers and build the Scenario."""
     # Imported by name: the master's import graph (and its type check) stays free of
@@ -863,6 +903,7 @@ def _assemble(
         soil_dofs=int(mesh.n_dofs),
         source=source,
         text=text,
+        iteration=iteration,
     )
 
 

@@ -41,6 +41,14 @@ class Scheme(ABC):
         other = [r for r in COUPLING_ROLES if r != self.first]
         return (self.first, *other)
 
+    @property
+    def iterated_roles(self) -> tuple[str, ...]:
+        """Roles whose outputs at t_{n+1} a coupling iteration iterates on (master.iteration):
+        those a solver reads before they are recomputed within a pass. Parallel schemes:
+        every role; sequential: all but the first (which reads them from the last pass)."""
+        roles = self.order_of_roles
+        return roles if self.PARALLEL else roles[1:]
+
     def advance(self, ms: MacroStep) -> None:
         """Step every solver once over [ms.t, ms.t + ms.H]."""
         t0 = time.perf_counter()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -306,10 +307,13 @@ def test_gather_runs_two_servers_at_the_same_time():
 
 
 def test_unreachable_server_and_startup_failure():
-    ctx = zmq.Context.instance()
-    probe = ctx.socket(zmq.ROUTER)
-    port = probe.bind_to_random_port("tcp://127.0.0.1")
-    probe.close(0)  # a port nobody listens on any more
+    # A port nobody listens on: a plain socket, bound and closed synchronously (a ZeroMQ
+    # socket's close is asynchronous: its listener may still accept the client, which
+    # then sees a handshake and a disconnect instead of silence: measured 11/20 runs).
+    probe = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
     c = SolverClient(f"tcp://127.0.0.1:{port}", "ghost", timeouts=Timeouts(connect=0.3))
     with c, pytest.raises(ServerUnreachable, match="unreachable or authentication failed"):
         c.hello()

@@ -189,6 +189,30 @@ def test_plot_draws_every_figure_from_one_file(e2e, tmp_path):
     assert len(list(tmp_path.iterdir())) == 2 * len(FIGURES)
 
 
+def test_run_with_iterative_coupling_on_the_railway_model(tmp_path):
+    # The vehicle (Newton on the Hertz contact) and the soil both roll back exactly,
+    # so the macro step can be iterated. Reference: the interface energy balance.
+    # With order 1 the converged coupling gives both sides the same power at both
+    # ends of every step, so the residual falls to the iteration tolerance's level:
+    # measured 1.2e-5 J against 3.5e3 J of work (3.5e-9; tolerance 1e-6 on the
+    # interface values), where the explicit ZOH run of the same case shows 24 J.
+    sc = _variant(tmp_path, "ci_iter", "order = 0 ", "order = 1 ")
+    sc.write_text(sc.read_text() + '\n[iteration]\nacceleration = "iqn-ils"\ntolerance = 1e-6\n')
+    path = tmp_path / "iter.h5"
+    proc = subprocess.run([*CLI, "run", str(sc), "-o", str(path), "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "completed (240/240 macro steps)" in proc.stdout
+    with h5py.File(path) as f:
+        passes = f["steps/passes"][:]
+        assert passes.min() >= 2 and passes.max() <= 20
+        assert np.nanmax(f["steps/coupling_residual"][:]) <= 1e-6
+        work = np.max(np.abs(f["monitor/work_lower"][:]))
+        residual = np.max(np.abs(f["monitor/residual"][:]))
+        assert work > 1e3 and residual < 1e-6 * work, (residual, work)
+        assert json.loads(f.attrs["scenario"])["iteration"]["acceleration"] == "iqn-ils"
+
+
 def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
     from protocol.client import SolverClient
     from protocol.testing import spawn_server

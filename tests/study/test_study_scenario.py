@@ -271,6 +271,14 @@ def test_error_family():
         (_base() + "[endpoints]\nstep_timeout = 0\n", "endpoints.step_timeout", "step_timeout",
          "must be > 0 s"),
         (_base() + "[alarm]\nblocks = 2\n", "alarm.blocks", "blocks", "integer >= 4"),
+        (_base() + "[iteration]\nomega = 3.0\n", "iteration.omega", "omega =",
+         "must be in (0, 2]"),
+        (_base() + "[iteration]\nacceleration = \"newton\"\n", "iteration.acceleration",
+         "acceleration =", "is not one of"),
+        (_base() + "[iteration]\nmax_iter = 5\n", "iteration.max_iter", "max_iter =",
+         "unknown key"),
+        (_base() + "[iteration]\nmax_iterations = 1\n", "iteration.max_iterations",
+         "max_iterations =", "2..1000"),
         (_base() + "[endpoints]\nspin_wait = -1e-3\n", "endpoints.spin_wait", "spin_wait",
          "must be in 0..0.1 s"),
         (_base() + "[endpoints]\nspin_wait = 1.0\n", "endpoints.spin_wait", "spin_wait",
@@ -333,3 +341,15 @@ def test_alarm_section_builds_criteria():
     assert crit.window == 0.05 and sc.alarm.keep_going
     assert crit.floors["lower:ground_motion.dq"] == 1e-6
     assert math.isclose(crit.block_steps(1e-3), 5)
+
+
+def test_iteration_section_reaches_the_run_config():
+    from master.iteration import IterationConfig
+
+    assert parse_scenario(_base()).cosim_config().iteration is None  # absent: explicit
+    sc = parse_scenario(_base() + '[iteration]\nacceleration = "aitken"\ntolerance = 1e-6\n')
+    it = sc.cosim_config().iteration
+    assert it == IterationConfig(acceleration="aitken", tolerance=1e-6)
+    assert sc.to_mapping()["iteration"]["acceleration"] == "aitken"
+    # overrides (study, CLI) keep it
+    assert sc.with_overrides(macro_step=2e-3).cosim_config().iteration == it

@@ -1,0 +1,226 @@
+"""Iterative (implicit) coupling on the two-mass oscillator (master.iteration).
+
+References, all independent of the code under test:
+
+* the exact solution (matrix exponential of the monolithic system): the
+  converged co-simulation with input order k has global error O(H^(k+1)),
+  measured as the log-log slope over H = 4, 2, 1 ms, within +-0.15 (the
+  same regime and argument as test_master_convergence.py: omega*H <= 0.13,
+  errors 8 orders above rounding); measured slopes 1.01, 2.00, 3.01-3.04;
+* uniqueness of the fixed point: Jacobi and Gauss-Seidel are two ways of
+  iterating to the same implicitly coupled solution, and so are the three
+  accelerations, so their converged runs must agree to the iteration's
+  tolerance (1e-10 relative here; compared at 1e-7 of the amplitude, which
+  leaves three orders for the accumulation over 100 steps);
+* linear algebra: the interface map of the oscillator is linear, so
+  IQN-ILS needs at most m + 1 updates for an m-dimensional interface
+  (Gauss-Seidel X-T iterates ground_motion: m = 2, at most 4 passes; Jacobi
+  X-T adds ballast_force: m = 3, at most 5 passes).
+
+The oscillators run in-process (LocalEndpoint: the same runtime and codec as
+a server, no sockets) to keep CI short; one case goes over real sockets.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import h5py
+import numpy as np
+import pytest
+
+from master.config import ConfigError, CosimConfig
+from master.cosimulation import Cosimulation
+from master.couplings import COUPLING_TYPES
+from master.extrapolation import EXTRAPOLATIONS
+from master.iteration import IterationConfig
+from master.oscillator_demo import oscillator_errors
+from master.results import ResultsWriter
+from master.schemes import SCHEMES
+from oscillator_server.params import OscillatorParams
+from oscillator_server.solver import OscillatorSolver
+from protocol.errors import CapabilityMismatch, RunError
+from protocol.local import LocalEndpoint
+
+# the session fixture oscillator_servers (two servers shared by the socket tests)
+pytest_plugins = ["master_servers"]
+
+P = OscillatorParams()
+MODELS = {"upper": P.to_mapping(), "lower": P.to_mapping()}
+HS = (4e-3, 2e-3, 1e-3)
+SLOPE_TOL = 0.15
+TIGHT = {"acceleration": "iqn-ils", "tolerance": 1e-10}
+
+
+def local_pair():
+    return {
+        "upper": LocalEndpoint(OscillatorSolver(), "mass1"),
+        "lower": LocalEndpoint(OscillatorSolver(), "mass2"),
+    }
+
+
+def run(endpoints=None, results=None, **kw):
+    cfg = CosimConfig(**{"models": MODELS, "t_end": 0.2, **kw})
+    return Cosimulation(cfg, endpoints or local_pair(), results=results, progress=False).run()
+
+
+def final_state(res):
+    last = res.record.steps[-1].outputs
+    return np.concatenate([last["upper"]["sleeper_motion"].ravel(),
+                           last["lower"]["ground_motion"].ravel()])
+
+
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+@pytest.mark.parametrize("coupling", sorted(COUPLING_TYPES))
+@pytest.mark.parametrize("order", sorted(EXTRAPOLATIONS))
+def test_converged_iteration_has_order_k_plus_one(scheme, coupling, order):
+    errs = []
+    for H in HS:
+        res = run(H=H, coupling=coupling, scheme=scheme, order=order, iteration=TIGHT)
+        assert np.nanmax([s.coupling_residual for s in res.record.steps]) <= 1e-10
+        errs.append(oscillator_errors(res, P).position)
+    slope = np.polyfit(np.log(HS), np.log(errs), 1)[0]
+    assert abs(slope - (order + 1)) <= SLOPE_TOL, (errs, slope)
+
+
+@pytest.mark.parametrize("coupling", sorted(COUPLING_TYPES))
+def test_schemes_and_accelerations_iterate_to_one_solution(coupling):
+    amplitude = 3.0  # m, m/s: the oscillator's state is of this size (x0' = +-100 m/s / omega)
+    runs = {}
+    for scheme in sorted(SCHEMES):
+        for acc in ("constant", "aitken", "iqn-ils"):
+            if acc == "aitken" and scheme == "jacobi":
+                continue  # not expected to converge: see test_aitken_with_jacobi_is_caught
+            it = {"acceleration": acc, "tolerance": 1e-10, "max_iterations": 200}
+            runs[scheme, acc] = final_state(
+                run(H=2e-3, coupling=coupling, scheme=scheme, order=1, iteration=it))
+    ref = runs["gauss-seidel", "iqn-ils"]
+    for key, state in runs.items():
+        assert np.max(np.abs(state - ref)) < 1e-7 * amplitude, key
+
+
+def test_iteration_removes_most_of_the_explicit_coupling_error():
+    # Measured: GS X-T, order 1, H = 2 ms: explicit 4.1e-3 m, iterated 4.3e-4 m.
+    explicit = oscillator_errors(run(H=2e-3, coupling="x-t", order=1), P).position
+    implicit = oscillator_errors(run(H=2e-3, coupling="x-t", order=1, iteration=TIGHT),
+                                 P).position
+    assert implicit < explicit / 5
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("coupling", sorted(COUPLING_TYPES))
+def test_converged_iteration_balances_the_interface_energy(coupling, order):
+    # Energy balance as the reference: once the outputs at t+H equal the values
+    # the inputs interpolated through, both sides see the same force and
+    # velocity at both ends of every step (order >= 1 interpolates from the
+    # committed t_n value), so the residual W_upper - W_lower is rounding
+    # (measured 6e-14 and 5e-12 J against a work of 3.6e3 J; explicit coupling:
+    # 6.6 and 0.6 J). Order 0 holds the t+H value over the whole step and is
+    # not energy-consistent (measured 201 J): not claimed here.
+    res = run(H=2e-3, coupling=coupling, order=order,
+              iteration={"acceleration": "iqn-ils", "tolerance": 1e-12})
+    work = np.max(np.abs(res.record.monitor("work_lower")))
+    residual = np.max(np.abs(res.record.monitor("residual")))
+    assert work > 1e3 and residual < 1e-10 * work, (residual, work)
+
+
+@pytest.mark.parametrize(("scheme", "m"), [("gauss-seidel", 2), ("jacobi", 3)])
+def test_iqn_ils_needs_at_most_m_plus_one_updates(scheme, m):
+    res = run(H=2e-3, coupling="x-t", scheme=scheme, order=1,
+              iteration={"acceleration": "iqn-ils", "tolerance": 1e-10})
+    passes = res.record.passes
+    assert passes.max() <= m + 2  # the explicit first pass + at most m + 1 updates
+    assert passes.min() >= 2  # every step was judged and repeated at least once
+
+
+def test_aitken_with_jacobi_is_caught(caplog):
+    with (caplog.at_level(logging.WARNING, logger="master.cosimulation"),
+          pytest.raises(RunError, match=r"coupling iteration diverged") as info):
+        run(H=2e-3, coupling="x-t", scheme="jacobi", order=1,
+            iteration={"acceleration": "aitken", "tolerance": 1e-10, "max_iterations": 200})
+    assert info.value.macro_step == 0
+    assert "iqn-ils is the robust choice" in caplog.text
+
+
+def test_divergence_is_a_typed_error_and_the_results_keep_the_completed_steps(tmp_path):
+    # Over-relaxation (omega = 2) at a large step: the iteration error grows every pass.
+    path = tmp_path / "r.h5"
+    with pytest.raises(RunError, match=r"coupling iteration diverged: residual .*x the first"):
+        run(H=5e-2, t_end=1.0, coupling="x-t", order=0, results=ResultsWriter(path),
+            iteration={"acceleration": "constant", "omega": 2.0, "max_iterations": 1000})
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"].startswith("failed: ") and "diverged" in f.attrs["status"]
+        assert f["time"].shape[0] >= 1  # t0 at least; every completed step
+
+
+def test_unconverged_steps_raise_by_default_or_are_counted_when_allowed(tmp_path, caplog):
+    kw = {"H": 2e-3, "coupling": "x-t", "order": 1}
+    loose = {"acceleration": "constant", "omega": 0.5, "max_iterations": 3}
+    with pytest.raises(RunError, match=r"did not converge in 3 passes.*require_convergence"):
+        run(iteration=loose, **kw)
+    path = tmp_path / "r.h5"
+    with caplog.at_level(logging.WARNING, logger="master.iteration"):
+        res = run(iteration={**loose, "require_convergence": False},
+                  results=ResultsWriter(path), **kw)
+    assert res.record.n_done == 100 and set(res.record.passes) == {3}
+    assert caplog.text.count("did not converge") == 1  # one warning, then counted
+    with h5py.File(path, "r") as f:
+        residual = f["steps/coupling_residual"][:]
+        assert residual.shape == (100,) and np.all(residual > 1e-8)
+        assert np.all(f["steps/passes"][:] == 3)
+        import json
+        summary = json.loads(f.attrs["summary"])
+        assert summary["iteration"]["unconverged_steps"] == 100
+
+
+def test_explicit_runs_record_no_iteration_residual(tmp_path):
+    path = tmp_path / "r.h5"
+    run(H=4e-3, coupling="x-t", order=0, results=ResultsWriter(path))
+    with h5py.File(path, "r") as f:
+        assert np.all(np.isnan(f["steps/coupling_residual"][:]))
+        assert np.all(f["steps/passes"][:] == 1)
+
+
+def test_iteration_needs_rollback_on_both_solvers():
+    from master_fakes import ScriptedSolver
+
+    eps = {"upper": LocalEndpoint(OscillatorSolver(), "mass1"),
+           "lower": LocalEndpoint(ScriptedSolver(n_points=1, rollback=False), "scripted")}
+    with pytest.raises(CapabilityMismatch, match=r"iterative coupling .* rollback = false"):
+        run(endpoints=eps, H=4e-3, iteration=TIGHT)
+
+
+def test_over_real_sockets_the_same_solution(oscillator_servers):
+    kw = {"H": 4e-3, "coupling": "x-x", "scheme": "jacobi", "order": 1, "iteration": TIGHT}
+    remote = run(endpoints=oscillator_servers, **kw)
+    local = run(**kw)
+    assert np.array_equal(final_state(remote), final_state(local))  # bit-identical
+    assert np.array_equal(remote.record.passes, local.record.passes)
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        ({"acceleration": "newton"}, r"iteration\.acceleration: 'newton' is not one of"),
+        ({"max_iterations": 1}, r"iteration\.max_iterations: must be an integer in 2\.\.1000"),
+        ({"max_iterations": 2.5}, r"iteration\.max_iterations"),
+        ({"tolerance": 0.0}, r"iteration\.tolerance: must be a finite number > 0"),
+        ({"tolerance": 2.0}, r"iteration\.tolerance: must be < 1"),
+        ({"absolute_tolerance": float("nan")}, r"iteration\.absolute_tolerance"),
+        ({"omega": 0.0}, r"iteration\.omega: must be in \(0, 2\]"),
+        ({"omega": 2.5}, r"iteration\.omega"),
+        ({"require_convergence": "yes"}, r"iteration\.require_convergence: must be true or"),
+        ({"tolerence": 1e-6}, r"iteration\.tolerence: unknown key"),
+    ],
+)
+def test_bad_iteration_settings_name_the_key(bad, match):
+    with pytest.raises(ConfigError, match=match):
+        CosimConfig(t_end=0.2, H=1e-3, iteration=bad)
+
+
+def test_config_round_trip():
+    cfg = CosimConfig(t_end=0.2, H=1e-3, iteration={"acceleration": "aitken", "omega": 0.7})
+    assert isinstance(cfg.iteration, IterationConfig) and cfg.iteration.omega == 0.7
+    again = CosimConfig.from_mapping(cfg.to_mapping())
+    assert again.iteration == cfg.iteration
+    assert CosimConfig.from_mapping(CosimConfig(t_end=0.2, H=1e-3).to_mapping()).iteration is None
