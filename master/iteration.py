@@ -32,9 +32,9 @@ no coupling instability of the explicit schemes. The accepted outputs are
 the last pass's (not the relaxed values), so the record holds what the
 solvers computed.
 
-Acceleration works on the scaled vector (:class:`InterfaceVector`: each
-variable divided by its magnitude at pass 0), so forces in N and motions in
-m weigh alike. A scaled residual that grows by :data:`DIVERGENCE` over the
+Acceleration weighs each variable by 1 / its magnitude (:class:`InterfaceVector`,
+set at the first macro step's first pass where it is non-zero), so forces in N and motions in
+m count alike. A weighted residual that grows by :data:`DIVERGENCE` over the
 step's first, or turns non-finite, is a :class:`~protocol.errors.RunError`
 ("coupling iteration diverged"); so is, by default, a step still
 unconverged after ``max_iterations`` passes (``require_convergence = false``
@@ -64,7 +64,7 @@ import numpy as np
 from protocol.errors import RunError
 from protocol.solver import COUPLING_ROLES
 
-from .acceleration import ACCELERATIONS
+from .acceleration import ACCELERATIONS, IQNILS
 from .config import ConfigError, known_keys_only
 
 __all__ = ["DIVERGENCE", "CouplingIteration", "InterfaceVector", "IterationConfig", "PassVerdict"]
@@ -85,6 +85,7 @@ class IterationConfig:
     absolute_tolerance: float = 1e-12  # in the variable's unit: the floor for values ~ 0
     omega: float = 0.5  # constant factor; first factor of aitken and iqn-ils
     require_convergence: bool = True
+    reuse: int = 0  # iqn-ils: keep the difference columns of this many past macro steps
 
     def __post_init__(self) -> None:
         if self.acceleration not in ACCELERATIONS:
@@ -106,6 +107,13 @@ class IterationConfig:
         w = self.omega
         if isinstance(w, bool) or not isinstance(w, int | float) or not 0.0 < w <= 2.0:
             raise ConfigError(f"iteration.omega: must be in (0, 2], got {w!r}")
+        q = self.reuse
+        if isinstance(q, bool) or not isinstance(q, int) or not 0 <= q <= 100:
+            raise ConfigError(f"iteration.reuse: must be an integer in 0..100, got {q!r}")
+        if q and self.acceleration != "iqn-ils":
+            raise ConfigError(
+                f"iteration.reuse: only iqn-ils reuses past macro steps, not {self.acceleration!r}"
+            )
         if not isinstance(self.require_convergence, bool):
             raise ConfigError(
                 f"iteration.require_convergence: must be true or false, "
@@ -120,6 +128,12 @@ class IterationConfig:
     def to_mapping(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
+    def acceleration_object(self) -> Any:
+        """A fresh :class:`master.acceleration.Acceleration` for this configuration."""
+        if self.reuse:  # only iqn-ils has it (checked in __post_init__)
+            return IQNILS(self.omega, reuse=self.reuse)
+        return ACCELERATIONS[self.acceleration](self.omega)
+
 
 @dataclass(frozen=True)
 class PassVerdict:
@@ -131,29 +145,42 @@ class PassVerdict:
 
 
 class InterfaceVector:
-    """The iterated variables ``(source role, variable)`` as one scaled 1-D vector."""
+    """The iterated variables ``(source role, variable)`` as one 1-D vector, with weights.
+
+    A variable's weight is 1 / its magnitude (max |value|), taken at the first
+    pass where it is above the absolute tolerance and then kept for the run, so
+    weighted quantities compare across passes and macro steps.
+    """
 
     def __init__(self, keys: tuple[tuple[str, str], ...]):
         self.keys = keys
         self._shapes: dict[tuple[str, str], tuple[int, ...]] = {}
         self._scale: dict[tuple[str, str], float] = {}
+        self._fixed: set[tuple[str, str]] = set()
 
-    def set_scales(self, values: Mapping[tuple[str, str], np.ndarray], floor: float) -> None:
+    def update_scales(self, values: Mapping[tuple[str, str], np.ndarray], floor: float) -> None:
         for k in self.keys:
+            if k in self._fixed:
+                continue
             a = np.asarray(values[k], dtype=float)
             self._shapes[k] = a.shape
-            self._scale[k] = max(float(np.max(np.abs(a), initial=0.0)), floor)
+            size = float(np.max(np.abs(a), initial=0.0))
+            self._scale[k] = max(size, floor)
+            if size > floor:
+                self._fixed.add(k)
 
     def pack(self, values: Mapping[tuple[str, str], np.ndarray]) -> np.ndarray:
-        return np.concatenate(
-            [np.asarray(values[k], dtype=float).ravel() / self._scale[k] for k in self.keys]
-        )
+        return np.concatenate([np.asarray(values[k], dtype=float).ravel() for k in self.keys])
+
+    def weights(self) -> np.ndarray:
+        return np.concatenate([np.full(int(np.prod(self._shapes[k])), 1.0 / self._scale[k])
+                               for k in self.keys])
 
     def unpack(self, vec: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
         out, i = {}, 0
         for k in self.keys:
             n = int(np.prod(self._shapes[k]))
-            out[k] = (vec[i:i + n] * self._scale[k]).reshape(self._shapes[k])
+            out[k] = vec[i:i + n].reshape(self._shapes[k])
             i += n
         return out
 
@@ -165,7 +192,7 @@ class CouplingIteration:
                  iterated_roles: tuple[str, ...]):
         """``sources[target][var]`` = the role whose output ``var`` feeds ``target``."""
         self.config = config
-        self.acceleration = ACCELERATIONS[config.acceleration](config.omega)
+        self.acceleration = config.acceleration_object()
         # (source, var) -> the target that reads it (first reader; a variable feeds one role)
         self._reader: dict[tuple[str, str], str] = {}
         for target in COUPLING_ROLES:
@@ -207,9 +234,9 @@ class CouplingIteration:
             converged &= r <= cfg.absolute_tolerance + cfg.tolerance * size
             worst = max(worst, r / max(size, cfg.absolute_tolerance))
         if self._first is None:
-            self.vector.set_scales(s, cfg.absolute_tolerance)
-        xs, ss = self.vector.pack(x), self.vector.pack(s)
-        growth = float(np.linalg.norm(ss - xs))  # in units of pass 0's magnitudes
+            self.vector.update_scales(s, cfg.absolute_tolerance)
+        xs, ss, w = self.vector.pack(x), self.vector.pack(s), self.vector.weights()
+        growth = float(np.linalg.norm((ss - xs) * w))  # in units of the variables' magnitudes
         if not (math.isfinite(worst) and math.isfinite(growth)):
             raise RunError(
                 f"coupling iteration diverged: non-finite residual after pass {self.passes}",
@@ -227,7 +254,7 @@ class CouplingIteration:
             )
         if converged:
             return PassVerdict(True, worst, {})
-        nxt = self.vector.unpack(self.acceleration.next(xs, ss))
+        nxt = self.vector.unpack(self.acceleration.next(xs, ss, w))
         self._x = nxt
         provisional: dict[str, dict[str, np.ndarray]] = {}
         for (src, var), value in nxt.items():

@@ -26,7 +26,7 @@ A scenario names everything one run (or one study) needs; SI units throughout
     [iteration]  optional: iterate every macro step to convergence (implicit
                  coupling, master.iteration.IterationConfig fields: acceleration
                  "constant" | "aitken" | "iqn-ils", max_iterations, tolerance,
-                 absolute_tolerance, omega, require_convergence); absent = the
+                 absolute_tolerance, omega, require_convergence, reuse); absent = the
                  paper's explicit coupling
     [alarm]      optional: the instability alarm (master.stability.AlarmCriteria
                  fields, plus enabled and keep_going)
@@ -446,6 +446,7 @@ class IterationSection:
     absolute_tolerance: float = 1e-12
     omega: float = 0.5
     require_convergence: bool = True
+    reuse: int = 0
 
     def __post_init__(self) -> None:
         try:

@@ -11,7 +11,11 @@ master/acceleration.py are checked on their own terms:
   through two residuals of a line hits its root);
 * iqn-ils: on an m-dimensional linear map, at most m + 1 updates to reach
   x* to rounding (the least-squares inverse Jacobian is exact once m
-  independent differences are in; Degroote et al. 2009).
+  independent differences are in; Degroote et al. 2009); with ``reuse`` the
+  next macro step on the same linear part converges in one update;
+* weights make the iterates independent of the units: a component measured
+  in a unit 1e6 times smaller, with its weight 1e6 times smaller, gives the
+  same iterates in that unit.
 """
 
 from __future__ import annotations
@@ -102,3 +106,39 @@ def test_bad_calls_are_refused_by_name(name):
     acc.next(np.zeros(2), np.ones(2))
     with pytest.raises(ValueError, match="interface size changed"):
         acc.next(np.zeros(3), np.ones(3))
+
+
+def test_iqn_ils_reuse_carries_the_jacobian_to_the_next_macro_step():
+    A, b, _ = contracting_map(3, seed=7, radius=0.9)
+    acc = IQNILS(omega=0.5, reuse=1)
+    iterate(acc, A, b, np.zeros(3), 4)  # macro step 1: learns A
+    acc.start()
+    b2 = b + 1.0  # macro step 2: same linear part, another fixed point
+    x2 = np.linalg.solve(np.eye(3) - A, b2)
+    xs = iterate(acc, A, b2, np.ones(3), 1)
+    assert np.linalg.norm(xs[1] - x2) < 1e-9 * np.linalg.norm(x2)
+    plain = IQNILS(omega=0.5)  # without reuse the first update is a mere relaxation
+    assert np.linalg.norm(iterate(plain, A, b2, np.ones(3), 1)[1] - x2) > 1e-2
+
+
+@pytest.mark.parametrize("name", sorted(ACCELERATIONS))
+def test_weights_make_the_iterates_independent_of_units(name):
+    A, b, _ = contracting_map(3, seed=11, radius=0.8)
+    D = np.diag([1.0, 1e6, 1.0])  # component 1 in micro-units
+    Ad, bd = D @ A @ np.linalg.inv(D), D @ b
+    w = 1.0 / np.diag(D)
+    plain, scaled = ACCELERATIONS[name](omega=0.5), ACCELERATIONS[name](omega=0.5)
+    x, y = np.zeros(3), np.zeros(3)
+    for _ in range(5):
+        x = plain.next(x, A @ x + b)
+        y = scaled.next(y, Ad @ y + bd, w)
+        np.testing.assert_allclose(np.linalg.inv(D) @ y, x, rtol=1e-9, atol=1e-12)
+
+
+def test_bad_weights_and_reuse_are_refused():
+    acc = IQNILS(omega=0.5)
+    with pytest.raises(ValueError, match="weights must be positive"):
+        acc.next(np.zeros(2), np.ones(2), np.array([1.0, 0.0]))
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="reuse must be an integer"):
+            IQNILS(reuse=bad)

@@ -133,6 +133,18 @@ def test_iqn_ils_needs_at_most_m_plus_one_updates(scheme, m):
     assert passes.min() >= 2  # every step was judged and repeated at least once
 
 
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+def test_iqn_ils_reuse_converges_in_one_update_on_the_linear_interface(scheme):
+    # The oscillator's interface map has the same linear part every macro step
+    # (linear, time-invariant, fixed H): with the last step's differences kept,
+    # a step converges at its first update, to the same solution.
+    kw = {"H": 2e-3, "coupling": "x-t", "scheme": scheme, "order": 1}
+    reused = run(iteration={**TIGHT, "reuse": 1}, **kw)
+    fresh = run(iteration=TIGHT, **kw)
+    assert reused.record.passes[5:].max() == 2 < fresh.record.passes[5:].min()
+    assert np.max(np.abs(final_state(reused) - final_state(fresh))) < 1e-7 * 3.0
+
+
 def test_aitken_with_jacobi_is_caught(caplog):
     with (caplog.at_level(logging.WARNING, logger="master.cosimulation"),
           pytest.raises(RunError, match=r"coupling iteration diverged") as info):
@@ -211,6 +223,8 @@ def test_over_real_sockets_the_same_solution(oscillator_servers):
         ({"omega": 2.5}, r"iteration\.omega"),
         ({"require_convergence": "yes"}, r"iteration\.require_convergence: must be true or"),
         ({"tolerence": 1e-6}, r"iteration\.tolerence: unknown key"),
+        ({"reuse": -1}, r"iteration\.reuse: must be an integer in 0\.\.100"),
+        ({"acceleration": "aitken", "reuse": 2}, r"iteration\.reuse: only iqn-ils"),
     ],
 )
 def test_bad_iteration_settings_name_the_key(bad, match):
