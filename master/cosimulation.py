@@ -69,7 +69,7 @@ from .energy import EnergyMonitor
 from .extrapolation import EXTRAPOLATIONS
 from .history import OutputHistory
 from .iteration import CouplingIteration
-from .macro_step import MacroStep, with_step_context
+from .macro_step import MacroStep, gather, with_step_context
 from .progress import ProgressBar
 from .record import RunRecord, StepRecord
 from .results import ResultsWriter
@@ -194,6 +194,15 @@ class Cosimulation:
             log.info("configured %s as %s in %s (%s points)", ep.name, role, cfg.coupling, n)
         self.coupling.check_points(self.solvers)
         return dict(self.solvers)
+
+    def _send_all(self, n: int, op: str, tag: str) -> dict[str, int]:
+        """Send ``op`` (save / restore) with ``tag`` to every solver; request ids by role."""
+        out = {}
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            ep.macro_step = n
+            out[role] = ep.send(op, {"tag": tag}, {})
+        return out
 
     def _require_rollback(self, what: str, advice: str) -> None:
         """CapabilityMismatch naming the solvers that cannot roll back, if any."""
@@ -375,16 +384,17 @@ class Cosimulation:
         tag = "coupling-iteration" if it is not None else f"startup-{n}"  # one slot, reused
         residual = math.nan
         history.clear_provisional()
+        # save / restore are pipelined: sent to both solvers without waiting, ahead of
+        # the step (a server answers in order), their replies collected after it; a
+        # failed one raises before the pass is judged.
+        pending: dict[str, int] = {}
         if passes > 1:
-            for role in COUPLING_ROLES:
-                self.endpoints[role].macro_step = n
-                self.endpoints[role].save(tag)
+            pending = self._send_all(n, "save", tag)
         if it is not None:
             it.begin()
         for p in range(passes):
             if p > 0:
-                for role in COUPLING_ROLES:
-                    self.endpoints[role].restore(tag)
+                pending = self._send_all(n, "restore", tag)
             ms = MacroStep(
                 n=n,
                 t=t,
@@ -397,6 +407,9 @@ class Cosimulation:
                 n_points=self._n_points,
             )
             self.scheme.advance(ms)
+            if pending:
+                gather(self.endpoints, pending)
+                pending = {}
             if it is None:
                 continue
             verdict = it.judge(n, ms.inputs_sent, {r: ms.replies[r].arrays
