@@ -32,10 +32,12 @@ no coupling instability of the explicit schemes. The accepted outputs are
 the last pass's (not the relaxed values), so the record holds what the
 solvers computed.
 
-Acceleration weighs each variable by 1 / its magnitude (:class:`InterfaceVector`,
-set at the first macro step's first pass where it is non-zero), so forces in N and motions in
-m count alike. A weighted residual that grows by :data:`DIVERGENCE` over the
-step's first, or turns non-finite, is a :class:`~protocol.errors.RunError`
+Acceleration weighs each variable by 1 / its magnitude (:class:`InterfaceVector`:
+the largest seen so far in the run), so forces in N and motions in m count
+alike. A weighted residual that grows by :data:`DIVERGENCE` over the step's
+first (both weighted alike, with the current weights: a variable that was
+exactly zero at pass 0, as the soil's motion at the first step, is no
+divergence when it moves), or turns non-finite, is a :class:`~protocol.errors.RunError`
 ("coupling iteration diverged"); so is, by default, a step still
 unconverged after ``max_iterations`` passes (``require_convergence = false``
 accepts its last pass with a warning and counts it in the run summary:
@@ -45,10 +47,10 @@ at set-up).
 
 Which acceleration. ``iqn-ils`` (default) suits both schemes. ``aitken``'s
 single factor suits Gauss-Seidel; with Jacobi the interface map has
-eigenvalues of both signs and one factor cannot damp both (measured: it
-diverges on the oscillator at H = 2 ms where iqn-ils converges in 5
-passes), so the run warns. ``constant`` with omega = 1 is the plain
-fixed-point iteration.
+eigenvalues of both signs and one factor cannot damp both (measured on
+the oscillator at H = 2 ms: up to 40 passes where iqn-ils needs 5, and it
+diverged under an earlier weighting of the variables), so the run warns.
+``constant`` with omega = 1 is the plain fixed-point iteration.
 """
 
 from __future__ import annotations
@@ -147,27 +149,23 @@ class PassVerdict:
 class InterfaceVector:
     """The iterated variables ``(source role, variable)`` as one 1-D vector, with weights.
 
-    A variable's weight is 1 / its magnitude (max |value|), taken at the first
-    pass where it is above the absolute tolerance and then kept for the run, so
-    weighted quantities compare across passes and macro steps.
+    A variable's weight is 1 / its magnitude: the largest max |value| seen so
+    far in the run (at least the absolute tolerance), so weighted quantities
+    stay comparable as the run goes and never blow up a variable that starts
+    at zero.
     """
 
     def __init__(self, keys: tuple[tuple[str, str], ...]):
         self.keys = keys
         self._shapes: dict[tuple[str, str], tuple[int, ...]] = {}
         self._scale: dict[tuple[str, str], float] = {}
-        self._fixed: set[tuple[str, str]] = set()
 
     def update_scales(self, values: Mapping[tuple[str, str], np.ndarray], floor: float) -> None:
         for k in self.keys:
-            if k in self._fixed:
-                continue
             a = np.asarray(values[k], dtype=float)
             self._shapes[k] = a.shape
             size = float(np.max(np.abs(a), initial=0.0))
-            self._scale[k] = max(size, floor)
-            if size > floor:
-                self._fixed.add(k)
+            self._scale[k] = max(self._scale.get(k, floor), size, floor)
 
     def pack(self, values: Mapping[tuple[str, str], np.ndarray]) -> np.ndarray:
         return np.concatenate([np.asarray(values[k], dtype=float).ravel() for k in self.keys])
@@ -209,7 +207,7 @@ class CouplingIteration:
         """A new macro step: forget the last one's iterates."""
         self.acceleration.start()
         self._x: dict[tuple[str, str], np.ndarray] | None = None
-        self._first: float | None = None
+        self._r0: np.ndarray | None = None  # the step's first residual, in units
         self.passes = 0
 
     def judge(self, n: int, inputs_sent: Mapping[str, Mapping[str, np.ndarray]],
@@ -233,19 +231,20 @@ class CouplingIteration:
             size = float(np.linalg.norm(s[k]))
             converged &= r <= cfg.absolute_tolerance + cfg.tolerance * size
             worst = max(worst, r / max(size, cfg.absolute_tolerance))
-        if self._first is None:
-            self.vector.update_scales(s, cfg.absolute_tolerance)
-        xs, ss, w = self.vector.pack(x), self.vector.pack(s), self.vector.weights()
-        growth = float(np.linalg.norm((ss - xs) * w))  # in units of the variables' magnitudes
-        if not (math.isfinite(worst) and math.isfinite(growth)):
+        xs, ss = self.vector.pack(x), self.vector.pack(s)
+        if not (math.isfinite(worst) and np.all(np.isfinite(ss))):
             raise RunError(
                 f"coupling iteration diverged: non-finite residual after pass {self.passes}",
                 op="step", macro_step=n,
             )
-        if self._first is None:
-            self._first = growth
-        elif growth > DIVERGENCE * max(self._first, cfg.tolerance):
-            factor = growth / max(self._first, cfg.tolerance)
+        self.vector.update_scales(s, cfg.absolute_tolerance)
+        w = self.vector.weights()
+        if self._r0 is None:
+            self._r0 = ss - xs
+        growth = float(np.linalg.norm((ss - xs) * w))  # in units of the variables' magnitudes
+        first = max(float(np.linalg.norm(self._r0 * w)), cfg.tolerance)
+        if growth > DIVERGENCE * first:
+            factor = growth / first
             raise RunError(
                 f"coupling iteration diverged: residual {factor:.3g}x the first pass's after "
                 f"pass {self.passes} (relative residual {worst:.3g}; "

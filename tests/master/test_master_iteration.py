@@ -89,8 +89,6 @@ def test_schemes_and_accelerations_iterate_to_one_solution(coupling):
     runs = {}
     for scheme in sorted(SCHEMES):
         for acc in ("constant", "aitken", "iqn-ils"):
-            if acc == "aitken" and scheme == "jacobi":
-                continue  # not expected to converge: see test_aitken_with_jacobi_is_caught
             it = {"acceleration": acc, "tolerance": 1e-10, "max_iterations": 200}
             runs[scheme, acc] = final_state(
                 run(H=2e-3, coupling=coupling, scheme=scheme, order=1, iteration=it))
@@ -145,13 +143,36 @@ def test_iqn_ils_reuse_converges_in_one_update_on_the_linear_interface(scheme):
     assert np.max(np.abs(final_state(reused) - final_state(fresh))) < 1e-7 * 3.0
 
 
-def test_aitken_with_jacobi_is_caught(caplog):
-    with (caplog.at_level(logging.WARNING, logger="master.cosimulation"),
-          pytest.raises(RunError, match=r"coupling iteration diverged") as info):
-        run(H=2e-3, coupling="x-t", scheme="jacobi", order=1,
-            iteration={"acceleration": "aitken", "tolerance": 1e-10, "max_iterations": 200})
-    assert info.value.macro_step == 0
+def test_aitken_with_jacobi_is_warned_about_and_erratic(caplog):
+    # One relaxation factor for interface modes of both signs: it converges here, to
+    # the same solution, but needs many more passes than iqn-ils (measured: up to 40
+    # against 5; an earlier weighting of the variables made it diverge).
+    kw = {"H": 2e-3, "coupling": "x-t", "scheme": "jacobi", "order": 1}
+    with caplog.at_level(logging.WARNING, logger="master.cosimulation"):
+        aitken = run(iteration={"acceleration": "aitken", "tolerance": 1e-10,
+                                "max_iterations": 200}, **kw)
     assert "iqn-ils is the robust choice" in caplog.text
+    iqn = run(iteration=TIGHT, **kw)
+    assert aitken.record.passes.max() > 2 * iqn.record.passes.max()
+
+
+def test_a_variable_that_starts_at_zero_is_no_divergence():
+    # The railway model's first Jacobi step: the soil, at rest and given no force,
+    # returns exactly zero motion at pass 0; at pass 1 (now given a force) it moves.
+    # That is not growth of the residual (a weighting fixed at pass 0 took it for
+    # a 7e5x divergence on the CI case).
+    from master.iteration import CouplingIteration
+
+    sources = {"upper": {"ground_motion": "lower"}, "lower": {"ballast_force": "upper"}}
+    it = CouplingIteration(IterationConfig(), sources, ("upper", "lower"))
+    sent = {"upper": {"ground_motion": np.zeros((1, 1, 2))},
+            "lower": {"ballast_force": np.zeros((1, 1))}}
+    v = it.judge(0, sent, {"upper": {"ballast_force": np.array([5e3])},
+                           "lower": {"ground_motion": np.zeros((1, 2))}})
+    assert not v.converged
+    v = it.judge(0, sent, {"upper": {"ballast_force": np.array([4e3])},
+                           "lower": {"ground_motion": np.array([[-1e-6, -2e-3]])}})
+    assert not v.converged and np.isfinite(v.residual)
 
 
 def test_divergence_is_a_typed_error_and_the_results_keep_the_completed_steps(tmp_path):

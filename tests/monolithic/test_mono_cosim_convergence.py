@@ -37,6 +37,7 @@ import numpy as np
 import pytest
 
 from master.cosimulation import Cosimulation
+from master.iteration import IterationConfig
 from master.scenario import load_scenario
 from monolithic.model import from_scenario
 from monolithic.reference import integrate
@@ -62,11 +63,15 @@ def extract(out) -> dict[str, np.ndarray]:
     }
 
 
-def cosim(H: float, t_end: float = T_END, name: str = "ci") -> dict[str, np.ndarray]:
-    key = ("cosim", H, t_end, name)
+def cosim(H: float, t_end: float = T_END, name: str = "ci",
+          iterated: bool = False) -> dict[str, np.ndarray]:
+    """GS X-T; ``iterated``: implicit coupling, input order 1, IQN-ILS to 1e-6."""
+    key = ("cosim", H, t_end, name, iterated)
     if key not in _cache:
         sc = scenario(name).with_overrides(scheme="gauss-seidel", coupling="x-t", macro_step=H)
         cfg = dataclasses.replace(sc.cosim_config(), t_end=t_end)
+        if iterated:
+            cfg = dataclasses.replace(cfg, order=1, iteration=IterationConfig(tolerance=1e-6))
         eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
                "lower": LocalEndpoint(SoilSolver(), "soil")}
         rec = Cosimulation(cfg, eps, progress=False).run().record
@@ -108,6 +113,22 @@ def test_reference_time_error_is_far_below_the_coupling_error():
         print(f"{q}: monolith time error at h = 5e-5 ~ {own:.2e}, co-simulation e(1e-4) = "
               f"{e4[q]:.2e} ({e4[q] / own:.0f}x)")
         assert own < e4[q] / 5.0
+
+
+def test_iterated_coupling_at_1ms_beats_explicit_coupling_at_0_1ms():
+    # Beyond the paper: the same solvers, every macro step iterated to convergence
+    # (order 1: inputs interpolate between t_n and the iterate at t_{n+1}). Against
+    # the same monolithic reference, H = 1 ms iterated must be more accurate than the
+    # explicit ZOH coupling at H = 0.1 ms for every quantity. Measured here (t <= 0.1 s):
+    # ground velocity 6.4e-3 vs 1.4e-2, ballast force 4.0e-3 vs 7.8e-3, wheel 6.5e-4 vs
+    # 1.1e-2, contact force 9.3e-4 vs 2.8e-3 (margins 2x-16x); over the full CI run
+    # (railcosim run --monolithic): PPV 0.14 % vs 0.75 % for 4 passes per step.
+    ref = mono(5e-5)
+    explicit = error(cosim(1e-4), ref)
+    implicit = error(cosim(1e-3, iterated=True), ref)
+    for q in QUANTITIES:
+        print(f"{q}: iterated H = 1e-3 {implicit[q]:.2e}, explicit H = 1e-4 {explicit[q]:.2e}")
+        assert implicit[q] < explicit[q]
 
 
 @pytest.mark.slow
