@@ -142,16 +142,13 @@ class Cosimulation:
         self._hello: dict[str, Mapping[str, Any]] = {}
         self._configure: dict[str, Reply] = {}
         self._rollback = False
-        self.iteration: CouplingIteration | None = None
-        if config.iteration is not None:
-            sources = {r: self.coupling.sources(r) for r in COUPLING_ROLES}
-            self.iteration = CouplingIteration(config.iteration, sources,
-                                               self.scheme.iterated_roles)
-            if config.iteration.acceleration == "aitken" and self.scheme.PARALLEL:
-                log.warning(
-                    "aitken relaxation with the %s scheme: one factor cannot damp the "
-                    "interface modes of both signs a parallel scheme has and may not "
-                    "converge; iqn-ils is the robust choice (master.iteration)", config.scheme)
+        self.iteration: CouplingIteration | None = None  # made fresh by each run
+        it = config.iteration
+        if it is not None and it.acceleration == "aitken" and self.scheme.PARALLEL:
+            log.warning(
+                "aitken relaxation with the %s scheme: one factor cannot damp the "
+                "interface modes of both signs a parallel scheme has and may not "
+                "converge; iqn-ils is the robust choice (master.iteration)", config.scheme)
 
     # ---- set-up ---------------------------------------------------------------------
 
@@ -302,7 +299,9 @@ class Cosimulation:
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
         iterate = cfg.startup in ("iterate", "auto") and cfg.order >= 2
-        if self.iteration is not None:
+        if cfg.iteration is not None:
+            sources = {r: self.coupling.sources(r) for r in COUPLING_ROLES}
+            self.iteration = CouplingIteration(cfg.iteration, sources, self.scheme.iterated_roles)
             iterate = False  # every step iterates to convergence anyway
         elif iterate and not self._rollback:  # "auto" (setup refused "iterate")
             log.warning(
