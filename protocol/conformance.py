@@ -69,6 +69,7 @@ RULES: dict[str, str] = {
     "I1": "a repeated request id gets the cached reply without a second step",
     "I2": "an older request id gets STALE_ID",
     "R1": "save -> step -> restore -> step is bit-identical; unknown tag gets UNKNOWN_TAG",
+    "P1": "pipelined requests (step, outputs, ping sent at once) are answered in order",
     "B1": "another peer is refused with BUSY while the session is owned",
     "F1": "finalize returns a summary and moves to FINALIZED",
     "S5": "ops of a finished session are refused in FINALIZED",
@@ -148,6 +149,16 @@ class _Peer:
                 raise RuleFailedError(f"reply does not decode: {exc}") from exc
             if expect_id is None or rep.id == expect_id:
                 return rep
+
+    def receive_next(self) -> WireReply:
+        """The next reply, whatever its id (pipelined requests)."""
+        if not self.sock.poll(max(1, int(self.timeout * 1000))):
+            raise RuleFailedError(f"no reply within {self.timeout:g} s")
+        raw = self.sock.recv_multipart()
+        try:
+            return decode_reply(raw)
+        except Exception as exc:
+            raise RuleFailedError(f"reply does not decode: {exc}") from exc
 
     def call(
         self,
@@ -690,6 +701,39 @@ class _Kit:
             expect(not diff, f"repeat {k} after restore differs bitwise in {diff}")
         rep = self.peer.call("restore", {"tag": "kit-never-saved"})
         self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
+        return ""
+
+    def rule_p1(self) -> str:
+        # A master may send a request before the previous reply is in (the railcosim
+        # master sends restore and the next step together while iterating): the server
+        # must handle them one at a time, in arrival order, each answered once.
+        self.need(self.running, "initialize (N2)")
+        batch = [
+            self.peer.frames("step", self.step_args(), self.inputs()),
+            self.peer.frames("outputs"),
+            self.peer.frames("ping"),
+        ]
+        ids = [msgpack.unpackb(f[1])["id"] for f in batch]
+        for f in batch:
+            self.peer.sock.send_multipart(list(f))
+        got = [self.peer.receive_next() for _ in batch]
+        order = [r.id for r in got]
+        expect(order == ids, f"replies came as ids {order}, sent {ids}")
+        step, out, ping = got
+        for what, r in (("step", step), ("outputs", out), ("ping", ping)):
+            expect(r.ok, f"pipelined {what} answered {_describe(r)}")
+        t_new = self.t + self.H
+        for what, t in (("step", step.result.get("t")), ("ping", ping.result.get("t"))):
+            expect(
+                isinstance(t, float) and math.isclose(t, t_new, rel_tol=1e-9, abs_tol=1e-12),
+                f"pipelined {what} answered t = {t!r}, expected {t_new!r}",
+            )
+        for name, a in step.arrays.items():
+            b = out.arrays.get(name)
+            expect(b is not None and b.tobytes() == a.tobytes(),
+                   f"outputs after the pipelined step differ in {name}")
+        self.t = float(step.result["t"])
+        self.step_index += 1
         return ""
 
     def rule_b1(self) -> str:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import pytest
 from opensees_cases import XX, coupling, needs_opensees, spawn_opensees
 
-from protocol.conformance import run_checks
+from protocol.conformance import RULES, run_checks
 
 pytestmark = needs_opensees
 
@@ -34,4 +34,4 @@ def test_conformance_kit_passes_what_is_declared(spec):
     assert not failed, "\n".join(failed)
     assert set(skipped) == {"R1"}, skipped
     assert "UNSUPPORTED" in skipped["R1"] and "rollback=False" in skipped["R1"]
-    assert len(results) == 26
+    assert len(results) == len(RULES)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -47,17 +48,36 @@ class InexactRestoreSolver(DecaySolver):
         self.steps_taken = state[1]  # x is left where the last step put it
 
 
+class ReorderingServer(SolverServer):
+    """Answers the requests that arrive together last-first (breaks in-order handling)."""
+
+    def _serve_one(self, frames: list[Any]) -> bool:
+        batch = [frames]
+        time.sleep(0.05)  # let a pipelined burst arrive
+        while self._socket.poll(0):
+            batch.append(self._socket.recv_multipart(copy=False))
+        stop = False
+        for f in reversed(batch):
+            stop = super()._serve_one(f) or stop
+        return stop
+
+
 def server_class(runtime: type[SolverRuntime]) -> type[SolverServer]:
     return type(f"{runtime.__name__}Server", (SolverServer,), {"runtime_class": runtime})
 
 
 @contextlib.contextmanager
 def threaded_server(
-    solver: Solver, runtime: type[SolverRuntime] = SolverRuntime, **kw: Any
+    solver: Solver, runtime: type[SolverRuntime] = SolverRuntime,
+    server: type[SolverServer] | None = None, **kw: Any
 ) -> Iterator[str]:
-    """A server in a thread of this process on an ephemeral loopback port; yields its endpoint."""
+    """A server in a thread of this process on an ephemeral loopback port; yields its endpoint.
+
+    ``server``: a SolverServer subclass to use instead (then ``runtime`` is ignored).
+    """
     kw.setdefault("limits", Limits(max_message_bytes=65536))
-    srv = server_class(runtime)(solver, "tcp://127.0.0.1:*", **kw)
+    cls = server if server is not None else server_class(runtime)
+    srv = cls(solver, "tcp://127.0.0.1:*", **kw)
     thread = threading.Thread(target=srv.serve_forever, daemon=True)
     thread.start()
     try:

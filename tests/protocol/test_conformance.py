@@ -13,6 +13,7 @@ from proto_broken import (
     NoOwnershipRuntime,
     NoReplyCacheRuntime,
     NoStateCheckRuntime,
+    ReorderingServer,
     threaded_server,
 )
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
@@ -68,6 +69,14 @@ def test_kit_fails_naming_the_broken_rule(solver, runtime, must_fail):
     assert report(list(results.values()), lines.append) == 1
     for rid in must_fail:
         assert any(line.startswith(f"FAIL {rid} ") for line in lines)
+
+
+def test_a_server_that_reorders_pipelined_requests_fails_p1_only_there():
+    with threaded_server(DecaySolver(), server=ReorderingServer) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert not results["P1"].passed and "replies came as ids" in results["P1"].reason
+    for rid in ("C1", "H1", "N1", "N2", "N3", "R1"):  # one request at a time: fine
+        assert results[rid].passed and not results[rid].skipped, results[rid].line()
 
 
 def test_inexact_restore_reason_names_the_output():
