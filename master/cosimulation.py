@@ -143,6 +143,10 @@ class Cosimulation:
         self._configure: dict[str, Reply] = {}
         self._rollback = False
         self.iteration: CouplingIteration | None = None  # made fresh by each run
+        # Solver time over every pass (repeated passes included) and its critical path
+        # (Jacobi: the slower solver of each pass; Gauss-Seidel: both), for the summary.
+        self._solver_time = dict.fromkeys(COUPLING_ROLES, 0.0)
+        self._critical_time = 0.0
         it = config.iteration
         if it is not None and it.acceleration == "aitken" and self.scheme.PARALLEL:
             log.warning(
@@ -262,7 +266,8 @@ class Cosimulation:
             "energy_residual": self.monitor.residual,
             "steps": record.n_done,
             "steps_planned": self.config.n_steps,
-            "solver_time": {r: float(np.sum(record.stat(r, "wall_time"))) for r in COUPLING_ROLES},
+            "solver_time": dict(self._solver_time),
+            "critical_path_time": self._critical_time,
             "master_step_time": float(sum(s.master_wall_time for s in record.steps)),
         }
         if self.iteration is not None:
@@ -406,6 +411,10 @@ class Cosimulation:
                 n_points=self._n_points,
             )
             self.scheme.advance(ms)
+            walls = [ms.replies[r].stats.wall_time for r in COUPLING_ROLES]
+            for r, w in zip(COUPLING_ROLES, walls, strict=True):
+                self._solver_time[r] += w
+            self._critical_time += max(walls) if self.scheme.PARALLEL else sum(walls)
             if pending:
                 gather(self.endpoints, pending)
                 pending = {}

@@ -196,7 +196,15 @@ class Results:
         return self.output("upper", "wheel_displacement")[:, 0]
 
     def solver_time(self, role: str) -> float:
-        """Sum of the solver's reported compute time over the steps (s)."""
+        """The solver's reported compute time over the run (s): every pass of every step.
+
+        The summary's figure when there is one (the per-step ``/stats`` hold the
+        accepted pass only, which is all of it unless the run iterated); else the
+        sum of ``/stats/<role>/wall_time`` (a run that did not finish).
+        """
+        total = (self.summary.get("solver_time") or {}).get(role)
+        if isinstance(total, int | float):
+            return float(total)
         w = self.stats.get(role, {}).get("wall_time")
         return float(np.sum(w)) if w is not None else 0.0
 

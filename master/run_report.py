@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,7 +51,9 @@ class WallSplit:
         loop = float(res.summary.get("master_step_time", vehicle + soil))
         wu = res.stats.get("upper", {}).get("wall_time")
         wl = res.stats.get("lower", {}).get("wall_time")
-        if wu is None or wl is None:
+        if "critical_path_time" in res.summary:  # over every pass (coupling iteration)
+            critical = float(res.summary["critical_path_time"])
+        elif wu is None or wl is None:
             critical = vehicle + soil
         elif res.scheme == "jacobi":
             critical = float(np.sum(np.maximum(wu, wl)))
@@ -77,6 +80,7 @@ class RunReport:
     wall: WallSplit
     verdict: Verdict | None
     errors: tuple[RunErrors, ...] = ()
+    iteration: Mapping[str, Any] | None = None  # the summary's, when the run iterated
 
     @classmethod
     def of(cls, res: Results, errors: tuple[RunErrors, ...] = ()) -> RunReport:
@@ -105,6 +109,7 @@ class RunReport:
             wall=WallSplit.of(res),
             verdict=res.verdict,
             errors=errors,
+            iteration=res.summary.get("iteration"),
         )
 
     def statistics(self) -> tuple[dict[str, Any], dict[str, str]]:
@@ -152,6 +157,11 @@ class RunReport:
         lines.append(bl)
         lines.append(f"  interface energy residual: final {self.energy_residual:.4g} J, "
                      f"max |R| {self.energy_residual_max:.4g} J")
+        it = self.iteration
+        if it and self.steps:
+            lines.append(f"  coupling iteration: {it['passes_total'] / self.steps:.3g} passes "
+                         f"per macro step (max {it['passes_max']}), "
+                         f"{it['unconverged_steps']} step(s) not converged")
         lines.append(f"  wall time {w.total:.2f} s: set-up {w.setup:.2f} s, vehicle "
                      f"{w.vehicle:.2f} s, soil {w.soil:.2f} s, communication + master "
                      f"{w.communication:.2f} s")

@@ -206,6 +206,29 @@ def test_unconverged_steps_raise_by_default_or_are_counted_when_allowed(tmp_path
         assert summary["iteration"]["unconverged_steps"] == 100
 
 
+@pytest.mark.parametrize("scheme", sorted(SCHEMES))
+def test_the_summary_counts_the_solver_time_of_every_pass(tmp_path, scheme):
+    import json
+
+    def summary_and_stats(iteration):
+        path = tmp_path / f"{scheme}-{iteration is not None}.h5"
+        run(H=4e-3, scheme=scheme, coupling="x-t", order=1, iteration=iteration,
+            results=ResultsWriter(path))
+        with h5py.File(path) as f:
+            walls = {r: f[f"stats/{r}/wall_time"][:] for r in ("upper", "lower")}
+            return json.loads(f.attrs["summary"]), walls
+
+    s, w = summary_and_stats(None)  # one pass per step: the same numbers two ways
+    per_step = (np.maximum if scheme == "jacobi" else np.add)(w["upper"], w["lower"])
+    assert s["critical_path_time"] == pytest.approx(float(np.sum(per_step)), rel=1e-9)
+    for r in ("upper", "lower"):
+        assert s["solver_time"][r] == pytest.approx(float(np.sum(w[r])), rel=1e-9)
+    s, w = summary_and_stats(TIGHT)  # the stats hold the accepted pass; the summary all
+    for r in ("upper", "lower"):
+        assert s["solver_time"][r] > float(np.sum(w[r]))
+    assert s["iteration"]["passes_total"] > 50
+
+
 def test_explicit_runs_record_no_iteration_residual(tmp_path):
     path = tmp_path / "r.h5"
     run(H=4e-3, coupling="x-t", order=0, results=ResultsWriter(path))

@@ -203,6 +203,7 @@ def test_run_with_iterative_coupling_on_the_railway_model(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "completed (240/240 macro steps)" in proc.stdout
+    assert "coupling iteration: " in proc.stdout and "0 step(s) not converged" in proc.stdout
     with h5py.File(path) as f:
         passes = f["steps/passes"][:]
         assert passes.min() >= 2 and passes.max() <= 20
