@@ -5,6 +5,7 @@
     railcosim run scenarios/quick.toml [--coupling x-t|x-x] [--scheme jacobi|gauss-seidel]
         [-H 1e-3] [--order 0|1|2] [--soil-preset soft|medium|hard]
         [--soil-integrator explicit|hht] [--soil-solver builtin|opensees] [-o FILE]
+        [--iteration none|constant|aitken|iqn-ils]
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
         [--keep-going] [--reference FILE ...] [--monolithic]
 
@@ -43,6 +44,7 @@ import click
 from protocol.errors import CosimError, InvalidArgument
 from protocol.security import client_security, client_security_options
 
+from .acceleration import ACCELERATIONS
 from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
 
 __all__ = [
@@ -268,6 +270,11 @@ def _with_security_options(f: Any) -> Any:
               help="Silence after which a server connection counts as lost (ZMTP heartbeat) "
               "[default: endpoints.heartbeat_timeout, 2 s]; remote servers need the same "
               "--heartbeat-timeout.")
+@click.option("--iteration", type=click.Choice(["none", *sorted(ACCELERATIONS)]),
+              default=None,
+              help="Iterate every macro step to convergence with this acceleration (implicit "
+              "coupling; the scenario's [iteration] keys kept), or 'none' for the explicit "
+              "coupling [default: the scenario's].")
 @click.option("--spin-wait", type=float, default=None, metavar="SECONDS",
               help="How long the master may busy-wait (yielding the CPU) for a fast server's "
               "reply before it blocks, 0 = never [default: endpoints.spin_wait, 0.002 s].")
@@ -288,7 +295,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
-                keep_going: bool, heartbeat_timeout: float | None, spin_wait: float | None,
+                keep_going: bool, iteration: str | None, heartbeat_timeout: float | None,
+                spin_wait: float | None,
                 wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
@@ -299,7 +307,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
               order=None if order is None else int(order), soil=soil_preset,
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
               soil_endpoint=soil_endpoint, heartbeat_timeout=heartbeat_timeout,
-              spin_wait=spin_wait,
+              spin_wait=spin_wait, iteration=iteration,
               results=None if out is None else str(out))
     if monolithic:
         from .reference import monolithic_unavailable

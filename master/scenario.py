@@ -698,6 +698,7 @@ class Scenario:
         soil_endpoint: str | None = None,
         heartbeat_timeout: float | None = None,
         spin_wait: float | None = None,
+        iteration: str | None = None,
         results: str | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and re-validated."""
@@ -715,6 +716,14 @@ class Scenario:
             new_ep = dataclasses.replace(self.endpoints, **ep_kw)
             new_out = (self.outputs if results is None
                        else dataclasses.replace(self.outputs, results=results))
+            new_it = self.iteration
+            if iteration == "none":
+                new_it = None
+            elif iteration is not None:  # an acceleration: the section's other keys kept
+                base = self.iteration or IterationSection()
+                new_it = dataclasses.replace(
+                    base, acceleration=iteration,
+                    reuse=base.reuse if iteration == "iqn-ils" else 0)
         except ScenarioError as exc:
             raise exc.located(self.source, None) from None
         soil_section = dict(_thaw(self.soil_section))
@@ -729,7 +738,7 @@ class Scenario:
         try:
             return _assemble(self.name, self.source, self.text, new_run, new_ep, new_out,
                              self.alarm, self.study, _thaw(self.vehicle_model), soil_section,
-                             self.iteration)
+                             new_it)
         except ScenarioError as exc:
             raise exc.located(self.source, None) from None
 

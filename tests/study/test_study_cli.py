@@ -293,6 +293,11 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert load_scenario(CI).with_overrides(heartbeat_timeout=9.0).endpoints.heartbeat_timeout \
         == 9.0
     assert load_scenario(CI).endpoints.spin_wait == 2e-3  # the protocol's default
+    it = load_scenario(CI).with_overrides(iteration="aitken").iteration
+    assert it is not None and it.acceleration == "aitken"
+    assert load_scenario(CI).with_overrides(iteration="none").iteration is None
+    r = CliRunner().invoke(main, ["run", str(CI), "--iteration", "newton"])
+    assert r.exit_code == 2 and "'newton' is not one of" in r.output
     assert load_scenario(CI).with_overrides(spin_wait=0.0).endpoints.spin_wait == 0.0
 
     with pytest.raises(ScenarioError, match=r"soil\.integrator\.kind"):

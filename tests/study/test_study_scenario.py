@@ -353,3 +353,9 @@ def test_iteration_section_reaches_the_run_config():
     assert sc.to_mapping()["iteration"]["acceleration"] == "aitken"
     # overrides (study, CLI) keep it
     assert sc.with_overrides(macro_step=2e-3).cosim_config().iteration == it
+    # --iteration swaps the acceleration and keeps the other keys; reuse is iqn-ils's only
+    q = parse_scenario(_base() + "[iteration]\ntolerance = 1e-6\nreuse = 3\n")
+    assert q.iteration.reuse == 3 and q.iteration.acceleration == "iqn-ils"
+    swapped = q.with_overrides(iteration="constant").cosim_config().iteration
+    assert swapped == IterationConfig(acceleration="constant", tolerance=1e-6, reuse=0)
+    assert q.with_overrides(iteration="none").cosim_config().iteration is None
