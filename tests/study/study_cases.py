@@ -57,11 +57,18 @@ def ci_scenario(integrator: str = "explicit", run_out: bool = False) -> Scenario
 @functools.cache
 def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
            integrator: str = "explicit", run_out: bool = False,
-           keep_going: bool = False) -> Results:
-    """One run of the CI scenario (cached), read back from its results file."""
+           keep_going: bool = False, iteration: str | None = None,
+           order: int | None = None) -> Results:
+    """One run of the CI scenario (cached), read back from its results file.
+
+    ``iteration``: an acceleration (implicit coupling, master.iteration) or None;
+    ``order``: the input order (default the scenario's).
+    """
     sc = ci_scenario(integrator, run_out).with_overrides(coupling=coupling, scheme=scheme,
-                                                         macro_step=H, soil=soil)
-    tag = f"{integrator}{'-runout' if run_out else ''}{'-kg' if keep_going else ''}"
+                                                         macro_step=H, soil=soil,
+                                                         iteration=iteration, order=order)
+    tag = (f"{integrator}{'-runout' if run_out else ''}{'-kg' if keep_going else ''}"
+           f"{f'-{iteration}' if iteration else ''}{f'-k{order}' if order is not None else ''}")
     path = _DIR / f"{sc.run_name}-{tag}.h5"
     eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
            "lower": LocalEndpoint(SoilSolver(), "soil")}

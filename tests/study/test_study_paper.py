@@ -86,6 +86,21 @@ def test_jacobi_xt_soft_is_flagged_unstable():
         _max_ground_velocity(res, 0.17, 0.19)
 
 
+def test_iterated_jacobi_xt_is_stable_where_the_explicit_one_is_not():
+    """Beyond the paper: the flagged configuration above (Jacobi X-T, H = 1e-3 s, soft
+    soil, HHT soil, run-out), every macro step iterated to convergence (IQN-ILS, input
+    order 1; master.iteration). The coupling no longer creates energy: the run completes,
+    the alarm finds it stable and the ground velocity decays after the pass as in the
+    Gauss-Seidel control (measured: 0.31 m/s at 0.17-0.19 s, 0.015 m/s after 0.40 s;
+    the explicit run reaches 10.5 m/s at 0.46 s). About a minute: 7 passes per step."""
+    res = ci_run("x-t", "jacobi", 1e-3, integrator="hht", run_out=True,
+                 iteration="iqn-ils", order=1)
+    assert res.status == "completed" and res.verdict is not None and res.verdict.stable
+    assert res.time[-1] == pytest.approx(0.47)
+    assert _max_ground_velocity(res, 0.40, 0.47) < 0.1 * _max_ground_velocity(res, 0.17, 0.19)
+    assert res.summary["iteration"]["unconverged_steps"] == 0
+
+
 def test_jacobi_xx_soft_is_stable_with_the_same_integrator():
     """Paper Figs. 7b, 11: the same run with X-X coupling stays stable (HHT soil, run-out):
     the ground velocity decays to about 1 % of its peak after the pass."""
