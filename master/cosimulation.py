@@ -7,9 +7,20 @@
     initialize(t0) both -> history <- outputs at t0
     for n in 0..N-1:  t_n = t0 + n*H   (exact count, no drift)
         scheme.advance(step n)          Jacobi: both at once; Gauss-Seidel: in order
-        history <- outputs at t_{n+1}; record; energy monitor; results file
-        instability alarm (optional): unstable -> stop here unless keep_going
+        history <- outputs at t_{n+1}
+        bookkeeping of step n, done while step n+1 computes (below):
+            energy monitor; record; results file; instability alarm (optional)
     finalize both
+
+Overlap. A step's bookkeeping does not change what the next step sends, so
+the master does it after the first request of step n+1 is out, before it
+waits for a reply (:attr:`MacroStep.idle`): on a fast solver pair it is a
+quarter of the master's time per step that the solvers no longer wait for
+(docs/performance.md). Nothing is lost: a step that fails, an interrupt and
+the end of the run all do the bookkeeping still pending first, so the
+results file holds every completed step. An unstable verdict on step n is
+thus known while step n+1 runs: the run stops after step n+1's replies,
+which are not recorded (the file ends at step n, as without the overlap).
 
 Start-up. An input of order k needs k+1 history points; at macro step n only
 n+1 exist. Extrapolating with fewer points at step 0 gives an input error
@@ -50,10 +61,12 @@ verdict (stable or not) in every case.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -143,6 +156,8 @@ class Cosimulation:
         self._configure: dict[str, Reply] = {}
         self._rollback = False
         self.iteration: CouplingIteration | None = None  # made fresh by each run
+        self._left_over: Callable[[], None] | None = None  # the last step's bookkeeping
+        self._stop_at: int | None = None  # the step the alarm stopped the run after
         # Solver time over every pass (repeated passes included) and its critical path
         # (Jacobi: the slower solver of each pass; Gauss-Seidel: both), for the summary.
         self._solver_time = dict.fromkeys(COUPLING_ROLES, 0.0)
@@ -299,7 +314,7 @@ class Cosimulation:
             history.commit(role, cfg.t0, initial[role])
         if self.results is not None:
             self.results.write_initial(cfg.t0, initial)
-        record = RunRecord(cfg.t0, initial)
+        record = self._record = RunRecord(cfg.t0, initial)
         self.monitor = EnergyMonitor(self.coupling)
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
@@ -314,30 +329,28 @@ class Cosimulation:
                 "reduced order (one-off O(H^2) error)"
             )
             iterate = False
-        bar = ProgressBar(
+        bar = self._bar = ProgressBar(
             cfg.n_steps, label=f"{cfg.scheme} {cfg.coupling} k={cfg.order}", enabled=self.progress
         )
+        # Each step's bookkeeping (record, energy monitor, results file, alarm, bar) is
+        # done while the solvers compute the next step (MacroStep.idle, module doc).
+        self._left_over = None
+        self._stop_at = None
         try:
             for n in range(cfg.n_steps):
                 passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
                 if cfg.iteration is not None:
                     passes = cfg.iteration.max_iterations
-                rec = self._macro_step(n, history, passes)
-                record.append(rec)
-                if self.alarm is None:
-                    bar.update(n + 1)
-                    continue
-                verdict = self.alarm.update(
-                    rec.t_next,
-                    coupling_series(rec.outputs),
-                    rec.monitor["residual"],
-                    rec.monitor["work_lower"],
-                )
-                bar.update(n + 1, note=self.alarm.indicator())
-                if not verdict.stable and not self.keep_going:
-                    log.warning("stopping after macro step %d: %s", n, verdict.describe())
-                    break
+                try:
+                    book = self._macro_step(n, history, passes)
+                finally:
+                    self._run_left_over()  # done during step n unless it failed first
+                if self._stop_at is not None:
+                    break  # step n - 1 was found unstable: step n is not recorded
+                self._left_over = book
+            self._run_left_over()
         finally:
+            self._left_over = None
             bar.close()
         summaries: dict[str, Any] = {}
         for role in COUPLING_ROLES:
@@ -349,7 +362,9 @@ class Cosimulation:
         )
         return record, summaries
 
-    def _macro_step(self, n: int, history: OutputHistory, passes: int) -> StepRecord:
+    def _macro_step(self, n: int, history: OutputHistory, passes: int) -> Callable[[], None]:
+        """Step n: the solvers advanced and the history committed. Returns the step's
+        bookkeeping (:meth:`_book`), which the caller runs while step n+1 computes."""
         cfg = self.config
         t = cfg.time(n)
         w0 = time.perf_counter()
@@ -359,10 +374,9 @@ class Cosimulation:
             raise with_step_context(exc, n) from exc
         start = {r: history.latest(r)[1] for r in COUPLING_ROLES}
         end = {r: dict(ms.replies[r].arrays) for r in COUPLING_ROLES}
-        monitor = self.monitor.update(t, cfg.H, ms.inputs_sent, start, end)
         for role in COUPLING_ROLES:
             history.commit(role, ms.t_next, end[role])
-        rec = StepRecord(
+        partial = StepRecord(
             n=n,
             t=t,
             H=cfg.H,
@@ -370,13 +384,42 @@ class Cosimulation:
             outputs=end,
             stats={r: ms.replies[r].stats for r in COUPLING_ROLES},
             passes=done,
-            monitor=monitor,
+            monitor={},
             coupling_residual=residual,
             master_wall_time=time.perf_counter() - w0,
         )
+        return functools.partial(self._book, partial, start)
+
+    def _book(self, partial: StepRecord, start: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+        """One step's bookkeeping: energy monitor (from the outputs at t_n, ``start``),
+        results file, record, alarm, progress bar. Sets ``_stop_at`` when the alarm finds
+        the run unstable and it is not to keep going."""
+        cfg = self.config
+        monitor = self.monitor.update(partial.t, cfg.H, partial.inputs, start, partial.outputs)
+        rec = dataclasses.replace(partial, monitor=monitor)
         if self.results is not None:
             self.results.append(rec)
-        return rec
+        self._record.append(rec)
+        bar = self._bar
+        if self.alarm is None:
+            bar.update(rec.n + 1)
+            return
+        verdict = self.alarm.update(
+            rec.t_next,
+            coupling_series(rec.outputs),
+            monitor["residual"],
+            monitor["work_lower"],
+        )
+        bar.update(rec.n + 1, note=self.alarm.indicator())
+        if not verdict.stable and not self.keep_going:
+            log.warning("stopping after macro step %d: %s", rec.n, verdict.describe())
+            self._stop_at = rec.n
+
+    def _run_left_over(self) -> None:
+        """The previous step's bookkeeping, if not done yet (MacroStep.idle calls this)."""
+        task, self._left_over = self._left_over, None
+        if task is not None:
+            task()
 
     def _passes(self, n: int, t: float, history: OutputHistory,
                 passes: int) -> tuple[MacroStep, int, float]:
@@ -409,6 +452,7 @@ class Cosimulation:
                 history=history,
                 endpoints=self.endpoints,
                 n_points=self._n_points,
+                idle=self._run_left_over,
             )
             self.scheme.advance(ms)
             walls = [ms.replies[r].stats.wall_time for r in COUPLING_ROLES]

@@ -5,13 +5,20 @@ and *which outputs* each one's inputs are built from; this object does the
 rest: builds the input samples with the extrapolation, talks to the
 endpoints (the only way the master reaches a solver), validates replies and
 keeps what was exchanged for the record.
+
+Overlap. ``idle`` is work the master has left over from the previous macro
+step (its record, energy monitor, results file, alarm: see
+:class:`master.cosimulation.Cosimulation`). It runs once, just before this
+step first waits for a reply, i.e. after the first request of the step is
+sent: the master does it while the solvers compute instead of keeping them
+waiting for it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -54,6 +61,7 @@ class MacroStep:
         history: OutputHistory,
         endpoints: Mapping[str, Endpoint],
         n_points: int,
+        idle: Callable[[], None] | None = None,
     ):
         self.n = n
         self.t = t
@@ -65,6 +73,7 @@ class MacroStep:
         self.history = history
         self.endpoints = endpoints
         self.n_points = n_points
+        self.idle = idle
         self.inputs_sent: dict[str, dict[str, np.ndarray]] = {}
         self.replies: dict[str, Reply] = {}
 
@@ -86,6 +95,7 @@ class MacroStep:
         return ep.send("step", args, inputs)
 
     def receive(self, role: str, request_id: int) -> Reply:
+        self.run_idle()
         return self.accept(role, self.endpoints[role].receive(request_id))
 
     def step(self, role: str, inputs: Mapping[str, np.ndarray]) -> Reply:
@@ -94,8 +104,15 @@ class MacroStep:
 
     def gather(self, pending: Mapping[str, int]) -> dict[str, Reply]:
         """Wait for several solvers at once (Jacobi)."""
+        self.run_idle()
         got = gather(self.endpoints, pending)
         return {r: self.accept(r, rep) for r, rep in got.items()}
+
+    def run_idle(self) -> None:
+        """Do the left-over work (module doc) now, if it is not done yet."""
+        task, self.idle = self.idle, None
+        if task is not None:
+            task()
 
     def publish(self, role: str, reply: Reply) -> None:
         """Make ``role``'s outputs at t+H available to the inputs built next."""
