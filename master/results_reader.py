@@ -125,6 +125,12 @@ class Results:
         return int(self.config.get("order", 0))
 
     @property
+    def iteration(self) -> str:
+        """The coupling iteration's acceleration ("iqn-ils", ...), "none" for explicit runs."""
+        it = self.config.get("iteration")
+        return str(it.get("acceleration", "?")) if isinstance(it, Mapping) else "none"
+
+    @property
     def soil(self) -> str:
         """The soil preset ("soft", "medium", "hard") or "custom"."""
         m = (self.scenario.get("soil") or {}).get("material", "?")

@@ -6,6 +6,7 @@
         [-H 1e-3 -H 1e-4] [--soil-preset soft ...] [-j JOBS] [-d OUT_DIR]
         [--monolithic/--no-monolithic] [--keep-going] [--soil-integrator explicit|hht]
         [--retries 1] [--resume] [--plot/--no-plot]
+        [--iteration none|constant|aitken|iqn-ils]
 
 The matrix is the scenario's ``[study]`` (default: the paper's, X-T/X-X x
 Jacobi/Gauss-Seidel x H = 1e-3/1e-4 s x soft/medium/hard), each list
@@ -23,8 +24,16 @@ path): one results file and one log per run (``<name>.h5``, ``<name>.log``),
 ``<soil>-monolithic.h5``, ``study.csv`` (:mod:`master.study_table`), also
 printed, and the paper's figures in ``figures/`` (``railcosim plot``).
 ``--resume`` keeps the runs whose results file is already there and finished
-("completed" or "unstable: ...", same coupling, scheme, H and soil) and runs
-only the others: an interrupted study goes on where it stopped.
+("completed" or "unstable: ...", same coupling, scheme, H, soil and
+iteration) and runs only the others: an interrupted study goes on where it
+stopped.
+
+``--iteration ACCELERATION`` makes every co-simulation run of the matrix,
+the paper's references included, iterate each macro step to convergence
+(implicit coupling, as ``railcosim run --iteration``; the scenario's
+``[iteration]`` keys kept), ``none`` runs them all explicit (the paper's);
+default: the scenario's ``[iteration]`` section, if any. The monolithic
+reference is not a co-simulation and is unaffected.
 
 A run that fails (exit status other than 0 or 3) is started again up to
 ``--retries`` times (default 1; the first failure is printed and kept in
@@ -47,12 +56,15 @@ import click
 
 from protocol.errors import InvalidArgument
 
+from .acceleration import ACCELERATIONS
 from .run_command import SOIL_INTEGRATORS, SOIL_SOLVERS, check_soil_solver
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
 __all__ = ["plan_jobs", "study_command"]
 
 log = logging.getLogger(__name__)
+
+_ACCELERATIONS = sorted(ACCELERATIONS)
 
 _RUN = (sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING",
         "run")
@@ -76,8 +88,10 @@ def plan_jobs(
     threads: int = 1,
     soil_integrator: str | None = None,
     soil_solver: str = "builtin",
+    iteration: str | None = None,
 ) -> list[Any]:
-    """The study's jobs (:class:`master.jobs.Job`), longest first."""
+    """The study's jobs (:class:`master.jobs.Job`), longest first. ``iteration``: an
+    acceleration or "none" passed to every co-simulation run (None: the scenario's)."""
     from .jobs import Job
 
     env = {k: str(threads) for k in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
@@ -92,6 +106,8 @@ def plan_jobs(
             argv += ["--soil-integrator", soil_integrator]
         if soil_solver != "builtin":
             argv += ["--soil-solver", soil_solver]
+        if iteration is not None:
+            argv += ["--iteration", iteration]
         jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env)))
     for soil in monolithic_soils:
         name = f"{soil}-monolithic"
@@ -115,8 +131,9 @@ def _spec(sc: Scenario, couplings: tuple[str, ...], schemes: tuple[str, ...],
         raise click.UsageError(str(exc.located(sc.source, None))) from None
 
 
-def _finished(path: Path, cases: tuple[RunCase, ...]) -> bool:
-    """A results file that ended ("completed"/"unstable") and is the run its name says."""
+def _finished(path: Path, cases: tuple[RunCase, ...], iteration: str = "none") -> bool:
+    """A results file that ended ("completed"/"unstable") and is the run its name says,
+    with the study's ``iteration`` (an acceleration or "none")."""
     from .results_reader import read_results
 
     if not path.exists():
@@ -130,7 +147,8 @@ def _finished(path: Path, cases: tuple[RunCase, ...]) -> bool:
     if res.kind != "cosimulation":
         return True  # the monolithic reference: its name says its soil
     want = {c.name: (c.coupling, c.scheme, c.macro_step, c.soil) for c in cases}.get(path.stem)
-    return want == (res.coupling, res.scheme, res.macro_step, res.soil)
+    return want == (res.coupling, res.scheme, res.macro_step, res.soil) and (
+        res.iteration == iteration)
 
 
 def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
@@ -207,18 +225,24 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
               help="Keep the finished results files already in OUT_DIR; run the others.")
 @click.option("--plot/--no-plot", default=True, show_default=True,
               help="Draw the paper's figures from the results.")
+@click.option("--iteration", type=click.Choice(["none", *_ACCELERATIONS]), default=None,
+              help="Iterate every macro step of every run to convergence with this "
+              "acceleration (implicit coupling), or 'none' for explicit runs [default: the "
+              "scenario's [iteration], else none].")
 @click.pass_context
 def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...],
                   schemes: tuple[str, ...], macro_steps: tuple[float, ...],
                   soils: tuple[str, ...], jobs: int | None, out_dir: Path | None,
                   monolithic: bool | None, keep_going: bool, soil_integrator: str | None,
-                  soil_solver: str, retries: int, resume: bool, plot: bool) -> None:
+                  soil_solver: str, retries: int, resume: bool, plot: bool,
+                  iteration: str | None) -> None:
     """Run the paper's study matrix and print the study table."""
     from .reference import monolithic_unavailable
     from .run_command import load
     from .study_table import format_table, study_rows, write_table
 
-    sc = load(scenario, soil_integrator=soil_integrator)
+    sc = load(scenario, soil_integrator=soil_integrator, iteration=iteration)
+    accel = "none" if sc.iteration is None else sc.iteration.acceleration
     check_soil_solver(soil_solver, sc)
     cases = _spec(sc, couplings, schemes, macro_steps, soils)
     out_dir = out_dir or sc.results_path.parent
@@ -239,12 +263,14 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
                      monolithic_soils=soils_used if use_mono else (),
                      monolithic_H=min(c.macro_step for c in cases), keep_going=keep_going,
                      threads=max(1, cores // parallel), soil_integrator=soil_integrator,
-                     soil_solver=soil_solver)
+                     soil_solver=soil_solver, iteration=iteration)
     click.echo(f"study {sc.name}: {len(cases)} runs"
+               f"{f' iterated ({accel})' if accel != 'none' else ''}"
                f"{f' + {len(soils_used)} monolithic' if use_mono else ''}, {parallel} at once, "
                f"into {out_dir}")
 
-    kept = {j.name: 0 for j in plan if resume and _finished(out_dir / f"{j.name}.h5", cases)}
+    kept = {j.name: 0 for j in plan
+            if resume and _finished(out_dir / f"{j.name}.h5", cases, accel)}
     if kept:
         click.echo(f"  kept {len(kept)} finished run(s): {', '.join(kept)}")
     try:

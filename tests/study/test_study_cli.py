@@ -95,6 +95,7 @@ def test_run_end_to_end(e2e):
     assert res.versions["railcosim"] and res.versions["protocol"] == [1, 0]
     assert res.scenario["name"] == "ci" and res.scenario["run"]["macro_step"] == 1e-3
     assert res.config["coupling"] == "x-t" and res.config["scheme"] == "gauss-seidel"
+    assert res.iteration == "none"
     with h5py.File(path) as f:  # every dataset says its unit
         missing = []
         f.visititems(lambda n, o: missing.append(n)
@@ -222,6 +223,7 @@ def test_run_with_iterative_coupling_on_the_railway_model(tmp_path):
     with h5py.File(jpath) as f:
         for v, a in gs.items():
             assert np.max(np.abs(f[v][:] - a)) < 1e-5 * np.max(np.abs(a)), v
+    assert read_results(path).iteration == read_results(jpath).iteration == "iqn-ils"
 
 
 def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
@@ -347,6 +349,43 @@ def test_study_passes_the_soil_solver_to_every_run_and_checks_it_first(tmp_path,
                                   "-d", str(tmp_path / "s")])
     assert r.exit_code == 2 and "drop one" in r.output, r.output
     assert not (tmp_path / "s").exists()
+
+
+def test_study_passes_the_iteration_to_every_run_and_resumes_only_matching_files(
+        tmp_path, no_servers, monkeypatch):
+    from master import results_reader
+    from master.scenario import load_scenario
+    from master.study import _finished, _spec, plan_jobs
+
+    sc = load_scenario(CI)
+    cases = _spec(sc, ("x-t",), ("jacobi",), (1e-3,), ("soft",))
+    plan = plan_jobs(CI, cases, tmp_path, iteration="iqn-ils", monolithic_soils=("soft",))
+    runs = [j for j in plan if "monolithic" not in j.name]
+    assert len(runs) == 2  # the case and the paper's reference it lacked
+    assert all(j.argv[-2:] == ("--iteration", "iqn-ils") for j in runs)
+    assert all("--iteration" not in j.argv for j in plan if "monolithic" in j.name)
+    assert all("--iteration" not in j.argv for j in plan_jobs(CI, cases, tmp_path))
+
+    # --resume keeps a finished file only if it was run with the study's iteration.
+    case = cases[0]
+
+    class Done:
+        status, kind = "completed", "cosimulation"
+        coupling, scheme, macro_step, soil = (case.coupling, case.scheme, case.macro_step,
+                                              case.soil)
+
+        def __init__(self, iteration):
+            self.iteration = iteration
+
+    path = tmp_path / f"{case.name}.h5"
+    path.write_bytes(b"")
+    for found, wanted, kept in [("none", "none", True), ("iqn-ils", "iqn-ils", True),
+                                ("none", "iqn-ils", False), ("aitken", "iqn-ils", False)]:
+        monkeypatch.setattr(results_reader, "read_results", lambda p, f=found: Done(f))
+        assert _finished(path, cases, wanted) is kept, (found, wanted)
+
+    r = CliRunner().invoke(main, ["study", str(CI), "--iteration", "newton"])
+    assert r.exit_code == 2 and "--iteration" in r.output, r.output
 
 
 def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
