@@ -37,7 +37,11 @@ finalize excluded on both sides). The overhead per step is that time minus the
 physics (the two solvers' ``Solver.step`` times, measured in both
 implementations, summed: Gauss-Seidel runs them one after the other).
 Reported: time per step, physics per step, overhead per step and the overhead
-ratio. Target: mosaik's overhead >= 10x railcosim's.
+ratio. Target: mosaik's overhead >= 10x railcosim's. Also, as a floor, the raw
+DEALER/ROUTER exchange of the same frames in the same pattern (no physics, no
+codec, no master: the row "raw ZeroMQ (floor)"): mosaik's overhead divided by
+it is the largest ratio any master exchanging over ZeroMQ could show on the
+machine, whatever it does in between.
 
 A breakdown without sockets follows part 1: the master alone (endpoints
 that answer at once) and the master plus the protocol's codec and runtime
@@ -494,9 +498,18 @@ def part2(steps: int, repeats: int) -> None:
     except ImportError:
         print("== part 2 skipped: mosaik is not installed (pip install -e '.[bench]')")
         return
+    from master.couplings import COUPLING_TYPES
     from protocol.spin import DEFAULT_SPIN_BUDGET
 
     H = 1e-3
+    # The floor: the same exchanges (the oscillator's frames, one point) with no work on
+    # either side. A master and servers that cost nothing would show this as overhead;
+    # mosaik's overhead over it bounds the ratio any ZeroMQ master can reach here.
+    ct = COUPLING_TYPES["x-t"]()
+    size = {r: 8 * sum(int(np.prod(variable_shape(v, 1))) for v in ct.inputs(r))
+            for r in ("upper", "lower")}
+    out = {r: [8 * int(np.prod(variable_shape(v, 1))) for v in ct.outputs(r)]
+           for r in ("upper", "lower")}
     for scheme in ("gauss-seidel", "jacobi"):
         print(f"== part 2: two-mass oscillator, {scheme}, ZOH, X-T, {steps} steps, H = {H}")
         runs = {"railcosim": DEFAULT_SPIN_BUDGET, "railcosim, spin_wait=0": 0.0}
@@ -507,6 +520,13 @@ def part2(steps: int, repeats: int) -> None:
                 rows[name].append((t_ours, p_ours))
             t_mosaik, p_mosaik, final = mosaik_run(steps, H, scheme)
             rows["mosaik"].append((t_mosaik, p_mosaik))
+            with contextlib.ExitStack() as stack:
+                raws = [stack.enter_context(spawn(
+                    [sys.executable, str(HERE), "serve-raw", *map(str, out[r])], raw=True))
+                    for r in ("upper", "lower")]
+                floor = np.median(raw_steps(raws, [size["upper"], size["lower"]], scheme,
+                                            steps, DEFAULT_SPIN_BUDGET))
+            rows.setdefault("raw ZeroMQ (floor)", []).append((floor, 0.0))
         # the same computation: mass 1 and mass 2 at t_end agree
         same = all(
             np.allclose(res.record.steps[-1].outputs[r][v], final[r][v], rtol=1e-9, atol=1e-12)
@@ -522,6 +542,10 @@ def part2(steps: int, repeats: int) -> None:
                   f"{over['mosaik'] / over[name]:11.1f}x")
         print(f"  overhead mosaik / railcosim = {over['mosaik'] / over['railcosim']:5.1f}x "
               f"(target >= 10x)   same final state: {same}")
+        floor = over["raw ZeroMQ (floor)"]
+        print(f"  ceiling: mosaik / raw exchange = {over['mosaik'] / floor:4.1f}x, the most a "
+              f"master of zero cost could show; railcosim / raw = "
+              f"{over['railcosim'] / floor:4.1f}x")
 
 
 def main(argv: list[str]) -> None:
