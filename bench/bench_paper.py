@@ -39,6 +39,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,8 +54,8 @@ from master.scenario import Scenario, load_scenario  # noqa: E402
 log = logging.getLogger("bench_paper")
 
 
-def soil_alone(sc: Scenario) -> float:
-    """Seconds for the soil solver alone over the run's macro steps (zero input)."""
+def soil_endpoint(sc: Scenario) -> tuple[Any, dict[str, np.ndarray]]:
+    """The scenario's soil in-process (LocalEndpoint), initialized; and a zero input."""
     from protocol.local import LocalEndpoint
     from protocol.solver import CouplingSpec
     from soil_server.solver import SoilSolver
@@ -67,7 +68,13 @@ def soil_alone(sc: Scenario) -> float:
                                     None))
     n = int(rep.result["n_points"])
     ep.initialize(cfg.t0)
-    zero = {"ballast_force": np.zeros((1, n))}
+    return ep, {"ballast_force": np.zeros((1, n))}
+
+
+def soil_alone(sc: Scenario) -> float:
+    """Seconds for the soil solver alone over the run's macro steps (zero input)."""
+    cfg = sc.cosim_config()
+    ep, zero = soil_endpoint(sc)
     w0 = time.perf_counter()
     for k in range(cfg.n_steps):
         ep.step(cfg.time(k), cfg.H, zero)

@@ -500,7 +500,10 @@ class SolverRuntime:
                 "args.tag",
                 f"at most {self.max_saved_states} saved states; reuse a tag to overwrite",
             )
-        saved[tag] = self.solver.save()
+        # The state this tag held is dropped now: the solver may reuse its buffers, so a
+        # failed save leaves no state under the tag (PROTOCOL.md 5.5), never a torn one.
+        previous = saved.pop(tag, None)
+        saved[tag] = self.solver.save(reuse=previous)
         return {"tag": tag, "t": self.solver.time}, {}
 
     def _op_restore(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:

@@ -215,7 +215,11 @@ class Solver(ABC):
     7. ``_save_impl()`` returns an object holding the complete state (copies,
        not views); ``_restore_impl(state)`` puts it back so that repeating a
        step after a restore is bit-identical. If you cannot, declare
-       ``rollback=False``.
+       ``rollback=False``. Optionally, ``_save_into(previous)`` does the same
+       reusing the buffers of ``previous``, a state this solver returned
+       earlier that is being discarded (the runtime passes the state it
+       overwrites under the same tag): large states then cost a copy, not an
+       allocation; the default ignores ``previous`` and calls ``_save_impl()``.
     8. Never block forever, never print to stdout, log through ``logging``.
        Never mutate an array after returning it in outputs (the runtime may
        still be sending it).
@@ -322,11 +326,14 @@ class Solver(ABC):
         result.stats.setdefault("wall_time", wall)
         return result
 
-    def save(self) -> Any:
+    def save(self, reuse: Any = None) -> Any:
+        """The complete state (rule 7). ``reuse``: a state this solver's ``save`` returned
+        before that the caller discards now; its buffers may be overwritten and returned."""
         self._require_running("save")
         if not self.capabilities.rollback:
             raise Unsupported("save", "this solver declared rollback=False")
-        return (self.time, dict(self.last_outputs), dict(self.counters), self._save_impl())
+        inner = self._save_impl() if reuse is None else self._save_into(reuse[3])
+        return (self.time, dict(self.last_outputs), dict(self.counters), inner)
 
     def restore(self, state: Any) -> None:
         self._require_running("restore")
@@ -367,6 +374,10 @@ class Solver(ABC):
 
     def _restore_impl(self, state: Any) -> None:
         raise Unsupported("restore", f"{type(self).__name__} does not implement save/restore")
+
+    def _save_into(self, previous: Any) -> Any:
+        """``_save_impl()`` reusing ``previous``'s buffers where it can (rule 7)."""
+        return self._save_impl()
 
     def _finalize_impl(self) -> dict[str, Any]:
         return {}

@@ -189,12 +189,16 @@ class ExplicitIntegrator(Integrator):
     def velocity(self) -> np.ndarray:
         return self.v.copy()
 
-    def save(self) -> Any:
-        return (
-            [a.copy() for a in (self.w, self.v, self.Kw, self.q, self.vq)],
-            self.count,
-            self.last_dt,
-        )
+    def save(self, reuse: Any = None) -> Any:
+        """The state (copies); ``reuse``: an earlier state whose arrays are overwritten."""
+        live = (self.w, self.v, self.Kw, self.q, self.vq)
+        if reuse is not None and _same_layout(reuse[0], live):
+            arrays = reuse[0]
+            for dst, src in zip(arrays, live, strict=True):
+                np.copyto(dst, src)
+        else:
+            arrays = [a.copy() for a in live]
+        return (arrays, self.count, self.last_dt)
 
     def restore(self, state: Any) -> None:
         arrays, count, last_dt = state
@@ -214,3 +218,10 @@ class ExplicitIntegrator(Integrator):
             "omega_max": math.sqrt(self.lambda_power),
             "damping_ratio_at_omega_max": 0.5 * self.beta * math.sqrt(self.lambda_power),
         }
+
+
+def _same_layout(saved: Any, live: tuple[np.ndarray, ...]) -> bool:
+    """``saved`` is a list of arrays shaped and typed like ``live`` (a state to reuse)."""
+    return (isinstance(saved, list) and len(saved) == len(live) and all(
+        isinstance(a, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype
+        and a.flags.writeable for a, b in zip(saved, live, strict=True)))

@@ -164,7 +164,15 @@ class HHTIntegrator(Integrator):
     def velocity(self) -> np.ndarray:
         return self._full(self.v)
 
-    def save(self) -> Any:
+    def save(self, reuse: Any = None) -> Any:
+        """The state (copies); ``reuse``: an earlier state whose arrays are overwritten."""
+        live = (self.u, self.v, self.a)
+        if reuse is not None and all(
+                isinstance(d, np.ndarray) and d.shape == x.shape and d.dtype == x.dtype
+                and d.flags.writeable for d, x in zip(reuse[:3], live, strict=True)):
+            for d, x in zip(reuse[:3], live, strict=True):
+                np.copyto(d, x)
+            return (*reuse[:3], self.count)
         return (self.u.copy(), self.v.copy(), self.a.copy(), self.count)
 
     def restore(self, state: Any) -> None:

@@ -91,7 +91,9 @@ class Integrator(ABC):
         """Full velocity field (3, nz, ny, nx) at the current time (a copy)."""
 
     @abstractmethod
-    def save(self) -> Any: ...
+    def save(self, reuse: Any = None) -> Any:
+        """The complete state (copies). ``reuse``: a state this integrator saved before,
+        being discarded: its buffers may be overwritten and returned."""
 
     @abstractmethod
     def restore(self, state: Any) -> None: ...

@@ -282,6 +282,10 @@ class SoilSolver(Solver):
         _, integ, _ = self._running()
         return (integ.save(), self._steps)
 
+    def _save_into(self, previous: Any) -> Any:
+        _, integ, _ = self._running()
+        return (integ.save(reuse=previous[0]), self._steps)
+
     def _restore_impl(self, state: Any) -> None:
         _, integ, _ = self._running()
         inner, steps = state

@@ -393,6 +393,39 @@ def test_save_restore_is_bit_identical_and_tags_are_bounded():
     assert raw("save", {"tag": "n1"}).ok  # overwriting is fine
 
 
+def test_saving_a_tag_again_hands_its_old_state_to_the_solver_and_a_failed_save_keeps_none():
+    """The runtime passes the state a tag held to Solver.save(reuse=...) (rule 7: buffers
+    reused, not reallocated); a save that fails leaves no state under the tag (PROTOCOL.md
+    5.5), since a reused one may be half overwritten: restore then says UNKNOWN_TAG."""
+    from protocol.errors import SolverFailure
+
+    class Recording(DecaySolver):
+        def __init__(self):
+            super().__init__()
+            self.previous = []
+            self.fail = False
+
+        def _save_into(self, previous):
+            self.previous.append(previous)
+            if self.fail:
+                raise SolverFailure("save failed: disk full (test)")
+            return super()._save_into(previous)
+
+    raw = Raw(SolverRuntime(Recording()))
+    solver = raw.runtime.solver
+    _to_state(raw, State.RUNNING)
+    assert raw("save", {"tag": "a"}).ok and solver.previous == []  # new tag: nothing to reuse
+    first = raw.runtime._session.saved["a"]
+    assert raw("save", {"tag": "b"}).ok and solver.previous == []
+    assert raw("save", {"tag": "a"}).ok and solver.previous == [first[3]]
+    solver.fail = True
+    rep = raw("save", {"tag": "a"})
+    assert rep.error["code"] == ErrorCode.SOLVER_FAILURE
+    rep = raw("restore", {"tag": "a"})
+    assert rep.error["code"] == ErrorCode.UNKNOWN_TAG
+    assert raw("restore", {"tag": "b"}).ok  # other tags untouched
+
+
 def test_local_endpoint_raises_the_two_families_with_context():
     ep = LocalEndpoint(DecaySolver(), "decay-1")
     ep.hello()

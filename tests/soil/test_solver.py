@@ -198,6 +198,45 @@ def test_save_restore_bit_identical(kind, coupling):
 
 
 @pytest.mark.parametrize("kind", ["explicit", "hht"])
+def test_a_save_that_reuses_a_discarded_state_is_exact_and_allocates_nothing(kind):
+    """save(reuse=old) (what the runtime does when a tag is saved again) copies into old's
+    buffers instead of allocating (bench: 4.5 -> 1.6 ms at paper scale), and restoring it
+    is as exact as restoring a fresh save: both repeat the same steps bit for bit."""
+    s = SoilSolver()
+    s.configure(model(integrator__kind=kind), XT)
+    s.initialize(0.0)
+    run(s, 2, value=(0.0, 2e4, 0.0))
+    old = s.save()
+    old_arrays = [a for a in _state_arrays(old)]
+    run(s, 2, t0=2 * H, value=(0.0, 1e4, 0.0))
+    fresh = s.save()
+    reused = s.save(reuse=old)
+    new_arrays = _state_arrays(reused)
+    assert len(new_arrays) == len(old_arrays) >= 3
+    assert all(a is b for a, b in zip(new_arrays, old_arrays, strict=True))  # no allocation
+    for a, b in zip(new_arrays, _state_arrays(fresh), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert reused[0] == fresh[0] == pytest.approx(4 * H)
+    first = run(s, 2, t0=4 * H, value=(0.0, -1e4, 0.0))
+    s.restore(reused)
+    second = run(s, 2, t0=4 * H, value=(0.0, -1e4, 0.0))
+    s.restore(fresh)
+    third = run(s, 2, t0=4 * H, value=(0.0, -1e4, 0.0))
+    for a, b, c in zip(first, second, third, strict=True):
+        np.testing.assert_array_equal(a["ground_motion"], b["ground_motion"])
+        np.testing.assert_array_equal(a["ground_motion"], c["ground_motion"])
+    assert np.abs(first[-1]["ground_motion"]).max() > 0
+
+
+def _state_arrays(state):
+    """The integrator's arrays inside a SoilSolver.save() state."""
+    inner = state[3][0]  # (integrator state, steps)
+    arrays = inner[0] if isinstance(inner[0], list) else inner[:3]
+    assert all(isinstance(a, np.ndarray) for a in arrays) and arrays[0].size > 100
+    return list(arrays)
+
+
+@pytest.mark.parametrize("kind", ["explicit", "hht"])
 def test_microsteps_land_on_the_macro_step_and_receivers_sample_them(kind):
     s = SoilSolver()
     s.configure(model(integrator__kind=kind), XT)
