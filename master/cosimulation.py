@@ -20,7 +20,9 @@ quarter of the master's time per step that the solvers no longer wait for
 the end of the run all do the bookkeeping still pending first, so the
 results file holds every completed step. An unstable verdict on step n is
 thus known while step n+1 runs: the run stops after step n+1's replies,
-which are not recorded (the file ends at step n, as without the overlap).
+which are not recorded (the file ends at step n, as without the overlap);
+if step n+1 fails instead (a solver diverging, as unstable runs do), the run
+still ends on the verdict, the failure logged.
 
 Start-up. An input of order k needs k+1 history points; at macro step n only
 n+1 exist. Extrapolating with fewer points at step 0 gives an input error
@@ -341,13 +343,8 @@ class Cosimulation:
                 passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
                 if cfg.iteration is not None:
                     passes = cfg.iteration.max_iterations
-                try:
-                    book = self._macro_step(n, history, passes)
-                finally:
-                    self._run_left_over()  # done during step n unless it failed first
-                if self._stop_at is not None:
-                    break  # step n - 1 was found unstable: step n is not recorded
-                self._left_over = book
+                if not self._advance(n, history, passes):
+                    break
             self._run_left_over()
         finally:
             self._left_over = None
@@ -361,6 +358,28 @@ class Cosimulation:
             "run done: %d macro steps, energy residual %.3g J", record.n_done, self.monitor.residual
         )
         return record, summaries
+
+    def _advance(self, n: int, history: OutputHistory, passes: int) -> bool:
+        """Step n, step n-1's bookkeeping done meanwhile; False when the run stops here
+        (step n-1 was found unstable; step n is then not recorded)."""
+        try:
+            book = self._macro_step(n, history, passes)
+        except RunError as exc:
+            self._run_left_over()  # step n-1's, if step n failed before its wait
+            if self._stop_at is None:
+                raise
+            # Step n only ran because step n-1's verdict came while it was out: an
+            # unstable run may well fail there (a solver diverging). The run ends on the
+            # verdict, as it would have without the overlap.
+            log.warning("macro step %d, sent before the verdict on step %d, failed "
+                        "(not recorded): %s", n, self._stop_at, exc)
+            return False
+        finally:
+            self._run_left_over()  # done during step n unless it failed first
+        if self._stop_at is not None:
+            return False
+        self._left_over = book
+        return True
 
     def _macro_step(self, n: int, history: OutputHistory, passes: int) -> Callable[[], None]:
         """Step n: the solvers advanced and the history committed. Returns the step's

@@ -64,6 +64,36 @@ def test_unstable_run_stops_early_with_the_verdict(tmp_path):
     assert {ep.runtime.state.value for ep in eps.values()} == {"FINALIZED"}
 
 
+def test_a_solver_failing_on_the_step_after_the_verdict_still_ends_the_run_as_unstable(
+        tmp_path):
+    """The verdict on step n comes while step n+1 is already out (the master books a step
+    while the next one computes): if a solver then fails, diverging as unstable runs do,
+    the run ends on the verdict, exactly as if step n+1 had not been sent."""
+    from protocol.errors import Divergence
+
+    first, _, _ = _oscillator(tmp_path, keep_going=False)
+    n_stop = first.record.n_done  # the steps 0 .. n_stop - 1 were recorded
+
+    class DivergesAfterTheVerdict(OscillatorSolver):
+        def _step_impl(self, t, H, inputs):
+            if round(t / H) >= n_stop:
+                raise Divergence(f"|v| beyond the bound at t = {t + H:.3f} s (test)", t=t + H)
+            return super()._step_impl(t, H, inputs)
+
+    cfg = CosimConfig(t_end=10.0, H=0.02, coupling="x-t", scheme="jacobi", order=0,
+                      models={"upper": MODEL, "lower": MODEL})
+    eps = {"upper": LocalEndpoint(OscillatorSolver(), "mass-upper"),
+           "lower": LocalEndpoint(DivergesAfterTheVerdict(), "mass-lower")}
+    path = tmp_path / "diverging.h5"
+    result = Cosimulation(cfg, eps, results=ResultsWriter(path), scenario={"name": "osc"},
+                          progress=False, alarm=InstabilityAlarm(AlarmCriteria(window=2.0)),
+                          ).run()
+    assert result.status == first.status and result.record.n_done == n_stop
+    res = read_results(path)
+    assert res.status == first.status and res.time.size == n_stop + 1
+    assert {ep.runtime.state.value for ep in eps.values()} == {"FINALIZED"}
+
+
 def test_keep_going_runs_to_the_end(tmp_path):
     result, path, _ = _oscillator(tmp_path, keep_going=True)
     assert not result.verdict.stable and not result.stopped_early
