@@ -9,6 +9,12 @@ of the same quantities assembled on a 3 x 3 x 3-node box (2 x 2 x 2 elements)
 of the same spacing, whose node (ti, tj, tk) *is* the node of that type.
 The kernels therefore use tables of the model itself, not a re-derivation.
 
+A mesh graded in depth (:attr:`BoxMesh.z_nodes`) has one table row per node
+*level* k instead of three z-types: the row of level k is read off a
+3 x 3 x 3-node box whose two element layers are the layers around level k
+(:func:`mesh_tables`); the kernels tell the two kinds apart by the tables'
+first dimension (3 or nz). x and y keep their three types.
+
 :func:`assemble_stiffness` is the textbook element-by-element assembly (the
 independent reference the tests compare the kernels with); production code
 builds CSR from the stencil tables (:func:`stiffness_csr`), which needs no
@@ -28,18 +34,26 @@ from .kernels import interior_zero_pattern_holds, stencil_to_csr
 from .mesh import BoxMesh
 from .parameters import Material
 
-__all__ = ["TypeTables", "assemble_stiffness", "lumped_mass", "stiffness_csr", "type_tables"]
+__all__ = ["TypeTables", "assemble_stiffness", "lumped_mass", "mesh_tables", "stiffness_csr",
+           "type_tables"]
 
 
 def assemble_stiffness(mesh: BoxMesh, material: Material) -> sp.csr_matrix:
     """K by the element loop: sum over elements of P_e^T K_e P_e (no constraints applied)."""
-    Ke = hex_stiffness(mesh.h, material.lam, material.mu)
-    conn = mesh.element_nodes()  # (ne, 8)
+    conn = mesh.element_nodes()  # (ne, 8), element layers (k) slowest
     N = mesh.n_nodes
     edofs = np.concatenate([conn + c * N for c in range(3)], axis=1)  # (ne, 24) comp-major
     rows = np.repeat(edofs, 24, axis=1).ravel()
     cols = np.tile(edofs, (1, 24)).ravel()
-    data = np.tile(Ke.ravel(), conn.shape[0])
+    if mesh.graded:  # one element matrix per layer
+        per_layer = (mesh.nx - 1) * (mesh.ny - 1)
+        data = np.concatenate([
+            np.tile(hex_stiffness((mesh.h[0], mesh.h[1], float(dz)), material.lam,
+                                  material.mu).ravel(), per_layer)
+            for dz in mesh.spacing(2)])
+    else:
+        Ke = hex_stiffness(mesh.h, material.lam, material.mu)
+        data = np.tile(Ke.ravel(), conn.shape[0])
     K = sp.coo_matrix((data, (rows, cols)), shape=(mesh.n_dofs, mesh.n_dofs)).tocsr()
     K.sum_duplicates()
     return K
@@ -47,6 +61,18 @@ def assemble_stiffness(mesh: BoxMesh, material: Material) -> sp.csr_matrix:
 
 def lumped_mass(mesh: BoxMesh, material: Material) -> np.ndarray:
     """Row-sum lumped mass (3, nz, ny, nx): each element gives rho*V/8 to each of its nodes."""
+    if mesh.graded:
+        m_layer = np.array([hex_lumped_mass((mesh.h[0], mesh.h[1], float(dz)), material.rho)
+                            for dz in mesh.spacing(2)])
+        per_level = np.zeros(mesh.nz)
+        per_level[:-1] += m_layer  # the layer above a level...
+        per_level[1:] += m_layer  # ...and the one below
+        cxy = np.zeros((mesh.ny, mesh.nx))
+        for b in (0, 1):
+            for a in (0, 1):
+                cxy[b : mesh.ny - 1 + b, a : mesh.nx - 1 + a] += 1.0
+        m = per_level[:, None, None] * cxy[None]
+        return np.broadcast_to(m, mesh.shape).copy()
     m_e = hex_lumped_mass(mesh.h, material.rho)
     count = np.zeros((mesh.nz, mesh.ny, mesh.nx))
     for c in (0, 1):
@@ -75,7 +101,36 @@ class TypeTables:
 
 def type_tables(h: tuple[float, float, float], material: Material, faces: Faces) -> TypeTables:
     """The tables for spacing ``h``, read off a 3 x 3 x 3-node box (see module docstring)."""
-    tiny = BoxMesh((0.0, 0.0, 0.0), h, (3, 3, 3))
+    S, mass, dash, cons = _tiny_tables(BoxMesh((0.0, 0.0, 0.0), h, (3, 3, 3)), material, faces)
+    return TypeTables(S, mass, dash, cons, interior_zero_pattern_holds(S))
+
+
+def mesh_tables(mesh: BoxMesh, material: Material, faces: Faces) -> TypeTables:
+    """The kernels' tables for ``mesh``: :func:`type_tables` if uniform, else one row per
+    z level (module docstring), each read off the 3 x 3 x 3-node box of its two layers."""
+    if not mesh.graded:
+        return type_tables(mesh.h, material, faces)
+    z = mesh.axis(2)
+    nz = mesh.nz
+    rows = []
+    for k in range(nz):
+        if k == 0:  # the bottom level sees the layer above only: the node of type 0
+            zt, tk = (z[0], z[1], 2.0 * z[1] - z[0]), 0
+        elif k == nz - 1:  # the surface sees the layer below only: type 2
+            zt, tk = (2.0 * z[k - 1] - z[k], z[k - 1], z[k]), 2
+        else:
+            zt, tk = (z[k - 1], z[k], z[k + 1]), 1
+        tiny = BoxMesh((0.0, 0.0, zt[0]), (mesh.h[0], mesh.h[1], zt[2] - zt[1]), (3, 3, 3),
+                       tuple(float(v) for v in zt))
+        rows.append([t[tk] for t in _tiny_tables(tiny, material, faces)])
+    S, mass, dash, cons = (np.ascontiguousarray(np.stack([r[i] for r in rows]))
+                           for i in range(4))
+    return TypeTables(S, mass, dash, cons, interior_zero_pattern_holds(S))
+
+
+def _tiny_tables(tiny: BoxMesh, material: Material, faces: Faces
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stencil, mass, dashpot and constraint rows of the 27 nodes of a 3 x 3 x 3-node box."""
     K = assemble_stiffness(tiny, material).toarray()
     S = np.zeros((3, 3, 3, 3, 3, 3, 3, 3))
     for tk in range(3):
@@ -94,13 +149,7 @@ def type_tables(h: tuple[float, float, float], material: Material, faces: Faces)
     mass = lumped_mass(tiny, material)[0]
     dash = np.moveaxis(dashpot_diagonal(tiny, faces, material), 0, -1)
     cons = np.moveaxis(constrained_mask(tiny, faces), 0, -1)
-    return TypeTables(
-        S,
-        mass.copy(),
-        np.ascontiguousarray(dash),
-        np.ascontiguousarray(cons),
-        interior_zero_pattern_holds(S),
-    )
+    return S, mass.copy(), np.ascontiguousarray(dash), np.ascontiguousarray(cons)
 
 
 def axis_types(n: int) -> np.ndarray:
@@ -110,9 +159,14 @@ def axis_types(n: int) -> np.ndarray:
     return t
 
 
+def level_index(mesh: BoxMesh) -> np.ndarray:
+    """Row of the tables for each z level: its type (uniform) or the level (graded)."""
+    return np.arange(mesh.nz) if mesh.graded else axis_types(mesh.nz)
+
+
 def expand(mesh: BoxMesh, table: np.ndarray) -> np.ndarray:
     """Broadcast a per-type table [tk, tj, ti, ...] to the nodes: (nz, ny, nx, ...)."""
-    tk, tj, ti = axis_types(mesh.nz), axis_types(mesh.ny), axis_types(mesh.nx)
+    tk, tj, ti = level_index(mesh), axis_types(mesh.ny), axis_types(mesh.nx)
     return table[tk[:, None, None], tj[None, :, None], ti[None, None, :]]
 
 

@@ -111,6 +111,11 @@ def dashpot_diagonal(mesh: BoxMesh, faces: Faces, material: Material) -> np.ndar
     rho_cp = material.rho * material.c_p
     rho_cs = material.rho * material.c_s
     w = [_edge_weights(mesh.n[d]) * mesh.h[d] for d in range(3)]
+    if mesh.graded:  # tributary depth: half of each adjacent layer
+        dz = mesh.spacing(2)
+        w[2] = np.zeros(mesh.nz)
+        w[2][:-1] += 0.5 * dz
+        w[2][1:] += 0.5 * dz
     for face, kind in faces.items():
         if kind != "absorbing":
             continue

@@ -57,7 +57,16 @@ def _type(i, n):
 
 
 @njit(inline="always")
-def _interior_line(w, o0, o1, o2, S, k, j, nx):  # pragma: no cover - compiled
+def _level(k, nz, rows):
+    """Table row of z level k: its type for per-type tables (3 rows), else k itself
+    (a mesh graded in depth has one row per level; with nz = 3 the two agree)."""
+    if rows == 3:
+        return _type(k, nz)
+    return k
+
+
+@njit(inline="always")
+def _interior_line(w, o0, o1, o2, S, lk, k, j, nx):  # pragma: no cover - compiled
     """K w on an interior x-line (tj = tk = 1) with the interior stencil's zero blocks skipped.
 
     For one homogeneous isotropic material on a uniform grid the interior 27-point
@@ -72,9 +81,9 @@ def _interior_line(w, o0, o1, o2, S, k, j, nx):  # pragma: no cover - compiled
             w0 = w[0, k + dk, j + dj]
             w1 = w[1, k + dk, j + dj]
             w2 = w[2, k + dk, j + dj]
-            a = S[1, 1, 1, dk + 1, dj + 1, 0]
-            b = S[1, 1, 1, dk + 1, dj + 1, 1]
-            c = S[1, 1, 1, dk + 1, dj + 1, 2]
+            a = S[lk, 1, 1, dk + 1, dj + 1, 0]
+            b = S[lk, 1, 1, dk + 1, dj + 1, 1]
+            c = S[lk, 1, 1, dk + 1, dj + 1, 2]
             if dk == 0 and dj == 0:
                 a00, a11, a22 = a[0, 0], a[1, 1], a[2, 2]
                 b00, b11, b22 = b[0, 0], b[1, 1], b[2, 2]
@@ -204,6 +213,7 @@ def stencil_apply(w, out, S, sparse_interior):  # pragma: no cover - compiled
         j = line - k * ny
         tk = _type(k, nz)
         tj = _type(j, ny)
+        lk = _level(k, nz, S.shape[0])
         o0 = out[0, k, j]
         o1 = out[1, k, j]
         o2 = out[2, k, j]
@@ -212,13 +222,13 @@ def stencil_apply(w, out, S, sparse_interior):  # pragma: no cover - compiled
         o2[:] = 0.0
         fast = sparse_interior and tk == 1 and tj == 1
         if fast:
-            _interior_line(w, o0, o1, o2, S, k, j, nx)
+            _interior_line(w, o0, o1, o2, S, lk, k, j, nx)
         for dk in range(max(-1, -k), min(2, nz - k)):
             for dj in range(max(-1, -j), min(2, ny - j)):
                 w0 = w[0, k + dk, j + dj]
                 w1 = w[1, k + dk, j + dj]
                 w2 = w[2, k + dk, j + dj]
-                st = S[tk, tj]
+                st = S[lk, tj]
                 if not fast:
                     _general_interior(w0, w1, w2, o0, o1, o2, st[1, dk + 1, dj + 1], nx)
                 _end_nodes(w0, w1, w2, o0, o1, o2, st[0, dk + 1, dj + 1], st[2, dk + 1, dj + 1], nx)
@@ -237,7 +247,7 @@ def explicit_update(Kw, v, w, A1, A2, beta, dt, vbound, bad):  # pragma: no cove
     for line in prange(nz * ny):
         k = line // ny
         j = line - k * ny
-        tk = _type(k, nz)
+        tk = _level(k, nz, A1.shape[0])
         tj = _type(j, ny)
         flag = False
         for c in range(3):
@@ -303,7 +313,7 @@ def stencil_count(S, nx, ny, nz, tol):  # noqa: C901  (flat loops for numba)
     counts = np.zeros(3 * N, dtype=np.int64)
     for a in range(3):
         for k in range(nz):
-            tk = _type(k, nz)
+            tk = _level(k, nz, S.shape[0])
             for j in range(ny):
                 tj = _type(j, ny)
                 for i in range(nx):
@@ -334,7 +344,7 @@ def stencil_fill(S, nx, ny, nz, tol, indptr, indices, data):  # pragma: no cover
         rest = line - a * nz * ny
         k = rest // ny
         j = rest - k * ny
-        tk = _type(k, nz)
+        tk = _level(k, nz, S.shape[0])
         tj = _type(j, ny)
         for i in range(nx):
             ti = _type(i, nx)
@@ -398,16 +408,18 @@ def csr_matvec(indptr, indices, data, x, out):  # pragma: no cover - compiled
 def interior_zero_pattern_holds(S: np.ndarray) -> bool:
     """True when the interior stencil has the zero blocks :func:`_interior_line` skips."""
     tol = 1e-12 * float(np.abs(S).max())
-    inner = S[1, 1, 1]
-    for dk in range(3):
-        for dj in range(3):
-            for di in range(3):
-                off = (di != 1, dj != 1, dk != 1)  # offset along x, y, z
-                blk = inner[dk, dj, di]
-                for a in range(3):
-                    for b in range(3):
-                        if a != b and not (off[a] and off[b]) and abs(blk[a, b]) > tol:
-                            return False
+    # Interior rows: type 1 of per-type tables; every level but the ends when graded.
+    for lk in ([1] if S.shape[0] == 3 else range(1, S.shape[0] - 1)):
+        inner = S[lk, 1, 1]
+        for dk in range(3):
+            for dj in range(3):
+                for di in range(3):
+                    off = (di != 1, dj != 1, dk != 1)  # offset along x, y, z
+                    blk = inner[dk, dj, di]
+                    for a in range(3):
+                        for b in range(3):
+                            if a != b and not (off[a] and off[b]) and abs(blk[a, b]) > tol:
+                                return False
     return True
 
 

@@ -1,7 +1,10 @@
-"""Structured box mesh of 8-node hexahedra (uniform spacing per axis).
+"""Structured box mesh of 8-node hexahedra (uniform spacing per axis, or graded in depth).
 
 Nodes sit on a tensor grid x_i = x0 + i*hx (i < nx), y_j = y0 + j*hy,
 z_k = z0 + k*hz, with k = nz-1 the ground surface z = 0 and k = 0 the bottom.
+A mesh *graded in depth* gives the node depths z_k explicitly (``z_nodes``,
+increasing): element layer k spans [z_k, z_{k+1}]; ``h[2]`` is then the top
+layer's thickness (the finest, at the ground surface) and x, y stay uniform.
 Node number n = (k*ny + j)*nx + i; a nodal field is stored component-major as
 an array of shape (3, nz, ny, nx), so DOF number = c*n_nodes + n
 (c = 0, 1, 2 for x, y, z). Element (i, j, k) has the nodes (i+a, j+b, k+c),
@@ -29,12 +32,32 @@ class BoxMesh:
     origin: tuple[float, float, float]
     h: tuple[float, float, float]
     n: tuple[int, int, int]
+    #: Node depths z_0 < ... < z_{nz-1} of a mesh graded in depth; None: uniform hz.
+    z_nodes: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if any(int(v) < 3 for v in self.n):
             raise InvalidArgument(
                 "model.mesh", f"the box needs at least 2 elements along each axis, got {self.n}"
             )
+        z = self.z_nodes
+        if z is not None:
+            dz = np.diff(np.asarray(z, dtype=float))
+            if len(z) != self.n[2] or not (dz > 0).all() or z[0] != self.origin[2]:
+                raise InvalidArgument(
+                    "model.mesh", f"graded depths must be {self.n[2]} increasing values from "
+                    f"z0 = {self.origin[2]}, got {z!r}")
+
+    @property
+    def graded(self) -> bool:
+        """True when the element layers are not all of one thickness (``z_nodes``)."""
+        return self.z_nodes is not None
+
+    def spacing(self, d: int) -> np.ndarray:
+        """Element lengths along axis d (n[d] - 1 of them)."""
+        if d == 2 and self.z_nodes is not None:
+            return np.diff(np.asarray(self.z_nodes, dtype=float))
+        return np.full(self.n[d] - 1, self.h[d])
 
     @property
     def nx(self) -> int:
@@ -67,12 +90,15 @@ class BoxMesh:
 
     def axis(self, d: int) -> np.ndarray:
         """Node coordinates along axis d (0 = x, 1 = y, 2 = z)."""
+        if d == 2 and self.z_nodes is not None:
+            return np.asarray(self.z_nodes, dtype=float)
         return self.origin[d] + self.h[d] * np.arange(self.n[d])
 
     @property
     def extent(self) -> tuple[tuple[float, float], ...]:
         return tuple(
-            (self.origin[d], self.origin[d] + self.h[d] * (self.n[d] - 1)) for d in range(3)
+            (self.origin[d], float(self.axis(d)[-1]) if d == 2 and self.graded
+             else self.origin[d] + self.h[d] * (self.n[d] - 1)) for d in range(3)
         )
 
     def node(self, i: int, j: int, k: int) -> int:
@@ -95,11 +121,13 @@ class BoxMesh:
 
     def refined(self, factor: int = 2) -> BoxMesh:
         """The same box with every element split ``factor`` times along each axis."""
-        return BoxMesh(
-            self.origin,
-            tuple(v / factor for v in self.h),
-            tuple((v - 1) * factor + 1 for v in self.n),
-        )
+        n = tuple((v - 1) * factor + 1 for v in self.n)
+        z = None
+        if self.z_nodes is not None:
+            zz = np.asarray(self.z_nodes, dtype=float)
+            frac = np.arange(factor) / factor
+            z = tuple([*(zz[:-1, None] + np.diff(zz)[:, None] * frac).ravel(), zz[-1]])
+        return BoxMesh(self.origin, tuple(v / factor for v in self.h), n, z)  # type: ignore[arg-type]
 
 
 def element_size_for(
@@ -144,5 +172,28 @@ def build_mesh(material: Material, mesh: MeshParameters, track: TrackParameters)
     else:
         x0, nx = -n_hi * hx, 2 * n_hi + 1
     ny = _count(mesh.half_width, hy) + 1
-    nz = _count(mesh.depth, hz) + 1
-    return BoxMesh((x0, 0.0, -(nz - 1) * hz), (hx, hy, hz), (nx, ny, nz))
+    if mesh.grade_below is None:
+        nz = _count(mesh.depth, hz) + 1
+        return BoxMesh((x0, 0.0, -(nz - 1) * hz), (hx, hy, hz), (nx, ny, nz))
+    depths = graded_depths(hz, mesh.depth, mesh.grade_below, mesh.grade_ratio,
+                           mesh.grade_max if mesh.grade_max is not None else 4.0 * hz)
+    z = tuple(float(v) for v in -depths[::-1])
+    return BoxMesh((x0, 0.0, z[0]), (hx, hy, hz), (nx, ny, len(z)), z)
+
+
+def graded_depths(hz: float, depth: float, below: float, ratio: float,
+                  h_max: float) -> np.ndarray:
+    """Node depths 0 = d_0 < d_1 < ... (m, increasing downward) of a depth-graded box:
+    layers of ``hz`` down to ``below`` (whole layers, rounded up), then each ``ratio``
+    times the one above, capped at ``h_max``, until ``depth`` is reached or passed."""
+    if h_max < hz:
+        raise InvalidArgument("model.mesh.grade_max",
+                              f"must be >= the element size hz = {hz} m, got {h_max!r}")
+    d = [0.0]
+    for _ in range(_count(below, hz)):
+        d.append(d[-1] + hz)
+    t = hz
+    while d[-1] < depth - 1e-9 * depth:
+        t = min(t * ratio, h_max)
+        d.append(d[-1] + t)
+    return np.asarray(d)

@@ -122,6 +122,15 @@ class MeshParameters:
     ``DEFAULT_ELEMENT_SIZE``. The defaults (x margin 6 m, half-width 24 m,
     depth 15 m, h = 0.3 m) read PPV out to 20 m with 4 m to the absorbing face.
     ``memory_limit`` (bytes) caps the allocation; default 80 % of the free memory.
+
+    Grading in depth (off by default): with ``grade_below`` = d (m), the element
+    layers keep the thickness hz down to depth d, then each layer is
+    ``grade_ratio`` times thicker than the one above, up to ``grade_max`` (m;
+    default 4 hz), until ``depth`` is reached. Waves that matter at the surface
+    (Rayleigh waves, whose motion decays within about one wavelength of it)
+    stay on the fine layers, and the box needs fewer DOF for the same depth;
+    x and y stay uniform (the moving load and the footprints need the grid).
+    The explicit microstep is set by the finest element, so it does not change.
     """
 
     element_size: float | tuple[float, float, float] | None = None
@@ -133,6 +142,9 @@ class MeshParameters:
     x_symmetry: bool = False
     boundary: str = "absorbing"
     memory_limit: float | None = None
+    grade_below: float | None = None
+    grade_ratio: float = 1.2
+    grade_max: float | None = None
 
     def __post_init__(self) -> None:
         h = self.element_size
@@ -157,6 +169,17 @@ class MeshParameters:
                 f"must be one of {list(BOUNDARY_KINDS)}, got {self.boundary!r}",
             )
         _positive("model.mesh.memory_limit", self.memory_limit, allow_none=True)
+        _positive("model.mesh.grade_below", self.grade_below, allow_none=True)
+        _positive("model.mesh.grade_max", self.grade_max, allow_none=True)
+        r = self.grade_ratio
+        if not (isinstance(r, int | float) and math.isfinite(r) and 1.0 < r <= 2.0):
+            raise InvalidArgument(
+                "model.mesh.grade_ratio",
+                f"must be a number in (1, 2] (thickness ratio of successive layers), got {r!r}")
+        if self.grade_below is not None and self.grade_below >= self.depth:
+            raise InvalidArgument(
+                "model.mesh.grade_below",
+                f"must be less than model.mesh.depth = {self.depth} m, got {self.grade_below!r}")
 
 
 @dataclass(frozen=True)

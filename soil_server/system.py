@@ -30,7 +30,7 @@ import scipy.sparse as sp
 
 from protocol.errors import InvalidArgument
 
-from .assembly import TypeTables, axis_types, expand, stiffness_csr, type_tables
+from .assembly import TypeTables, axis_types, expand, level_index, mesh_tables, stiffness_csr
 from .boundary import Faces
 from .kernels import stencil_apply
 from .mesh import BoxMesh, build_mesh
@@ -114,7 +114,7 @@ class SoilSystem:
         self.rigid: RigidSurfaces = build_rigid_surfaces(self.mesh, params.track, params.mesh)
         x_mid = float(self.rigid.positions[(self.rigid.n - 1) // 2])
         self.receivers: Receivers = build_receivers(self.mesh, params.receivers, x_mid)
-        self.tables: TypeTables = type_tables(self.mesh.h, self.material, self.faces)
+        self.tables: TypeTables = mesh_tables(self.mesh, self.material, self.faces)
         self.rigid_mass = np.array(
             [self.node_mass(self.rigid.nodes_of(r)).sum() for r in range(self.rigid.n)]
         )
@@ -122,12 +122,12 @@ class SoilSystem:
     # ---- per-node quantities ----------------------------------------------------
 
     def node_types(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(tk, tj, ti) types of mesh nodes."""
+        """(tk, tj, ti) table rows of mesh nodes (tk: the level when graded in depth)."""
         nx, ny = self.mesh.nx, self.mesh.ny
         i = nodes % nx
         j = (nodes // nx) % ny
         k = nodes // (nx * ny)
-        return (axis_types(self.mesh.nz)[k], axis_types(ny)[j], axis_types(nx)[i])
+        return (level_index(self.mesh)[k], axis_types(ny)[j], axis_types(nx)[i])
 
     def node_mass(self, nodes: np.ndarray) -> np.ndarray:
         tk, tj, ti = self.node_types(np.asarray(nodes))
@@ -229,6 +229,7 @@ class SoilSystem:
             "n_dofs": mesh.n_dofs,
             "mesh_nodes": list(mesh.n),
             "element_size": list(mesh.h),
+            **({"layer_thickness": mesh.spacing(2).tolist()} if mesh.graded else {}),
             "box": [list(e) for e in mesh.extent],
             "faces": dict(self.faces.items()),
             "footprint_nodes": [
