@@ -185,15 +185,31 @@ def graded_depths(hz: float, depth: float, below: float, ratio: float,
                   h_max: float) -> np.ndarray:
     """Node depths 0 = d_0 < d_1 < ... (m, increasing downward) of a depth-graded box:
     layers of ``hz`` down to ``below`` (whole layers, rounded up), then each ``ratio``
-    times the one above, capped at ``h_max``, until ``depth`` is reached or passed."""
+    times the one above, capped at ``h_max``, until ``depth`` is reached; the graded
+    layers are then scaled together (ratio kept) so that the box ends exactly where the
+    uniform box of the same ``hz`` ends (``depth`` rounded up to whole layers of ``hz``):
+    grading changes the elements, not the box and its bottom boundary."""
     if h_max < hz:
         raise InvalidArgument("model.mesh.grade_max",
                               f"must be >= the element size hz = {hz} m, got {h_max!r}")
-    d = [0.0]
-    for _ in range(_count(below, hz)):
-        d.append(d[-1] + hz)
+    total = _count(depth, hz) * hz
+    n_fine = _count(below, hz)
+    layers = [hz] * n_fine
     t = hz
-    while d[-1] < depth - 1e-9 * depth:
+    while sum(layers) < total - 1e-9 * total:
         t = min(t * ratio, h_max)
-        d.append(d[-1] + t)
-    return np.asarray(d)
+        layers.append(t)
+    rest = total - n_fine * hz
+    coarse = np.asarray(layers[n_fine:])
+    if coarse.size:
+        # Fit the graded layers to the rest: scaled down as they are, or, when that gives
+        # a layer finer than hz (a smaller explicit microstep), one layer fewer scaled up,
+        # which may exceed h_max by up to 10 % (h_max is a target, not a bound).
+        options = [coarse * (rest / coarse.sum())]
+        if coarse.size > 1:
+            options.append(coarse[:-1] * (rest / coarse[:-1].sum()))
+        ok = [c for c in options if c.min() >= hz * (1 - 1e-9) and c.max() <= 1.1 * h_max]
+        coarse = ok[0] if ok else options[0]
+    d = np.concatenate([[0.0], np.cumsum(np.concatenate([layers[:n_fine], coarse]))])
+    d[-1] = total
+    return d

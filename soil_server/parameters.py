@@ -125,8 +125,9 @@ class MeshParameters:
 
     Grading in depth (off by default): with ``grade_below`` = d (m), the element
     layers keep the thickness hz down to depth d, then each layer is
-    ``grade_ratio`` times thicker than the one above, up to ``grade_max`` (m;
-    default 4 hz), until ``depth`` is reached. Waves that matter at the surface
+    ``grade_ratio`` times thicker than the one above, up to about ``grade_max``
+    (m; default 4 hz), the graded layers scaled so that the box keeps the depth
+    of the uniform one (the bottom boundary does not move). Waves that matter at the surface
     (Rayleigh waves, whose motion decays within about one wavelength of it)
     stay on the fine layers, and the box needs fewer DOF for the same depth;
     x and y stay uniform (the moving load and the footprints need the grid).

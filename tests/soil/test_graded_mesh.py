@@ -40,13 +40,22 @@ Z = tuple(float(v) for v in -graded_depths(0.3, 2.5, 0.6, 1.2, 0.8)[::-1])
 GRADED = BoxMesh((-0.75, 0.0, Z[0]), (0.3, 0.4, 0.3), (6, 4, len(Z)), Z)
 
 
-def test_graded_depths_keep_the_surface_layers_then_grow_by_the_ratio_up_to_the_cap():
-    d = graded_depths(0.3, 6.0, 1.0, 1.25, 0.9)
+@pytest.mark.parametrize("args", [(0.3, 6.0, 1.0, 1.25, 0.9), (0.6, 12.0, 4.8, 1.2, 1.8),
+                                  (0.6, 12.0, 7.2, 1.15, 1.2), (0.3, 2.5, 0.6, 1.2, 0.8),
+                                  (0.6, 5.0, 1.8, 1.25, 1.5)])
+def test_graded_depths_keep_the_surface_layers_grow_by_the_ratio_and_keep_the_box(args):
+    hz, depth, below, ratio, h_max = args
+    d = graded_depths(*args)
     t = np.diff(d)
-    np.testing.assert_allclose(t[:4], 0.3)  # ceil(1.0 / 0.3) = 4 layers of hz
-    np.testing.assert_allclose(t[4:7], [0.375, 0.46875, 0.5859375])
-    assert t.max() == pytest.approx(0.9) and np.all(np.diff(t) >= -1e-12)
-    assert d[-1] >= 6.0 and d[-2] < 6.0
+    n_fine = int(np.ceil(below / hz - 1e-9))
+    np.testing.assert_allclose(t[:n_fine], hz)  # whole layers of hz down to `below`
+    assert d[-1] == pytest.approx(np.ceil(depth / hz - 1e-9) * hz, abs=1e-12)  # the box
+    coarse = t[n_fine:]
+    assert coarse.size >= 2 and coarse.min() >= hz * (1 - 1e-9)  # no finer than hz
+    assert coarse.max() <= 1.1 * h_max
+    growth = coarse[1:] / coarse[:-1]  # the ratio, but where the cap holds them level
+    assert np.all((np.abs(growth - ratio) < 1e-9) | (growth <= ratio))
+    assert np.all(growth >= 1 - 1e-9)
     with pytest.raises(InvalidArgument, match="grade_max"):
         graded_depths(0.3, 6.0, 1.0, 1.25, 0.2)
 
@@ -125,14 +134,15 @@ def _model(**mesh):
 
 def test_graded_box_has_fewer_dofs_and_matches_the_uniform_one_until_waves_return():
     """Causality, then closeness. Surface spacing 0.3 m on both boxes (6 m deep); the
-    graded one keeps it to 1.8 m depth, then layers grow by 1.3 up to 1.2 m (38 % fewer
-    DOF). The explicit scheme's numerical front moves one element per microstep (0.3 m
-    per 0.487 ms = 616 m/s, faster than c_p = 347 m/s): nothing from the first graded
-    layer can reach the surface before 2 x 1.8 / 616 = 5.8 ms. Until then the two boxes
+    graded one keeps it to 1.8 m depth, then layers grow by 1.3 up to about 1.2 m, the
+    box as deep (38 % fewer DOF). The explicit scheme's numerical front moves one element
+    per microstep (0.3 m per 0.487 ms = 616 m/s, faster than c_p = 347 m/s): nothing from
+    the first graded layer can reach the surface before 2 x 1.8 / 616 = 5.8 ms. Until
+    then the two boxes
     integrate the same equations near the surface and differ only by their microsteps
-    (each box's own stability limit, 0.17 % apart): measured 1.6e-8 of the peak over the
-    first 4 ms, tolerance 1e-6 (3.8e-6 at 5 ms: the front's leading tail). Afterwards
-    the coarser deep layers show, slightly: measured 1.4e-3 of the peak over 60 ms;
+    (each box's own stability limit, 0.17 % apart): measured 8.7e-9 of the peak over the
+    first 4 ms, tolerance 1e-6 (a few 1e-6 at 5 ms: the front's leading tail). Afterwards
+    the coarser deep layers show, slightly: measured 5.5e-4 of the peak over 60 ms;
     tolerance 5e-3, well under the coupling errors the study measures on the CI case
     (PPV 0.75-6.8 %)."""
     xt = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
@@ -151,7 +161,8 @@ def test_graded_box_has_fewer_dofs_and_matches_the_uniform_one_until_waves_retur
         s.finalize()
     assert out["graded"]["dofs"] < 0.7 * out["uniform"]["dofs"]
     thick = out["graded"]["info"]["layer_thickness"]
-    assert thick[-1] == pytest.approx(0.3) and max(thick) == pytest.approx(1.2)
+    assert thick[-1] == pytest.approx(0.3) and 0.3 < max(thick) <= 1.1 * 1.2
+    assert sum(thick) == pytest.approx(6.0)  # the box of the uniform mesh
     assert "layer_thickness" not in out["uniform"]["info"]
     a, b = (np.array(out[n]["gm"]) for n in ("uniform", "graded"))
     peak = np.abs(a).max()
@@ -165,10 +176,10 @@ def test_build_mesh_grades_only_below_the_given_depth():
     params = SoilParameters.from_mapping(_model(grade_below=1.8, grade_ratio=1.3,
                                                 grade_max=1.2))
     mesh = build_mesh(params.material, params.mesh, params.track)
-    assert mesh.graded and mesh.extent[2][1] == 0.0 and mesh.extent[2][0] <= -6.0
+    assert mesh.graded and mesh.extent[2] == (pytest.approx(-6.0), 0.0)
     t = mesh.spacing(2)[::-1]  # from the surface down
     np.testing.assert_allclose(t[:6], 0.3)
-    assert np.all(np.diff(t) >= -1e-12) and t.max() == pytest.approx(1.2)
+    assert np.all(np.diff(t) >= -1e-12) and 0.3 < t.max() <= 1.1 * 1.2
     assert mesh.h == (0.3, 0.3, 0.3)  # x, y and the surface layer
     refined = mesh.refined(2)
     np.testing.assert_allclose(refined.spacing(2), np.repeat(mesh.spacing(2) / 2, 2))
@@ -176,7 +187,7 @@ def test_build_mesh_grades_only_below_the_given_depth():
 
 def test_hht_on_a_graded_box_matches_the_uniform_one():
     """The implicit integrator assembles K, M and C from the same per-level tables. Over
-    20 ms under a sleeper load the graded box's surface motion is within 7.1e-4 of the
+    20 ms under a sleeper load the graded box's surface motion is within 5.7e-4 of the
     peak of the uniform box's (measured; both at the surface layer's microstep); the
     tolerance 5e-3 is the explicit test's."""
     xt = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
