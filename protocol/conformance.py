@@ -68,7 +68,8 @@ RULES: dict[str, str] = {
     "N3": "step returns t+H, statistics and every coupling output; outputs repeats them",
     "I1": "a repeated request id gets the cached reply without a second step",
     "I2": "an older request id gets STALE_ID",
-    "R1": "save -> step -> restore -> step is bit-identical; unknown tag gets UNKNOWN_TAG",
+    "R1": "save -> step -> restore -> step is bit-identical, also after the tag is saved "
+          "again; unknown tag gets UNKNOWN_TAG",
     "P1": "pipelined requests (step, outputs, ping sent at once) are answered in order",
     "B1": "another peer is refused with BUSY while the session is owned",
     "F1": "finalize returns a summary and moves to FINALIZED",
@@ -699,6 +700,26 @@ class _Kit:
         for k in (1, 2):
             diff = [n for n in runs[0] if runs[k].get(n) != runs[0][n]]
             expect(not diff, f"repeat {k} after restore differs bitwise in {diff}")
+        # Saving the tag again, one step later, must capture the new state (a server may
+        # reuse the replaced state's buffers, PROTOCOL.md 5.5, but not its contents).
+        step, _ = self._step()
+        expect(step.ok, f"step after the restores refused: {_describe(step)}")
+        self.t = float(step.result["t"])
+        self.step_index += 1
+        rep = self.peer.call("save", {"tag": "kit-a"})
+        expect(rep.ok and rep.result.get("t") == self.t,
+               f"saving tag kit-a again at t = {self.t}: {_describe(rep)}")
+        again = []
+        for k in range(2):
+            step, _ = self._step()
+            expect(step.ok, f"step {k} after saving the tag again refused: {_describe(step)}")
+            again.append({n: a.tobytes() for n, a in step.arrays.items()})
+            back = self.peer.call("restore", {"tag": "kit-a"})
+            expect(back.ok and back.result.get("t") == self.t,
+                   f"restore of the re-saved tag: {_describe(back)}")
+        diff = [n for n in again[0] if again[1].get(n) != again[0][n]]
+        expect(not diff, f"after saving the tag again, the repeat differs bitwise in {diff} "
+               "(the second save kept the first one's state?)")
         rep = self.peer.call("restore", {"tag": "kit-never-saved"})
         self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
         return ""

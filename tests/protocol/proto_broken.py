@@ -48,6 +48,13 @@ class InexactRestoreSolver(DecaySolver):
         self.steps_taken = state[1]  # x is left where the last step put it
 
 
+class StaleResaveSolver(DecaySolver):
+    """Reuses the replaced state when a tag is saved again, but forgets to copy into it."""
+
+    def _save_into(self, previous: Any) -> Any:
+        return (previous[0], self.steps_taken)  # x of the first save, not the current one
+
+
 class ReorderingServer(SolverServer):
     """Answers the requests that arrive together last-first (breaks in-order handling)."""
 

@@ -14,6 +14,7 @@ from proto_broken import (
     NoReplyCacheRuntime,
     NoStateCheckRuntime,
     ReorderingServer,
+    StaleResaveSolver,
     threaded_server,
 )
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
@@ -49,8 +50,10 @@ def test_kit_passes_on_a_correct_server_process():
         (DecaySolver, NoReplyCacheRuntime, {"I1", "I2"}),
         (DecaySolver, NoOwnershipRuntime, {"B1"}),
         (InexactRestoreSolver, None, {"R1"}),
+        (StaleResaveSolver, None, {"R1"}),
     ],
-    ids=["no-state-check", "no-reply-cache", "no-ownership", "inexact-restore"],
+    ids=["no-state-check", "no-reply-cache", "no-ownership", "inexact-restore",
+         "stale-resave"],
 )
 def test_kit_fails_naming_the_broken_rule(solver, runtime, must_fail):
     kw = {} if runtime is None else {"runtime": runtime}
