@@ -63,6 +63,8 @@ EXIT_UNSTABLE = 3
 
 #: soil_server's integrators (soil_server.parameters: model.integrator.kind).
 SOIL_INTEGRATORS = ("explicit", "hht")
+#: ``--iteration`` of run and study: an acceleration, or "none" for explicit coupling.
+ITERATION_CHOICES = ("none", *sorted(ACCELERATIONS))
 EXIT_INTERRUPTED = 130
 
 #: The solver package served for each role when spawned locally.
@@ -270,7 +272,7 @@ def _with_security_options(f: Any) -> Any:
               help="Silence after which a server connection counts as lost (ZMTP heartbeat) "
               "[default: endpoints.heartbeat_timeout, 2 s]; remote servers need the same "
               "--heartbeat-timeout.")
-@click.option("--iteration", type=click.Choice(["none", *sorted(ACCELERATIONS)]),
+@click.option("--iteration", type=click.Choice(ITERATION_CHOICES),
               default=None,
               help="Iterate every macro step to convergence with this acceleration (implicit "
               "coupling; the scenario's [iteration] keys kept), or 'none' for the explicit "

@@ -56,15 +56,12 @@ import click
 
 from protocol.errors import InvalidArgument
 
-from .acceleration import ACCELERATIONS
-from .run_command import SOIL_INTEGRATORS, SOIL_SOLVERS, check_soil_solver
+from .run_command import ITERATION_CHOICES, SOIL_INTEGRATORS, SOIL_SOLVERS, check_soil_solver
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
 __all__ = ["plan_jobs", "study_command"]
 
 log = logging.getLogger(__name__)
-
-_ACCELERATIONS = sorted(ACCELERATIONS)
 
 _RUN = (sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING",
         "run")
@@ -225,7 +222,7 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
               help="Keep the finished results files already in OUT_DIR; run the others.")
 @click.option("--plot/--no-plot", default=True, show_default=True,
               help="Draw the paper's figures from the results.")
-@click.option("--iteration", type=click.Choice(["none", *_ACCELERATIONS]), default=None,
+@click.option("--iteration", type=click.Choice(ITERATION_CHOICES), default=None,
               help="Iterate every macro step of every run to convergence with this "
               "acceleration (implicit coupling), or 'none' for explicit runs [default: the "
               "scenario's [iteration], else none].")

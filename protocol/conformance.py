@@ -686,17 +686,7 @@ class _Kit:
             rep.result.get("tag") == "kit-a" and rep.result.get("t") == self.t,
             f"save result must be {{tag, t}} at t = {self.t}, got {rep.result}",
         )
-        runs = []
-        for k in range(3):
-            step, _ = self._step()
-            expect(step.ok, f"step {k} after save refused: {_describe(step)}")
-            runs.append({n: a.tobytes() for n, a in step.arrays.items()})
-            back = self.peer.call("restore", {"tag": "kit-a"})
-            expect(back.ok, f"restore refused: {_describe(back)}")
-            expect(
-                back.result.get("t") == self.t,
-                f"restore put the solver at t = {back.result.get('t')!r}, not {self.t!r}",
-            )
+        runs = self._step_and_restore("kit-a", 3, "after save")
         for k in (1, 2):
             diff = [n for n in runs[0] if runs[k].get(n) != runs[0][n]]
             expect(not diff, f"repeat {k} after restore differs bitwise in {diff}")
@@ -709,20 +699,28 @@ class _Kit:
         rep = self.peer.call("save", {"tag": "kit-a"})
         expect(rep.ok and rep.result.get("t") == self.t,
                f"saving tag kit-a again at t = {self.t}: {_describe(rep)}")
-        again = []
-        for k in range(2):
-            step, _ = self._step()
-            expect(step.ok, f"step {k} after saving the tag again refused: {_describe(step)}")
-            again.append({n: a.tobytes() for n, a in step.arrays.items()})
-            back = self.peer.call("restore", {"tag": "kit-a"})
-            expect(back.ok and back.result.get("t") == self.t,
-                   f"restore of the re-saved tag: {_describe(back)}")
+        again = self._step_and_restore("kit-a", 2, "after saving the tag again")
         diff = [n for n in again[0] if again[1].get(n) != again[0][n]]
         expect(not diff, f"after saving the tag again, the repeat differs bitwise in {diff} "
                "(the second save kept the first one's state?)")
         rep = self.peer.call("restore", {"tag": "kit-never-saved"})
         self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
         return ""
+
+    def _step_and_restore(self, tag: str, times: int, when: str) -> list[dict[str, bytes]]:
+        """Step and restore ``tag`` ``times`` times; the output bytes of each step."""
+        runs = []
+        for k in range(times):
+            step, _ = self._step()
+            expect(step.ok, f"step {k} {when} refused: {_describe(step)}")
+            runs.append({n: a.tobytes() for n, a in step.arrays.items()})
+            back = self.peer.call("restore", {"tag": tag})
+            expect(back.ok, f"restore refused: {_describe(back)}")
+            expect(
+                back.result.get("t") == self.t,
+                f"restore put the solver at t = {back.result.get('t')!r}, not {self.t!r}",
+            )
+        return runs
 
     def rule_p1(self) -> str:
         # A master may send a request before the previous reply is in (the railcosim

@@ -37,7 +37,7 @@ import numpy as np
 
 from protocol.errors import Divergence
 
-from .integrator import Forcing, Integrator, StepRecord
+from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import explicit_microstep, gather_receivers, rigid_tentative, stencil_apply
 from .parameters import IntegratorParameters
 from .system import SoilSystem
@@ -192,12 +192,7 @@ class ExplicitIntegrator(Integrator):
     def save(self, reuse: Any = None) -> Any:
         """The state (copies); ``reuse``: an earlier state whose arrays are overwritten."""
         live = (self.w, self.v, self.Kw, self.q, self.vq)
-        if reuse is not None and _same_layout(reuse[0], live):
-            arrays = reuse[0]
-            for dst, src in zip(arrays, live, strict=True):
-                np.copyto(dst, src)
-        else:
-            arrays = [a.copy() for a in live]
+        arrays = copy_state(live, None if reuse is None else reuse[0])
         return (arrays, self.count, self.last_dt)
 
     def restore(self, state: Any) -> None:
@@ -219,9 +214,3 @@ class ExplicitIntegrator(Integrator):
             "damping_ratio_at_omega_max": 0.5 * self.beta * math.sqrt(self.lambda_power),
         }
 
-
-def _same_layout(saved: Any, live: tuple[np.ndarray, ...]) -> bool:
-    """``saved`` is a list of arrays shaped and typed like ``live`` (a state to reuse)."""
-    return (isinstance(saved, list) and len(saved) == len(live) and all(
-        isinstance(a, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype
-        and a.flags.writeable for a, b in zip(saved, live, strict=True)))

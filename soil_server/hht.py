@@ -28,7 +28,7 @@ import scipy.sparse as sp
 
 from protocol.errors import Divergence
 
-from .integrator import Forcing, Integrator, StepRecord
+from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import csr_matvec
 from .linear_solver import Factor, factorize
 from .mesh import achievable_frequency
@@ -166,14 +166,8 @@ class HHTIntegrator(Integrator):
 
     def save(self, reuse: Any = None) -> Any:
         """The state (copies); ``reuse``: an earlier state whose arrays are overwritten."""
-        live = (self.u, self.v, self.a)
-        if reuse is not None and all(
-                isinstance(d, np.ndarray) and d.shape == x.shape and d.dtype == x.dtype
-                and d.flags.writeable for d, x in zip(reuse[:3], live, strict=True)):
-            for d, x in zip(reuse[:3], live, strict=True):
-                np.copyto(d, x)
-            return (*reuse[:3], self.count)
-        return (self.u.copy(), self.v.copy(), self.a.copy(), self.count)
+        u, v, a = copy_state((self.u, self.v, self.a), None if reuse is None else reuse[:3])
+        return (u, v, a, self.count)
 
     def restore(self, state: Any) -> None:
         u, v, a, count = state

@@ -18,7 +18,7 @@ import numpy as np
 from .parameters import IntegratorParameters
 from .system import SoilSystem
 
-__all__ = ["Forcing", "Integrator", "StepRecord"]
+__all__ = ["Forcing", "Integrator", "StepRecord", "copy_state"]
 
 
 class Forcing(Protocol):
@@ -100,3 +100,15 @@ class Integrator(ABC):
 
     def info(self) -> dict[str, Any]:
         return {"integrator": self.kind, "microstep": self.dt}
+
+
+def copy_state(live: tuple[np.ndarray, ...], reuse: Any = None) -> list[np.ndarray]:
+    """Copies of the ``live`` state arrays, written into ``reuse`` (the arrays of a state
+    being discarded) when those are shaped, typed and writeable alike, else new ones."""
+    if (isinstance(reuse, list | tuple) and len(reuse) == len(live) and all(
+            isinstance(d, np.ndarray) and d.shape == x.shape and d.dtype == x.dtype
+            and d.flags.writeable for d, x in zip(reuse, live, strict=True))):
+        for d, x in zip(reuse, live, strict=True):
+            np.copyto(d, x)
+        return list(reuse)
+    return [a.copy() for a in live]
