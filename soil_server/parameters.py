@@ -173,7 +173,8 @@ class MeshParameters:
         _positive("model.mesh.grade_below", self.grade_below, allow_none=True)
         _positive("model.mesh.grade_max", self.grade_max, allow_none=True)
         r = self.grade_ratio
-        if not (isinstance(r, int | float) and math.isfinite(r) and 1.0 < r <= 2.0):
+        if isinstance(r, bool) or not (
+                isinstance(r, int | float) and math.isfinite(r) and 1.0 < r <= 2.0):
             raise InvalidArgument(
                 "model.mesh.grade_ratio",
                 f"must be a number in (1, 2] (thickness ratio of successive layers), got {r!r}")
@@ -372,7 +373,8 @@ class SoilParameters:
 def _positive(name: str, value: float | None, *, allow_none: bool = False) -> None:
     if value is None and allow_none:
         return
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+    if isinstance(value, bool) or not (
+            isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
         raise InvalidArgument(name, f"must be a number > 0, got {value!r}")
 
 

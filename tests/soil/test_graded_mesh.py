@@ -63,7 +63,8 @@ def test_graded_depths_keep_the_surface_layers_grow_by_the_ratio_and_keep_the_bo
 @pytest.mark.parametrize(("key", "value", "needle"), [
     ("grade_ratio", 1.0, r"\(1, 2\]"), ("grade_ratio", 3.0, r"\(1, 2\]"),
     ("grade_below", 20.0, "less than model.mesh.depth"), ("grade_below", -1.0, "> 0"),
-    ("grade_max", 0.0, "> 0")])
+    ("grade_below", True, "> 0"), ("grade_below", "3 m", "> 0"),
+    ("grade_max", 0.0, "> 0"), ("grade_max", float("nan"), "> 0")])
 def test_bad_grading_is_refused_naming_the_key(key, value, needle):
     with pytest.raises(InvalidArgument, match=needle) as info:
         MeshParameters(**{key: value})
