@@ -175,7 +175,8 @@ def build_mesh(material: Material, mesh: MeshParameters, track: TrackParameters)
     if mesh.grade_below is None:
         nz = _count(mesh.depth, hz) + 1
         return BoxMesh((x0, 0.0, -(nz - 1) * hz), (hx, hy, hz), (nx, ny, nz))
-    depths = graded_depths(hz, mesh.depth, mesh.grade_below, mesh.grade_ratio,
+    depths = graded_depths(hz, mesh.depth, mesh.grade_below,
+                           1.2 if mesh.grade_ratio is None else mesh.grade_ratio,
                            mesh.grade_max if mesh.grade_max is not None else 4.0 * hz)
     z = tuple(float(v) for v in -depths[::-1])
     return BoxMesh((x0, 0.0, z[0]), (hx, hy, hz), (nx, ny, len(z)), z)

@@ -125,8 +125,8 @@ class MeshParameters:
 
     Grading in depth (off by default): with ``grade_below`` = d (m), the element
     layers keep the thickness hz down to depth d, then each layer is
-    ``grade_ratio`` times thicker than the one above, up to about ``grade_max``
-    (m; default 4 hz), the graded layers scaled so that the box keeps the depth
+    ``grade_ratio`` (default 1.2) times thicker than the one above, up to about
+    ``grade_max`` (m; default 4 hz), the graded layers scaled so that the box keeps the depth
     of the uniform one (the bottom boundary does not move). Waves that matter at the surface
     (Rayleigh waves, whose motion decays within about one wavelength of it)
     stay on the fine layers, and the box needs fewer DOF for the same depth;
@@ -144,7 +144,7 @@ class MeshParameters:
     boundary: str = "absorbing"
     memory_limit: float | None = None
     grade_below: float | None = None
-    grade_ratio: float = 1.2
+    grade_ratio: float | None = None  # 1.2 when grading
     grade_max: float | None = None
 
     def __post_init__(self) -> None:
@@ -172,7 +172,12 @@ class MeshParameters:
         _positive("model.mesh.memory_limit", self.memory_limit, allow_none=True)
         _positive("model.mesh.grade_below", self.grade_below, allow_none=True)
         _positive("model.mesh.grade_max", self.grade_max, allow_none=True)
-        r = self.grade_ratio
+        for key in ("grade_ratio", "grade_max"):
+            if self.grade_below is None and getattr(self, key) is not None:
+                raise InvalidArgument(
+                    f"model.mesh.{key}", "has no effect without model.mesh.grade_below (the "
+                    "depth below which the layers grow); set it or drop this key")
+        r = 1.2 if self.grade_ratio is None else self.grade_ratio
         if isinstance(r, bool) or not (
                 isinstance(r, int | float) and math.isfinite(r) and 1.0 < r <= 2.0):
             raise InvalidArgument(

@@ -66,9 +66,17 @@ def test_graded_depths_keep_the_surface_layers_grow_by_the_ratio_and_keep_the_bo
     ("grade_below", True, "> 0"), ("grade_below", "3 m", "> 0"),
     ("grade_max", 0.0, "> 0"), ("grade_max", float("nan"), "> 0")])
 def test_bad_grading_is_refused_naming_the_key(key, value, needle):
+    extra = {} if key == "grade_below" else {"grade_below": 3.0}
     with pytest.raises(InvalidArgument, match=needle) as info:
-        MeshParameters(**{key: value})
+        MeshParameters(**{key: value, **extra})
     assert info.value.field == f"model.mesh.{key}"
+
+
+@pytest.mark.parametrize("key", ["grade_ratio", "grade_max"])
+def test_a_grading_key_without_grade_below_is_refused_not_ignored(key):
+    with pytest.raises(InvalidArgument, match=r"no effect without model\.mesh\.grade_below"):
+        MeshParameters(**{key: 1.5})
+    assert MeshParameters(grade_below=3.0, **{key: 1.5}).grade_below == 3.0
 
 
 def test_per_level_stencils_reproduce_the_element_by_element_matrix():
