@@ -63,7 +63,6 @@ verdict (stable or not) in every case.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import logging
 import math
@@ -395,7 +394,8 @@ class Cosimulation:
         end = {r: dict(ms.replies[r].arrays) for r in COUPLING_ROLES}
         for role in COUPLING_ROLES:
             history.commit(role, ms.t_next, end[role])
-        partial = StepRecord(
+        monitor: dict[str, float] = {}
+        rec = StepRecord(
             n=n,
             t=t,
             H=cfg.H,
@@ -403,19 +403,22 @@ class Cosimulation:
             outputs=end,
             stats={r: ms.replies[r].stats for r in COUPLING_ROLES},
             passes=done,
-            monitor={},
+            monitor=monitor,
             coupling_residual=residual,
             master_wall_time=time.perf_counter() - w0,
         )
-        return functools.partial(self._book, partial, start)
+        return functools.partial(self._book, rec, start, monitor)
 
-    def _book(self, partial: StepRecord, start: Mapping[str, Mapping[str, np.ndarray]]) -> None:
+    def _book(self, rec: StepRecord, start: Mapping[str, Mapping[str, np.ndarray]],
+              monitor: dict[str, float]) -> None:
         """One step's bookkeeping: energy monitor (from the outputs at t_n, ``start``),
         results file, record, alarm, progress bar. Sets ``_stop_at`` when the alarm finds
         the run unstable and it is not to keep going."""
         cfg = self.config
-        monitor = self.monitor.update(partial.t, cfg.H, partial.inputs, start, partial.outputs)
-        rec = dataclasses.replace(partial, monitor=monitor)
+        # The record holds ``monitor`` (empty until now): filled in, not copied.
+        monitor.update(
+            self.monitor.update(rec.t, cfg.H, rec.inputs, start, rec.outputs)
+        )
         if self.results is not None:
             self.results.append(rec)
         self._record.append(rec)

@@ -152,13 +152,12 @@ class SolverClient(EndpointMethods):
     # ---- Endpoint transport ----------------------------------------------------
 
     def send(self, op: str, args: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> int:
-        ctx = self._context_kw(op)
         if self._closed:
-            raise protocol_failure(op, "client is closed", **ctx)
+            raise protocol_failure(op, "client is closed", **self._context_kw(op))
         # A disconnect not yet seen is caught while waiting for the reply (monitor socket),
         # and a send with no connection left fails at once (NOBLOCK below).
         if self._lost is not None:
-            raise ServerLost(self._lost, **ctx)
+            raise ServerLost(self._lost, **self._context_kw(op))
         rid = self._next_id
         self._next_id += 1
         frames = encode_request(rid, op, args, arrays)
@@ -168,7 +167,9 @@ class SolverClient(EndpointMethods):
             # them before the reply arrives (codec docstring). Small frames are copied.
             self._socket.send_multipart(frames, copy=False, flags=zmq.NOBLOCK)
         except zmq.Again:
-            raise ServerLost("no connection to the server (send would block)", **ctx) from None
+            raise ServerLost(
+                "no connection to the server (send would block)", **self._context_kw(op)
+            ) from None
         self._pending[rid] = op
         self._sent_at[rid] = time.monotonic()
         return rid

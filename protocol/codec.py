@@ -35,12 +35,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
 from .errors import ErrorCode, NonFinite, SolverError
+from .finite import all_finite
 
 __all__ = [
     "DTYPES",
@@ -182,8 +183,9 @@ class EncodeError(ValueError):
 # ---- messages -----------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Request:
+# Named tuples, not frozen dataclasses: as immutable, and built in half the time (one of
+# each per message; docs/performance.md §7).
+class Request(NamedTuple):
     version: tuple[int, int]
     id: int
     op: str
@@ -191,8 +193,7 @@ class Request:
     arrays: dict[str, np.ndarray]
 
 
-@dataclass(frozen=True)
-class WireReply:
+class WireReply(NamedTuple):
     version: tuple[int, int]
     id: int
     op: str
@@ -265,7 +266,12 @@ def _pack(header: Mapping[str, Any]) -> bytes:
         raise EncodeError(f"header not encodable: {exc}") from exc
 
 
+_OWN_VERSION = list(PROTOCOL_VERSION)
+
+
 def _version(version: Sequence[int]) -> list[int]:
+    if version is PROTOCOL_VERSION:  # every message but the conformance kit's (msgpack
+        return _OWN_VERSION  # only reads the list)
     return [int(version[0]), int(version[1])]
 
 
@@ -452,13 +458,13 @@ def _common_fields(
     op: Any = header.get("op")
     v: Any = header.get("v")
     if not (
-        type(v) is list and len(v) == 2 and _is_int(v[0]) and _is_int(v[1]) and v[0] >= 0
-        and v[1] >= 0
+        type(v) is list and len(v) == 2 and type(v[0]) is int and type(v[1]) is int
+        and v[0] >= 0 and v[1] >= 0
     ):
         raise BadHeaderError(
             f"header.v must be [major, minor] (non-negative ints), got {v!r}", **_peek(header)
         )
-    if not (_is_int(rid) and min_id <= rid <= MAX_ID):
+    if not (type(rid) is int and min_id <= rid <= MAX_ID):
         raise BadHeaderError(
             f"header.id must be an integer in {min_id}..2**63-1, got {rid!r}", **_peek(header)
         )
@@ -597,10 +603,13 @@ def _arrays(
                 f"{dtype.name}{list(shape)} needs {nbytes}",
                 **ctx,
             )
-        a = np.frombuffer(buf, dtype=dtype).reshape(shape)
+        # One call builds the view (no frombuffer + reshape); the byte count is checked.
+        a = np.ndarray(shape, dtype, buf) if nbytes else np.empty(shape, dtype)
         if not a.flags.aligned:
             a = a.copy()
-        a.flags.writeable = False  # a view on a received frame is nobody's to change
+        flags = a.flags
+        if flags.writeable:  # a view on a received frame is nobody's to change
+            flags.writeable = False
         if dtype is _BOOL and a.size and a.view(np.uint8).max() > 1:
             raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
         arrays[name] = a
@@ -655,5 +664,5 @@ def decode_reply(frames: Sequence[Any], limits: Limits = REPLY_LIMITS) -> WireRe
 def check_finite(arrays: Mapping[str, np.ndarray]) -> None:
     """Raise :class:`NonFinite` naming the first floating array holding NaN or infinity."""
     for name, a in arrays.items():
-        if a.dtype.kind == "f" and not np.isfinite(a).all():
+        if a.dtype.kind == "f" and not all_finite(a):
             raise NonFinite(f"arrays.{name}", "contains NaN or infinity")

@@ -23,6 +23,7 @@ under one deadline.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
@@ -71,8 +72,9 @@ class Reply:
     result: Mapping[str, Any]
     arrays: Mapping[str, np.ndarray]
 
-    @property
+    @functools.cached_property
     def stats(self) -> StepStats:
+        # Read for every step reply (solver times, record): parsed once per reply.
         return StepStats.from_wire(self.result.get("stats"))
 
 

@@ -474,9 +474,17 @@ class SolverRuntime:
         return inputs
 
     def _op_step(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
-        t = _float_arg(req.args, "t")
-        H = _float_arg(req.args, "H")
-        order = _int_arg(req.args, "order")
+        args = req.args
+        t, H, order = args.get("t"), args.get("H"), args.get("order")
+        # Every well-formed step passes this one test; anything else gets the checks
+        # that name the offending field.
+        if not (
+            type(t) is float and type(H) is float and type(order) is int
+            and math.isfinite(t) and math.isfinite(H)
+        ):
+            t = _float_arg(args, "t")
+            H = _float_arg(args, "H")
+            order = _int_arg(args, "order")
         if not 0 <= order <= MAX_ORDER:
             raise Unsupported("args.order", f"input order must be 0..{MAX_ORDER}, got {order}")
         inputs = self._step_inputs(req, t, H, order)

@@ -37,7 +37,8 @@ class InputSignal:
     __slots__ = ("H", "_weights_buf", "order", "samples", "shape", "t")
 
     def __init__(self, t: float, H: float, samples: np.ndarray):
-        samples = np.asarray(samples, dtype=np.float64)
+        if type(samples) is not np.ndarray or samples.dtype != np.float64:
+            samples = np.asarray(samples, dtype=np.float64)
         if samples.ndim < 1 or not 1 <= samples.shape[0] <= MAX_ORDER + 1:
             raise ValueError(
                 f"input samples must have shape (order+1, ...) with order in 0..{MAX_ORDER}, "
@@ -50,12 +51,14 @@ class InputSignal:
         self.samples = samples
         self.order = samples.shape[0] - 1
         self.shape = samples.shape[1:]
-        self._weights_buf = np.empty(self.order + 1)
+        self._weights_buf: np.ndarray | None = None  # allocated on first use
 
     def weights(self, tau: float) -> np.ndarray:
         """Lagrange weights w_j(tau) such that u(tau) = sum_j w_j * samples[j]."""
         w = self._weights_buf
         k = self.order
+        if w is None:
+            w = self._weights_buf = np.empty(k + 1)
         if k == 0:
             w[0] = 1.0
             return w

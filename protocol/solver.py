@@ -27,6 +27,7 @@ from .errors import (
     StateError,
     Unsupported,
 )
+from .finite import all_finite
 from .signals import MAX_ORDER, InputSignal
 from .variables import VARIABLES, variable_shape
 
@@ -175,7 +176,8 @@ class StepResult:
 
 
 def _time_matches(a: float, b: float) -> bool:
-    return abs(a - b) <= 1e-9 * max(1.0, abs(a), abs(b))
+    d = a - b
+    return d == 0.0 or abs(d) <= 1e-9 * max(1.0, abs(a), abs(b))
 
 
 class Solver(ABC):
@@ -416,7 +418,7 @@ class Solver(ABC):
                 )
             if sig.order > MAX_ORDER or sig.order not in orders:
                 raise Unsupported(f"inputs.{name}", f"input order {sig.order} not supported")
-            if not np.isfinite(sig.samples).all():
+            if not all_finite(sig.samples):
                 raise NonFinite(f"inputs.{name}", "contains NaN or infinity")
             if not (_time_matches(sig.t, t) and _time_matches(sig.H, H)):
                 raise InvalidArgument(f"inputs.{name}", "signal interval differs from the step")
@@ -428,6 +430,6 @@ class Solver(ABC):
                 raise SolverFailure(f"solver did not return required output {name!r}", t=t)
         for name, arr in outputs.items():
             a = arr if type(arr) is np.ndarray else np.asarray(arr)
-            if a.dtype.kind == "f" and not np.isfinite(a).all():
+            if a.dtype.kind == "f" and not all_finite(a):
                 # The run cannot go on from a non-finite state; say which output and when.
                 raise Divergence(f"output {name!r} is not finite", t=t, output=name)

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from protocol.errors import CapabilityMismatch
+from protocol.finite import DOT_LIMIT
 from protocol.solver import COUPLING_ROLES, CouplingSpec
 from protocol.variables import VARIABLES, variable_shape
 
@@ -200,8 +201,12 @@ class CouplingType:
         src = {"input": inputs, "output": outputs}
         f = np.asarray(src[term.force[1]][term.force[0]]).reshape(-1)
         v = np.asarray(src[term.velocity[1]][term.velocity[0]])[..., 1].reshape(-1)
-        # einsum reads the strided rate column in place (no temporary of n points)
-        # and, unlike np.dot, does not go through BLAS threads for one dot product.
+        # Both read the strided rate column in place (no temporary of n points). A short
+        # dot product is one single-threaded BLAS call (1.1 us for 81 points against
+        # einsum's 4.4, 2026-12-17); a long one may be handed to BLAS worker threads,
+        # which einsum never uses.
+        if f.size <= DOT_LIMIT:
+            return float(f.dot(v))
         return float(np.einsum("i,i->", f, v))
 
     # ---- hooks --------------------------------------------------------------------
