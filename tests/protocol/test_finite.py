@@ -10,9 +10,11 @@ from hypothesis.extra.numpy import arrays
 
 from protocol.finite import DOT_LIMIT, all_finite
 
-# An infinity raises the "invalid" flag in the dot product (protocol/finite.py says why
-# that is harmless); the tests that put infinities in arrays do not turn it into an error.
-pytestmark = pytest.mark.filterwarnings("ignore:invalid value encountered in dot")
+# +inf and -inf in one array, or finite values whose sum overflows, make numpy warn
+# (protocol/finite.py); hypothesis draws such arrays.
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:invalid value encountered in dot", "ignore:overflow encountered in dot"
+)
 
 FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
@@ -44,12 +46,21 @@ def test_every_position_and_both_paths(size: int, bad: float | None) -> None:
         assert not all_finite(b)
 
 
-@pytest.mark.filterwarnings("error")
-def test_extreme_finite_values_are_finite_and_do_not_warn() -> None:
-    # The product with zeros cannot overflow, whatever the magnitudes.
-    assert all_finite(np.full(10, 1e300))
+def test_finite_values_whose_sum_overflows_are_finite() -> None:
+    # The sum is inf: the shortcut cannot decide and the exact test must run.
+    assert all_finite(np.full(10, 1.7e308))
     assert all_finite(np.array([-1.7e308, 1.7e308, 5e-324, -0.0]))
     assert not all_finite(np.array([1e300, np.nan]))
+    assert not all_finite(np.array([np.inf, -np.inf]))
+
+
+@pytest.mark.filterwarnings("error")
+def test_a_single_nan_or_infinity_does_not_warn() -> None:
+    # What a diverging solver or a bad input produces: rejected without numpy noise.
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.ones((81, 2))
+        a[40, 1] = bad
+        assert not all_finite(a)
 
 
 def test_other_dtypes_take_the_exact_test() -> None:
