@@ -470,7 +470,7 @@ class SolverRuntime:
                     f"inputs.{name}",
                     f"order {order} needs {order + 1} samples on axis 0, got shape {a.shape}",
                 )
-            inputs[name] = InputSignal(t, H, a)
+            inputs[name] = InputSignal._from_admitted(t, H, a)  # finite: checked in _admit
         return inputs
 
     def _op_step(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:

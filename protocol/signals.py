@@ -32,9 +32,14 @@ class InputSignal:
 
     ``evaluate`` writes into a caller-owned array so that a solver's hot loop
     allocates nothing per microstep (STYLE rule 11).
+
+    ``finite`` is True when the samples are already known to hold no NaN or
+    infinity: the server runtime checks every input array on admission
+    (PROTOCOL.md §7), so :meth:`protocol.solver.Solver.step` need not check
+    them again; a signal built by hand says False and is checked there.
     """
 
-    __slots__ = ("H", "_weights_buf", "order", "samples", "shape", "t")
+    __slots__ = ("H", "_weights_buf", "finite", "order", "samples", "shape", "t")
 
     def __init__(self, t: float, H: float, samples: np.ndarray):
         if type(samples) is not np.ndarray or samples.dtype != np.float64:
@@ -52,6 +57,21 @@ class InputSignal:
         self.order = samples.shape[0] - 1
         self.shape = samples.shape[1:]
         self._weights_buf: np.ndarray | None = None  # allocated on first use
+        self.finite = False
+
+    @classmethod
+    def _from_admitted(cls, t: float, H: float, samples: np.ndarray) -> InputSignal:
+        """For the runtime: samples it has validated (float64, shape (order+1, ...) with
+        order <= MAX_ORDER, finite), t and H finite floats, H > 0. No check repeated."""
+        sig = cls.__new__(cls)
+        sig.t = t
+        sig.H = H
+        sig.samples = samples
+        sig.order = samples.shape[0] - 1
+        sig.shape = samples.shape[1:]
+        sig._weights_buf = None
+        sig.finite = True
+        return sig
 
     def weights(self, tau: float) -> np.ndarray:
         """Lagrange weights w_j(tau) such that u(tau) = sum_j w_j * samples[j]."""

@@ -303,7 +303,9 @@ class Solver(ABC):
         return outputs
 
     def step(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
-        coupling = self._require_running("step")
+        coupling = self.coupling
+        if coupling is None or self.config is None or self.time is None:
+            coupling = self._require_running("step")  # raises, naming what is missing
         if not (math.isfinite(t) and math.isfinite(H)):
             raise NonFinite("t" if not math.isfinite(t) else "H", "must be finite")
         if not H > 0.0:
@@ -418,7 +420,7 @@ class Solver(ABC):
                 )
             if sig.order > MAX_ORDER or sig.order not in orders:
                 raise Unsupported(f"inputs.{name}", f"input order {sig.order} not supported")
-            if not all_finite(sig.samples):
+            if not (sig.finite or all_finite(sig.samples)):
                 raise NonFinite(f"inputs.{name}", "contains NaN or infinity")
             if not (_time_matches(sig.t, t) and _time_matches(sig.H, H)):
                 raise InvalidArgument(f"inputs.{name}", "signal interval differs from the step")

@@ -17,6 +17,7 @@ from scipy.integrate import solve_ivp
 from protocol.codec import Limits, decode_reply, encode_request
 from protocol.errors import (
     ErrorCode,
+    NonFinite,
     RemoteRunError,
     RemoteSetupError,
     SetupError,
@@ -460,3 +461,32 @@ def test_local_endpoint_does_not_alias_caller_arrays():
     rep = ep.step(0.0, H, inputs)
     inputs["ballast_force"][:] = 1e9  # the caller may reuse its buffer after the reply
     assert ep.outputs().arrays["input_echo"].tobytes() == rep.arrays["input_echo"].tobytes()
+
+
+def test_inputs_are_checked_for_non_finite_values_once_by_the_runtime_and_by_hand():
+    """The runtime rejects a NaN step input on admission and hands the solver signals marked
+    finite (Solver.step does not test them again); a signal built by hand is not marked and
+    Solver.step still rejects a NaN in it, naming the input."""
+    seen = []
+
+    class Spy(DecaySolver):
+        def _step_impl(self, t, H, inputs):
+            seen.append({k: s.finite for k, s in inputs.items()})
+            return super()._step_impl(t, H, inputs)
+
+    raw = Raw(SolverRuntime(Spy()))
+    _to_state(raw, State.RUNNING)
+    bad = _inputs()
+    bad["ballast_force"][1, 2] = np.nan
+    rep = raw("step", {"t": 0.0, "H": H, "order": 2}, bad)
+    assert not rep.ok and rep.error["code"] == ErrorCode.NON_FINITE
+    assert "ballast_force" in rep.error["message"] and seen == []
+    assert raw("step", {"t": 0.0, "H": H, "order": 2}, _inputs()).ok
+    assert seen == [{"ballast_force": True}]
+
+    solver = raw.runtime.solver
+    hand = InputSignal(H, H, bad["ballast_force"])
+    assert hand.finite is False
+    with pytest.raises(NonFinite, match=r"inputs\.ballast_force"):
+        solver.step(H, H, {"ballast_force": hand})
+    assert solver.time == pytest.approx(H) and len(seen) == 1  # nothing stepped
