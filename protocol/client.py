@@ -34,7 +34,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -243,13 +243,24 @@ class SolverClient(EndpointMethods):
             for sock, _ in poll(0):
                 self._service(sock)
 
-        spin(lambda: rid in self._done, poll_once, self.latency.budget(), deadline)
+        budget = self.latency.budget()
+        wake = self.latency.wake_after()
+        if wake is not None:  # a slow server: block until shortly before its reply is due
+            sent = self._sent_at.get(rid)
+            if sent is not None:
+                self._block(lambda: rid in self._done, min(sent + wake, deadline))
+            budget = self.latency.policy.budget
+        spin(lambda: rid in self._done, poll_once, budget, deadline)
         while rid not in self._done:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return
             for sock, _ in poll(max(1, math.ceil(remaining * 1000))):
                 self._service(sock)
+
+    def _block(self, done: Callable[[], bool], until: float) -> None:
+        """Block on this client's sockets, servicing them, until ``done()`` or ``until``."""
+        _block_on(self._poller, {s: self for s in self._sockets()}, done, until)
 
     def _sockets(self) -> tuple[zmq.Socket, zmq.Socket]:
         return self._socket, self._monitor
@@ -365,14 +376,38 @@ def _wait(
         for sock, _ in poller.poll(0):
             owner[sock]._service(sock)
 
-    # Spin only if every server waited for is fast: the slowest one sets the wait.
+    # Spin only if every server waited for is fast: the slowest one sets the wait. If
+    # some are slow, block until shortly before the last of their replies is due.
     budget = min((c.latency.budget() for c in wanted), default=0.0)
+    wakes = [
+        c._sent_at[rid] + w
+        for c, ids in wanted.items()
+        if (w := c.latency.wake_after()) is not None
+        for rid in ids
+        if rid in c._sent_at
+    ]
+    if wakes:
+        _block_on(poller, owner, lambda: not outstanding(), min(max(wakes), deadline))
+        budget = min(c.latency.policy.budget for c in wanted)
     spin(lambda: not outstanding(), poll_once, budget, deadline)
     while outstanding():
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             return
         for sock, _ in poller.poll(max(1, math.ceil(remaining * 1000))):
+            owner[sock]._service(sock)
+
+
+def _block_on(
+    poller: zmq.Poller, owner: Mapping[Any, SolverClient], done: Callable[[], bool],
+    until: float
+) -> None:
+    """Poll (blocking) and service the sockets until ``done()`` or the monotonic ``until``."""
+    while not done():
+        ms = math.floor((until - time.monotonic()) * 1000)  # poll's unit; never overshoot
+        if ms < 1:
+            return
+        for sock, _ in poller.poll(ms):
             owner[sock]._service(sock)
 
 

@@ -151,3 +151,110 @@ def test_spinning_client_keeps_its_deadline(sleepy_server):
         with pytest.raises(DeadlineExceeded, match=r"0\.05 s deadline"):
             _step(c, 0)
         assert time.monotonic() - t0 < 0.45  # gave up at the deadline, not after the step
+
+
+# ---- slow servers: block until shortly before the reply is due, then spin ------------
+
+
+def test_wake_after_is_half_a_budget_before_the_expected_reply():
+    est = LatencyEstimate(SpinWait(2e-3))
+    assert est.wake_after() is None  # nothing known yet
+    est.observe(1e-3)
+    assert est.wake_after() is None  # fast: spins from the start instead
+    est.typical = 12e-3  # an FE step of 12 ms
+    assert est.wake_after() == pytest.approx(12e-3 - 1e-3)
+    off = LatencyEstimate(SpinWait(0.0))
+    off.typical = 12e-3
+    assert off.wake_after() is None  # spin_wait = 0: never spins, never wakes early
+
+
+class _Variable(Solver):
+    """A step takes as many seconds as the first input sample says (0..1 s)."""
+
+    CAPABILITIES = Capabilities(name="variable", version="0", coupling={"x-t": ("lower",)})
+
+    def _configure_impl(self, model, coupling):
+        return ConfigureResult(n_points=1, outputs={"ground_motion": OutputInfo((1, 2), "m")})
+
+    def _initialize_impl(self, t0):
+        return {"ground_motion": np.zeros((1, 2))}
+
+    def _step_impl(self, t, H, inputs):
+        time.sleep(min(1.0, max(0.0, float(inputs["ballast_force"].samples[0, 0]))))
+        return StepResult(outputs={"ground_motion": np.zeros((1, 2))})
+
+
+@pytest.fixture
+def variable_server():
+    server = SolverServer(_Variable(), "tcp://127.0.0.1:*")
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield server.endpoint
+    server.close()
+    thread.join(5)
+
+
+def _timed_step(client, n, seconds):
+    t0 = time.monotonic()
+    client.step(n * 1e-3, 1e-3, {"ballast_force": np.full((1, 1), seconds)})
+    return time.monotonic() - t0
+
+
+def test_slow_server_is_blocked_on_then_spun_for_near_its_reply(variable_server, monkeypatch):
+    import protocol.client as client_module
+
+    calls = []
+    real_spin = client_module.spin
+
+    def recording_spin(done, poll_once, budget, deadline):
+        calls.append((time.monotonic(), budget))
+        real_spin(done, poll_once, budget, deadline)
+
+    with SolverClient(variable_server, "variable") as c:
+        _session(c, 0.0)
+        for n in range(6):  # learn: 40 ms per step
+            _timed_step(c, n, 0.04)
+        assert c.latency.wake_after() is not None
+        monkeypatch.setattr(client_module, "spin", recording_spin)
+        t0 = time.monotonic()
+        _timed_step(c, 6, 0.04)
+        # It blocked first (no spin from the send), then spun with the whole budget.
+        assert len(calls) == 1
+        when, budget = calls[0]
+        assert budget == DEFAULT_SPIN_BUDGET
+        assert when - t0 > 0.02  # well after the send: the 40 ms reply was nearly due
+        # A reply that comes long before it is due is taken at once, not at the wake time.
+        assert _timed_step(c, 7, 0.002) < 0.025
+
+
+def test_slow_server_keeps_its_deadline_with_the_early_wake(variable_server):
+    with SolverClient(variable_server, "variable", timeouts=Timeouts(step=0.15)) as c:
+        _session(c, 0.0)
+        for n in range(6):
+            _timed_step(c, n, 0.04)
+        assert c.latency.wake_after() is not None
+        t0 = time.monotonic()
+        with pytest.raises(DeadlineExceeded, match=r"0\.15 s deadline"):
+            _timed_step(c, 6, 0.5)
+        assert 0.14 <= time.monotonic() - t0 < 0.45
+
+
+def test_gather_wakes_for_the_slowest_and_takes_every_reply(variable_server):
+    from protocol.client import gather
+
+    with SolverClient(variable_server, "slow") as slow, \
+            SolverClient(variable_server, "fast") as fast:
+        _session(slow, 0.0)
+        for n in range(6):
+            _timed_step(slow, n, 0.04)
+        assert slow.latency.wake_after() is not None
+        # The same server serves one session: a second client only pings, answered at once.
+        t0 = time.monotonic()
+        pending = [
+            (slow, slow.send("step", {"t": 6e-3, "H": 1e-3, "order": 0},
+                             {"ballast_force": np.full((1, 1), 0.04)})),
+            (fast, fast.send("ping", {}, {})),
+        ]
+        replies = gather(pending)
+        assert [r.op for r in replies] == ["step", "ping"]
+        assert 0.035 < time.monotonic() - t0 < 0.4
