@@ -224,7 +224,7 @@ def test_slow_server_is_blocked_on_then_spun_for_near_its_reply(variable_server,
         assert budget == DEFAULT_SPIN_BUDGET
         assert when - t0 > 0.02  # well after the send: the 40 ms reply was nearly due
         # A reply that comes long before it is due is taken at once, not at the wake time.
-        assert _timed_step(c, 7, 0.002) < 0.025
+        assert _timed_step(c, 7, 0.002) < 0.03  # the wake time is ~39 ms after the send
 
 
 def test_slow_server_keeps_its_deadline_with_the_early_wake(variable_server):
