@@ -153,7 +153,10 @@ class SolverClient(EndpointMethods):
 
     def send(self, op: str, args: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> int:
         if self._closed:
-            raise protocol_failure(op, "client is closed", **self._context_kw(op))
+            raise protocol_failure(
+                op, "client is closed", server=self.name, endpoint=self.address,
+                macro_step=self.macro_step,
+            )
         # A disconnect not yet seen is caught while waiting for the reply (monitor socket),
         # and a send with no connection left fails at once (NOBLOCK below).
         if self._lost is not None:

@@ -22,8 +22,10 @@ from protocol.errors import (
     ErrorCode,
     RemoteRunError,
     RemoteSetupError,
+    RunError,
     ServerLost,
     ServerUnreachable,
+    SetupError,
 )
 from protocol.testing import ServerStartError, spawn_server
 from protocol.transport import Heartbeat, make_dealer
@@ -372,3 +374,16 @@ def test_a_longer_heartbeat_timeout_rides_out_a_freeze_the_default_would_not():
             os.kill(proc.pid, signal.SIGCONT)
         assert c.ping().result["state"] == "GREETED"
         assert c.lost is None
+
+
+def test_a_closed_client_refuses_requests_with_a_typed_error(shared):
+    # It used to raise TypeError (the op passed twice) instead of the family error.
+    c = SolverClient(shared, "decay", timeouts=Timeouts(connect=5))
+    c.ping()
+    c.close()
+    with pytest.raises(SetupError, match="client is closed") as info:
+        c.hello()
+    assert info.value.server == "decay" and info.value.op == "hello"
+    with pytest.raises(RunError, match="client is closed") as info:
+        c.send("step", {"t": 0.0, "H": 1e-3, "order": 0}, {})
+    assert info.value.server == "decay" and info.value.endpoint == shared
