@@ -4,10 +4,16 @@
 Run by hand (not a test)::
 
     python bench/bench_request_timeline.py [--scheme gauss-seidel|jacobi] [--steps 2000]
+    python bench/bench_request_timeline.py --scenario scenarios/paper.toml [run options]
 
-Two no-op solver servers (bench_master_overhead's, separate processes,
-loopback), coupled X-T with ZOH by the real master with its default
-spin-then-block wait, 81 points (162 floats each way). Both ends take
+Default: two no-op solver servers (bench_master_overhead's, separate
+processes, loopback), coupled X-T with ZOH by the real master with its
+default spin-then-block wait, 81 points (162 floats each way). With
+``--scenario``: the project's vehicle and soil servers, timed the same way,
+and ``railcosim run SCENARIO --vehicle ... --soil ...`` against them (any
+further arguments go to ``railcosim run``); the solver's own step time
+(``Solver.step``'s wall time, as reported) is then split off the server's
+handle. Both ends take
 ``time.perf_counter`` timestamps (CLOCK_MONOTONIC: comparable across the
 processes of one machine):
 
@@ -36,6 +42,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -50,7 +57,8 @@ ROOT = HERE.parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE.parent))
 
-from protocol.client import SolverClient  # noqa: E402
+from protocol.client import SolverClient, Timeouts  # noqa: E402
+from protocol.errors import CosimError  # noqa: E402
 from protocol.runtime import SolverRuntime  # noqa: E402
 from protocol.server import SolverServer  # noqa: E402
 
@@ -85,16 +93,40 @@ class _TimedServer(SolverServer):
         self._socket.send_multipart = timed_send  # type: ignore[method-assign]
 
 
-def serve(out: str) -> None:
+def _solver(kind: str):  # type: ignore[no-untyped-def]
+    if kind == "vehicle":
+        from vehicle_server.solver import VehicleSolver
+
+        return VehicleSolver()
+    if kind == "soil":
+        from soil_server.solver import SoilSolver
+
+        return SoilSolver()
     from bench_master_overhead import NoopSolver
 
-    server = _TimedServer(NoopSolver(), "tcp://127.0.0.1:*")
+    return NoopSolver()
+
+
+def serve(kind: str, out: str) -> None:
+    solver = _solver(kind)
+    step = solver.step
+    walls: list[float] = []
+
+    def timed_step(*a, **kw):  # type: ignore[no-untyped-def]
+        res = step(*a, **kw)
+        walls.append(float(res.stats.get("wall_time", 0.0)))
+        return res
+
+    solver.step = timed_step  # type: ignore[method-assign]
+    server = _TimedServer(solver, "tcp://127.0.0.1:*")
+    signal.signal(signal.SIGTERM, lambda *_: server.close())  # stop, and save the logs
     Path(out + ".tmp").write_text(server.endpoint)
     os.replace(out + ".tmp", out + ".ep")
     try:
         server.serve_forever()
     finally:
         np.save(out + ".npy", np.array(_TimedRuntime.log))
+        np.save(out + ".walls.npy", np.array(walls))
 
 
 # ---- master side ---------------------------------------------------------------------
@@ -124,60 +156,107 @@ ROWS = (
     "client encode+send",
     "transit to server",
     "server handle",
+    "  of which Solver.step",
     "server send",
     "transit to client",
     "client decode",
 )
 
 
+def _start(kind: str, base: str, stack: contextlib.ExitStack) -> str:
+    proc = subprocess.Popen([sys.executable, str(HERE), "serve", kind, base])
+
+    def stop() -> None:
+        try:
+            proc.wait(5)  # asked to shut down: it exits and saves its logs
+        except subprocess.TimeoutExpired:
+            proc.terminate()  # still owned by a session (a run that stopped early)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+    stack.callback(stop)
+    ep = Path(base + ".ep")
+    deadline = time.monotonic() + 120
+    while not ep.exists():
+        if time.monotonic() > deadline or proc.poll() is not None:
+            raise SystemExit(f"{kind} server did not start")
+        time.sleep(0.02)
+    return ep.read_text()
+
+
+def _report(title: str, clients: dict[str, _TimedClient], tmp: str) -> None:
+    print(title)
+    print(f"{'us per request (medians)':>26s} " + " ".join(f"{r:>8s}" for r in clients))
+    cols = []
+    for role, c in clients.items():
+        # The server logged the same requests in the same order (shutdown's reply
+        # included); keep the step requests.
+        srv = np.load(Path(tmp) / f"{role}.npy")
+        walls = np.load(Path(tmp) / f"{role}.walls.npy")
+        n = min(len(c.sends), len(c.replies), len(srv))
+        steps = np.array([op == "step" for op, _, _ in c.sends[:n]])
+        sent = np.array([[a, b] for _, a, b in c.sends[:n]])[steps]
+        got = np.array(c.replies[:n])[steps]
+        s = srv[:n][steps]
+        k = min(len(s), len(walls))
+        parts = [sent[:, 1] - sent[:, 0], s[:, 0] - sent[:, 1], s[:, 1] - s[:, 0],
+                 walls[:k], s[:, 2] - s[:, 1], got[:, 0] - s[:, 2], got[:, 1] - got[:, 0]]
+        cols.append([float(np.median(p[WARM_UP:])) * 1e6 for p in parts])
+    for i, row in enumerate(ROWS):
+        print(f"{row:>26s} " + " ".join(f"{col[i]:8.1f}" for col in cols))
+
+
 def main(argv: list[str]) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scheme", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     ap.add_argument("--steps", type=int, default=2000)
-    args = ap.parse_args(argv)
-    from bench_master_overhead import master_steps
+    ap.add_argument("--scenario", help="run this scenario on the project's servers")
+    args, rest = ap.parse_known_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
-        procs, clients = {}, {}
-        for role in ("upper", "lower"):
-            base = str(Path(tmp) / role)
-            procs[role] = subprocess.Popen([sys.executable, str(HERE), "serve", base])
-            stack.callback(procs[role].kill)
-        for role in procs:
-            ep = Path(tmp) / f"{role}.ep"
-            deadline = time.monotonic() + 60
-            while not ep.exists():
-                if time.monotonic() > deadline:
-                    raise SystemExit(f"server {role} did not start")
-                time.sleep(0.02)
-            clients[role] = _TimedClient(ep.read_text(), role)
-        walls = master_steps(clients, 81, args.scheme, args.steps, spin_budget=2e-3)
-        for c in clients.values():
+        if args.scenario:
+            import protocol.client
+            from master.cli import main as railcosim
+
+            eps = {r: _start(k, str(Path(tmp) / r), stack)
+                   for r, k in (("upper", "vehicle"), ("lower", "soil"))}
+            clients: dict[str, _TimedClient] = {}
+
+            class _RunClient(_TimedClient):
+                def __init__(self, endpoint, name, **kw):  # type: ignore[no-untyped-def]
+                    super().__init__(endpoint, name, **kw)
+                    clients["upper" if endpoint == eps["upper"] else "lower"] = self
+
+            # The run command builds its clients itself: hand it timed ones (a subclass,
+            # so the module's isinstance tests still hold).
+            protocol.client.SolverClient = _RunClient  # type: ignore[misc]
+            cmd = ["run", args.scenario, "--vehicle", eps["upper"], "--soil", eps["lower"],
+                   "--scheme", args.scheme, *rest]
+            try:
+                railcosim(cmd, standalone_mode=False)
+            finally:
+                for ep in eps.values():  # the run finalized them; they exit and save logs
+                    with contextlib.suppress(CosimError):
+                        _TimedClient(ep, "bench", timeouts=Timeouts(default=5)).shutdown()
+            stack.close()
+            _report(f"== {args.scenario}, {args.scheme}, project servers", clients, tmp)
+            return
+        from bench_master_overhead import master_steps
+
+        procs = {r: _start("noop", str(Path(tmp) / r), stack) for r in ("upper", "lower")}
+        noop = {role: _TimedClient(ep, role) for role, ep in procs.items()}
+        walls = master_steps(noop, 81, args.scheme, args.steps, spin_budget=2e-3)
+        for c in noop.values():
             c.shutdown()
-        for p in procs.values():
-            p.wait(30)
-        print(f"== {args.scheme}, no-op servers, 162 floats each way, {args.steps} macro steps")
-        print(f"   master macro step: median {np.median(walls) * 1e6:.1f} us")
-        print(f"{'us per request (medians)':>26s} " + " ".join(f"{r:>8s}" for r in clients))
-        cols = []
-        for role, c in clients.items():
-            # The server logged the same requests in the same order (shutdown's reply
-            # included); keep the step requests.
-            srv = np.load(Path(tmp) / f"{role}.npy")
-            n = min(len(c.sends), len(c.replies), len(srv))
-            steps = np.array([op == "step" for op, _, _ in c.sends[:n]])
-            sent = np.array([[a, b] for _, a, b in c.sends[:n]])[steps]
-            got = np.array(c.replies[:n])[steps]
-            s = srv[:n][steps]
-            parts = [sent[:, 1] - sent[:, 0], s[:, 0] - sent[:, 1], s[:, 1] - s[:, 0],
-                     s[:, 2] - s[:, 1], got[:, 0] - s[:, 2], got[:, 1] - got[:, 0]]
-            cols.append([float(np.median(p[WARM_UP:])) * 1e6 for p in parts])
-        for i, row in enumerate(ROWS):
-            print(f"{row:>26s} " + " ".join(f"{col[i]:8.1f}" for col in cols))
+        stack.close()
+        _report(f"== {args.scheme}, no-op servers, 162 floats each way, {args.steps} macro "
+                f"steps; master macro step: median {np.median(walls) * 1e6:.1f} us", noop, tmp)
 
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["serve"]:
-        serve(sys.argv[2])
+        serve(sys.argv[2], sys.argv[3])
     else:
         main(sys.argv[1:])
