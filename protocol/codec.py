@@ -603,13 +603,17 @@ def _arrays(
                 f"{dtype.name}{list(shape)} needs {nbytes}",
                 **ctx,
             )
-        # One call builds the view (no frombuffer + reshape); the byte count is checked.
-        a = np.ndarray(shape, dtype, buf) if nbytes else np.empty(shape, dtype)
-        if not a.flags.aligned:
-            a = a.copy()
-        flags = a.flags
-        if flags.writeable:  # a view on a received frame is nobody's to change
-            flags.writeable = False
+        # A view on a received frame is nobody's to change: viewed through a read-only
+        # buffer (cheaper than clearing the array's flag), built by one call (no
+        # frombuffer + reshape); the byte count is checked above.
+        if nbytes:
+            a = np.ndarray(shape, dtype, buf if buf.readonly else buf.toreadonly())
+            if not a.flags.aligned:
+                a = a.copy()
+                a.flags.writeable = False
+        else:
+            a = np.empty(shape, dtype)
+            a.flags.writeable = False
         if dtype is _BOOL and a.size and a.view(np.uint8).max() > 1:
             raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
         arrays[name] = a

@@ -36,6 +36,9 @@ _ONES.flags.writeable = False
 def all_finite(a: np.ndarray) -> bool:
     """True when the floating-point array ``a`` holds no NaN and no infinity."""
     if a.dtype is _F8 and a.size <= DOT_LIMIT:
+        if a.size == 1:  # a scalar output (the vehicle has seven): no BLAS call needed
+            x = a.item()
+            return bool(x - x == 0.0)
         flat = a.reshape(-1)
         total = float(flat.dot(_ONES[: flat.size]))
         if total - total == 0.0:  # finite (inf - inf and nan - nan are nan)

@@ -90,7 +90,11 @@ def test_unaligned_frame_is_copied_to_aligned_memory():
     header = msgpack.packb(_header(arrays=[{"name": "a", "dtype": "float64", "shape": [5]}]))
     out = decode_request([b"", header, frame], Limits()).arrays["a"]
     assert out.flags.aligned
+    assert not out.flags.writeable  # the copy is as read-only as a view would be
     np.testing.assert_array_equal(out, a)
+    empty = msgpack.packb(_header(arrays=[{"name": "e", "dtype": "float64", "shape": [0, 3]}]))
+    e = decode_request([b"", empty, b""], Limits()).arrays["e"]
+    assert e.shape == (0, 3) and not e.flags.writeable
 
 
 def test_reply_round_trip_and_error_reply():
