@@ -13,8 +13,11 @@ wait, reply decode/validation, history, energy monitor, record; no results
 file, and once with it) against, in the same run, a raw DEALER/ROUTER
 exchange carrying the same frames to two raw echo processes in the same
 pattern (Jacobi: send both, then receive both; Gauss-Seidel: one round
-trip after the other). Payload: ground_motion of n points = 2n floats, so
-n = 81 gives the paper's 162 floats and n = 50000 gives 1e5 floats.
+trip after the other), sent with the same primitive as railcosim's client and
+server (protocol.transport.send_frames, pyzmq's backend send without the
+send_multipart wrapper), so the ratio does not credit railcosim with it.
+Payload: ground_motion of n points = 2n floats, so n = 81 gives the paper's
+162 floats and n = 50000 gives 1e5 floats.
 Target: master <= 3x raw.
 
 Both sides are measured with two ways of waiting for a reply: blocking
@@ -80,6 +83,7 @@ from protocol.solver import (  # noqa: E402
     Solver,
     StepResult,
 )
+from protocol.transport import send_frames  # noqa: E402
 from protocol.variables import VARIABLES, variable_shape  # noqa: E402
 
 HERE = Path(__file__).resolve()
@@ -133,7 +137,7 @@ def serve_raw(argv: list[str]) -> None:
         msg = sock.recv_multipart(copy=False)
         if len(msg) == 2:  # [identity, b"stop"]
             break
-        sock.send_multipart([msg[0], b"", header, *frames], copy=False)
+        send_frames(sock, [msg[0], b"", header, *frames])
 
 
 @contextlib.contextmanager
@@ -188,11 +192,11 @@ def raw_steps(endpoints, request_sizes, scheme, steps, spin_budget=0.0):
         t0 = time.perf_counter()
         if scheme == "jacobi":
             for s, p in zip(socks, payloads, strict=True):
-                s.send_multipart([b"", header, p], copy=False)
+                send_frames(s, [b"", header, p])
             wait_for(socks)
         else:
             for s, p in zip(socks, payloads, strict=True):
-                s.send_multipart([b"", header, p], copy=False)
+                send_frames(s, [b"", header, p])
                 wait_for([s])
         if i >= 50:  # warm-up excluded
             times.append(time.perf_counter() - t0)

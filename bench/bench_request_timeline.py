@@ -25,10 +25,10 @@ processes of one machine):
 
 Printed per server, medians over the run (warm-up excluded):
 
-    client encode+send    master: encode_request + send_multipart
+    client encode+send    master: encode_request + send_frames
     transit to server     sent -> server starts handling (wake-up included)
     server handle         SolverRuntime.handle
-    server send           reply bookkeeping + send_multipart
+    server send           reply bookkeeping + send_frames
     transit to client     sent -> master starts reading it (its spin included)
     client decode         recv_multipart + decode_reply + bookkeeping
 
@@ -82,15 +82,18 @@ class _TimedRuntime(SolverRuntime):
 class _TimedServer(SolverServer):
     runtime_class = _TimedRuntime
 
-    def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
-        super().__init__(*args, **kwargs)
-        send = self._socket.send_multipart
 
-        def timed_send(*a, **kw):  # type: ignore[no-untyped-def]
-            send(*a, **kw)
-            _TimedRuntime.log[-1][2] = pc()
+def _time_sends() -> None:
+    """Time the server's reply sends (protocol.server sends through send_frames)."""
+    import protocol.server
 
-        self._socket.send_multipart = timed_send  # type: ignore[method-assign]
+    send = protocol.server.send_frames
+
+    def timed_send(*a, **kw):  # type: ignore[no-untyped-def]
+        send(*a, **kw)
+        _TimedRuntime.log[-1][2] = pc()
+
+    protocol.server.send_frames = timed_send  # type: ignore[assignment]
 
 
 def _solver(kind: str):  # type: ignore[no-untyped-def]
@@ -118,6 +121,7 @@ def serve(kind: str, out: str) -> None:
         return res
 
     solver.step = timed_step  # type: ignore[method-assign]
+    _time_sends()
     server = _TimedServer(solver, "tcp://127.0.0.1:*")
     signal.signal(signal.SIGTERM, lambda *_: server.close())  # stop, and save the logs
     Path(out + ".tmp").write_text(server.endpoint)

@@ -54,7 +54,7 @@ from .errors import (
 )
 from .ops import EndpointMethods, protocol_failure
 from .spin import LatencyEstimate, SpinWait, spin
-from .transport import Heartbeat, SocketSecurity, make_dealer
+from .transport import Heartbeat, SocketSecurity, make_dealer, send_frames
 
 __all__ = ["SolverClient", "Timeouts", "gather"]
 
@@ -168,7 +168,7 @@ class SolverClient(EndpointMethods):
         try:
             # copy=False: large arrays go out without a copy; the caller must not mutate
             # them before the reply arrives (codec docstring). Small frames are copied.
-            self._socket.send_multipart(frames, copy=False, flags=zmq.NOBLOCK)
+            send_frames(self._socket, frames, zmq.NOBLOCK)
         except zmq.Again:
             raise ServerLost(
                 "no connection to the server (send would block)", **self._context_kw(op)

@@ -39,7 +39,7 @@ from zmq.utils.monitor import recv_monitor_message
 from .codec import Limits
 from .runtime import SolverRuntime
 from .solver import Solver
-from .transport import Heartbeat, SocketSecurity, make_router
+from .transport import Heartbeat, SocketSecurity, make_router, send_frames
 
 __all__ = ["SolverServer"]
 
@@ -161,7 +161,7 @@ class SolverServer:
             self._owner_fd = _source_fd(frames[0])
             self._owner_lost_at = None
         try:
-            self._socket.send_multipart([identity, *outcome.frames], copy=False, flags=zmq.NOBLOCK)
+            send_frames(self._socket, [identity, *outcome.frames], zmq.NOBLOCK)
         except zmq.ZMQError as exc:
             # EHOSTUNREACH: peer gone; EAGAIN: peer not reading its replies. Neither may
             # block or kill the server.

@@ -20,12 +20,13 @@ after closing its socket. Nothing else in the package creates protocol sockets.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import zmq
 
-__all__ = ["Heartbeat", "SocketSecurity", "make_dealer", "make_router"]
+__all__ = ["Heartbeat", "SocketSecurity", "make_dealer", "make_router", "send_frames"]
 
 #: Applied to a new socket before bind/connect (CURVE keys, ZAP domain, ...).
 SocketSecurity = Callable[[zmq.Socket], None]
@@ -132,3 +133,25 @@ def make_dealer(
         sock.close(0)
         raise
     return sock
+
+
+# pyzmq's Socket.send_multipart is Python: it type-checks every part, then calls the
+# Python-level Socket.send for each, which calls the compiled backend send. For a
+# 12-frame vehicle reply that layer cost 22-25 us against 6.9 us for the backend's send
+# called directly (2026-12-17, inproc, hot): the same C call, the same copy_threshold
+# rule (small frames copied, large ones sent without a copy), none of the wrappers.
+_backend_send = zmq.backend.Socket.send
+
+
+def send_frames(socket: zmq.Socket, frames: Sequence[Any], flags: int = 0) -> None:
+    """Send ``frames`` as one multipart message without copying large frames.
+
+    What ``socket.send_multipart(frames, copy=False, flags=flags)`` does, without
+    pyzmq's per-frame Python layer (comment above). Frames are bytes-like (bytes,
+    memoryview, bytearray) as the codec makes them; ZeroMQ queues the parts of a
+    message and delivers all or none.
+    """
+    more = zmq.SNDMORE | flags
+    last = len(frames) - 1
+    for i, frame in enumerate(frames):
+        _backend_send(socket, frame, more if i < last else flags, False)
