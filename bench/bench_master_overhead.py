@@ -14,8 +14,8 @@ file, and once with it) against, in the same run, a raw DEALER/ROUTER
 exchange carrying the same frames to two raw echo processes in the same
 pattern (Jacobi: send both, then receive both; Gauss-Seidel: one round
 trip after the other), sent with the same primitive as railcosim's client and
-server (protocol.transport.send_frames, pyzmq's backend send without the
-send_multipart wrapper), so the ratio does not credit railcosim with it.
+server (protocol.transport send_frames and recv_frames: pyzmq's backend calls without the
+multipart wrappers), so the ratio does not credit railcosim with them.
 Payload: ground_motion of n points = 2n floats, so n = 81 gives the paper's
 162 floats and n = 50000 gives 1e5 floats.
 Target: master <= 3x raw.
@@ -83,7 +83,7 @@ from protocol.solver import (  # noqa: E402
     Solver,
     StepResult,
 )
-from protocol.transport import send_frames  # noqa: E402
+from protocol.transport import recv_frames, send_frames  # noqa: E402
 from protocol.variables import VARIABLES, variable_shape  # noqa: E402
 
 HERE = Path(__file__).resolve()
@@ -134,7 +134,7 @@ def serve_raw(argv: list[str]) -> None:
     frames = [np.zeros(s // 8) for s in sizes]
     Path(ready).write_text(f"tcp://127.0.0.1:{port}")
     while True:
-        msg = sock.recv_multipart(copy=False)
+        msg = recv_frames(sock)
         if len(msg) == 2:  # [identity, b"stop"]
             break
         send_frames(sock, [msg[0], b"", header, *frames])
@@ -183,7 +183,7 @@ def raw_steps(endpoints, request_sizes, scheme, steps, spin_budget=0.0):
         if spin_budget > 0:
             spin(lambda: all(g.poll(0) for g in group), lambda: None, spin_budget, far)
         for g in group:
-            g.recv_multipart(copy=False)
+            recv_frames(g)
 
     header = b"\x80" * 120
     payloads = [np.ones(n // 8) for n in request_sizes]

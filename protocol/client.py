@@ -54,7 +54,7 @@ from .errors import (
 )
 from .ops import EndpointMethods, protocol_failure
 from .spin import LatencyEstimate, SpinWait, spin
-from .transport import Heartbeat, SocketSecurity, make_dealer, send_frames
+from .transport import Heartbeat, SocketSecurity, make_dealer, recv_frames, send_frames
 
 __all__ = ["SolverClient", "Timeouts", "gather"]
 
@@ -308,7 +308,7 @@ class SolverClient(EndpointMethods):
             self._sent_at.pop(rid, None)
 
     def _on_reply(self) -> None:
-        frames = self._socket.recv_multipart(copy=False)
+        frames = recv_frames(self._socket)
         now = time.monotonic()
         try:
             msg = decode_reply(frames, self._reply_limits)

@@ -39,7 +39,7 @@ from zmq.utils.monitor import recv_monitor_message
 from .codec import Limits
 from .runtime import SolverRuntime
 from .solver import Solver
-from .transport import Heartbeat, SocketSecurity, make_router, send_frames
+from .transport import Heartbeat, SocketSecurity, make_router, recv_frames, send_frames
 
 __all__ = ["SolverServer"]
 
@@ -129,9 +129,7 @@ class SolverServer:
                     ready = dict(self._poller.poll(int(self.poll_interval * 1000)))
                     if self._monitor in ready:
                         self._on_monitor()
-                    frames = (
-                        self._socket.recv_multipart(copy=False) if self._socket in ready else None
-                    )
+                    frames = recv_frames(self._socket) if self._socket in ready else None
                 except zmq.ZMQError:
                     if self._stop.is_set():  # closed under us by close()
                         break

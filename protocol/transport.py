@@ -26,7 +26,14 @@ from typing import Any
 
 import zmq
 
-__all__ = ["Heartbeat", "SocketSecurity", "make_dealer", "make_router", "send_frames"]
+__all__ = [
+    "Heartbeat",
+    "SocketSecurity",
+    "make_dealer",
+    "make_router",
+    "recv_frames",
+    "send_frames",
+]
 
 #: Applied to a new socket before bind/connect (CURVE keys, ZAP domain, ...).
 SocketSecurity = Callable[[zmq.Socket], None]
@@ -155,3 +162,20 @@ def send_frames(socket: zmq.Socket, frames: Sequence[Any], flags: int = 0) -> No
     last = len(frames) - 1
     for i, frame in enumerate(frames):
         _backend_send(socket, frame, more if i < last else flags, False)
+
+
+_backend_recv = zmq.backend.Socket.recv
+_backend_get = zmq.backend.Socket.get
+
+
+def recv_frames(socket: zmq.Socket, flags: int = 0) -> list[zmq.Frame]:
+    """Receive one multipart message as zmq.Frame objects (no copy).
+
+    What ``socket.recv_multipart(flags, copy=False)`` does, through the backend's
+    recv and RCVMORE test directly (pyzmq's Python layer again: ~17 % of a 12-frame
+    receive, 2026-12-17).
+    """
+    parts = [_backend_recv(socket, flags, False)]
+    while _backend_get(socket, zmq.RCVMORE):
+        parts.append(_backend_recv(socket, flags, False))
+    return parts

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import zmq
 
-from protocol.transport import send_frames
+from protocol.transport import recv_frames, send_frames
 
 
 @pytest.fixture
@@ -32,6 +32,13 @@ def test_parts_arrive_as_sent_small_large_and_empty(pair):
     np.testing.assert_array_equal(np.frombuffer(got[3]), big)
     send_frames(a, [b"one"])  # a single part is a whole message
     assert b.recv_multipart() == [b"one"]
+    send_frames(a, frames)
+    send_frames(a, [b"next"])
+    got = recv_frames(b)  # one message, as frames, not a byte more
+    assert [f.bytes for f in got] == [bytes(memoryview(f)) for f in frames]
+    assert [f.bytes for f in recv_frames(b)] == [b"next"]
+    with pytest.raises(zmq.Again):
+        recv_frames(b, zmq.NOBLOCK)
 
 
 def test_nonblocking_send_without_a_peer_raises_again():
