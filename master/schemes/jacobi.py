@@ -17,8 +17,24 @@ class Jacobi(Scheme):
     NAME = "jacobi"
     PARALLEL = True
 
-    def _advance_impl(self, ms: MacroStep) -> None:
+    def __init__(self, first: str = "upper"):
+        super().__init__(first)
+        self._last_wall: dict[str, float] = {}
+
+    @property
+    def send_order(self) -> tuple[str, ...]:
+        """The solver that took longest last step first (the configured order until then):
+        its request leaves, and its server wakes, while the others' are being sent, so
+        the longest job starts earliest. The results do not depend on it: every input is
+        built before the first request leaves."""
         roles = self.order_of_roles
+        if len(self._last_wall) < len(roles):
+            return roles
+        return tuple(sorted(roles, key=lambda r: -self._last_wall[r]))  # stable on ties
+
+    def _advance_impl(self, ms: MacroStep) -> None:
+        roles = self.send_order
         inputs = {r: ms.inputs(r) for r in roles}  # all built before anyone steps
         pending = {r: ms.send(r, inputs[r]) for r in roles}
-        ms.gather(pending)
+        for role, reply in ms.gather(pending).items():
+            self._last_wall[role] = reply.stats.wall_time

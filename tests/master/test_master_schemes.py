@@ -215,3 +215,47 @@ def test_point_count_mismatch_is_one_error_naming_both():
     }
     with pytest.raises(CapabilityMismatch, match=r"'vehicle'.*81 coupling points.*'soil'.*80"):
         Cosimulation(CosimConfig(t_end=1.0, H=0.5), eps, progress=False).run()
+
+
+class _SlowScripted(ScriptedSolver):
+    """A ScriptedSolver whose steps take ``delay`` seconds of wall time."""
+
+    def __init__(self, delay, **kw):
+        super().__init__(**kw)
+        self.delay = delay
+
+    def _step_impl(self, t, H, inputs):
+        import time
+
+        time.sleep(self.delay)
+        return super()._step_impl(t, H, inputs)
+
+
+def _jacobi_run(delays, *, order_fixed=False, monkeypatch=None):
+    from master.schemes.jacobi import Jacobi
+
+    if order_fixed:
+        monkeypatch.setattr(Jacobi, "send_order", property(lambda self: self.order_of_roles))
+    log = EventLog()
+    eps = {r: LoggingEndpoint(r, _SlowScripted(delays[r]), log) for r in ("upper", "lower")}
+    cfg = CosimConfig(t_end=0.5, H=0.1, coupling="x-t", scheme="jacobi", order=1)
+    res = Cosimulation(cfg, eps, progress=False).run()
+    firsts = [e[2] for i, e in enumerate(log.events) if e[:2] == ("send", "step")][::2]
+    return res, firsts
+
+
+def test_jacobi_sends_to_the_slowest_solver_first_without_changing_the_results(monkeypatch):
+    res, firsts = _jacobi_run({"upper": 0.0, "lower": 0.01})
+    # Step 0 in the configured order (nothing measured yet), then the slow one first.
+    assert firsts == ["upper", "lower", "lower", "lower", "lower"]
+    _, firsts = _jacobi_run({"upper": 0.01, "lower": 0.0})
+    assert firsts == ["upper"] * 5
+    fixed, firsts = _jacobi_run({"upper": 0.0, "lower": 0.01}, order_fixed=True,
+                                monkeypatch=monkeypatch)
+    assert firsts == ["upper"] * 5
+    assert res.record.n_done == fixed.record.n_done == 5
+    for role in ("upper", "lower"):  # Jacobi builds every input first: order is immaterial
+        for var in res.record.initial[role]:
+            np.testing.assert_array_equal(
+                res.record.output(role, var), fixed.record.output(role, var)
+            )
