@@ -105,14 +105,19 @@ class _Sleepy(Solver):
         return StepResult(outputs={"ground_motion": np.zeros((1, 2))})
 
 
-@pytest.fixture
-def sleepy_server():
-    server = SolverServer(_Sleepy(), "tcp://127.0.0.1:*")
+def _served(solver):
+    """Serve ``solver`` on a thread for one test; yields its endpoint."""
+    server = SolverServer(solver, "tcp://127.0.0.1:*")
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     yield server.endpoint
     server.close()
     thread.join(5)
+
+
+@pytest.fixture
+def sleepy_server():
+    yield from _served(_Sleepy())
 
 
 def _session(client, delay):
@@ -168,30 +173,19 @@ def test_wake_after_is_half_a_budget_before_the_expected_reply():
     assert off.wake_after() is None  # spin_wait = 0: never spins, never wakes early
 
 
-class _Variable(Solver):
+class _Variable(_Sleepy):
     """A step takes as many seconds as the first input sample says (0..1 s)."""
 
     CAPABILITIES = Capabilities(name="variable", version="0", coupling={"x-t": ("lower",)})
 
-    def _configure_impl(self, model, coupling):
-        return ConfigureResult(n_points=1, outputs={"ground_motion": OutputInfo((1, 2), "m")})
-
-    def _initialize_impl(self, t0):
-        return {"ground_motion": np.zeros((1, 2))}
-
     def _step_impl(self, t, H, inputs):
-        time.sleep(min(1.0, max(0.0, float(inputs["ballast_force"].samples[0, 0]))))
-        return StepResult(outputs={"ground_motion": np.zeros((1, 2))})
+        self.delay = min(1.0, max(0.0, float(inputs["ballast_force"].samples[0, 0])))
+        return super()._step_impl(t, H, inputs)
 
 
 @pytest.fixture
 def variable_server():
-    server = SolverServer(_Variable(), "tcp://127.0.0.1:*")
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield server.endpoint
-    server.close()
-    thread.join(5)
+    yield from _served(_Variable())
 
 
 def _timed_step(client, n, seconds):
