@@ -279,7 +279,8 @@ def _with_security_options(f: Any) -> Any:
               "coupling [default: the scenario's].")
 @click.option("--spin-wait", type=float, default=None, metavar="SECONDS",
               help="How long the master may busy-wait (yielding the CPU) for a fast server's "
-              "reply before it blocks, 0 = never [default: endpoints.spin_wait, 0.002 s].")
+              "reply before it blocks, and for a slow one's around when it is due, 0 = never "
+              "[default: endpoints.spin_wait, 0.002 s].")
 @click.option("--wait-for-servers", "wait", type=click.FloatRange(min=0), default=None,
               metavar="SECONDS", help="Wait up to SECONDS for remote servers to answer hello.")
 @click.option("--reference", "references", multiple=True,

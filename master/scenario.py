@@ -11,7 +11,8 @@ A scenario names everything one run (or one study) needs; SI units throughout
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
                  locally), connect_timeout, step_timeout, heartbeat_timeout (s),
                  spin_wait (s the master may busy-wait for a fast solver's
-                 reply before blocking; 0 = never; protocol.spin)
+                 reply before blocking, or for a slow one's around when it
+                 is due; 0 = never; protocol.spin)
     [vehicle]    the vehicle server's configure ``model`` map, sections as in
                  vehicle_server.parameters: wheelset, contact, rail, railpad,
                  sleeper, ballast, integrator (+ gravity, profile); paper
