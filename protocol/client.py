@@ -163,7 +163,7 @@ class SolverClient(EndpointMethods):
             raise ServerLost(self._lost, **self._context_kw(op))
         rid = self._next_id
         self._next_id += 1
-        frames = encode_request(rid, op, args, arrays)
+        frames = encode_request(rid, op, args, arrays, pack=self.pack_arrays)
         self._check_size(op, frames)
         try:
             # copy=False: large arrays go out without a copy; the caller must not mutate

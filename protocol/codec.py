@@ -12,7 +12,11 @@ msgpack map:
 
 Array ``i`` travels as frame ``2 + i``: its bytes, little-endian,
 C-contiguous, exactly ``prod(shape) * itemsize`` long, with a dtype from
-:data:`DTYPES` only.
+:data:`DTYPES` only. Protocol 1.1 adds the packed layout (PROTOCOL.md §4.1):
+header ``"packed": true`` and all arrays in one frame, each starting at a
+multiple of 8 bytes. The encoders pack only when told the peer reads 1.1
+(``pack=True``) and only when it pays (:func:`packs`); the decoders accept
+both layouts.
 
 Decoding treats every byte as untrusted: msgpack is unpacked with explicit
 limits, the header's shape and types are validated, and each array frame's
@@ -64,6 +68,7 @@ __all__ = [
     "encode_reply",
     "encode_request",
     "message_size",
+    "packs",
 ]
 
 #: The only dtypes allowed on the wire (name as in the descriptor -> numpy dtype).
@@ -82,7 +87,19 @@ _F8 = np.dtype(np.float64) if np.dtype(np.float64) == DTYPES["float64"] else Non
 _BOOL = DTYPES["bool"]
 
 #: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
-PROTOCOL_VERSION: tuple[int, int] = (1, 0)
+PROTOCOL_VERSION: tuple[int, int] = (1, 1)
+
+#: The first minor version with packed arrays (PROTOCOL.md §4.1): a peer may be sent packed
+#: messages only if it speaks at least (1, PACKED_MINOR).
+PACKED_MINOR = 1
+
+#: Largest array payload the encoder packs into one frame. Packing copies the arrays and
+#: saves a ZeroMQ frame per array on both sides (~5 us of Python each, docs/performance.md
+#: §7); beyond this the copy costs more than the frames, and large arrays stay zero-copy.
+PACK_MAX_BYTES = 64 * 2**10
+
+#: Offsets of packed arrays are multiples of this (every wire dtype's itemsize divides it).
+PACK_ALIGN = 8
 
 #: Largest request id (ids are unsigned 63-bit so every language has a type for them).
 MAX_ID = 2**63 - 1
@@ -246,6 +263,42 @@ def _array_frames(
     return descs, frames
 
 
+def packs(frames: Sequence[Frame]) -> bool:
+    """Whether array frames of these sizes are sent packed to a peer that reads 1.1:
+    at least two of them, together at most :data:`PACK_MAX_BYTES`."""
+    if len(frames) < 2:
+        return False
+    total = 0
+    for f in frames:
+        total += len(f)  # byte views and bytes: len is the byte count
+    return total <= PACK_MAX_BYTES
+
+
+_PAD = bytes(PACK_ALIGN)
+
+
+def _packed_frame(frames: Sequence[Frame]) -> bytes:
+    """One frame holding every array, each at a multiple of PACK_ALIGN, zero padding between."""
+    parts: list[Frame] = []
+    end = 0
+    for f in frames:
+        pad = -end % PACK_ALIGN
+        if pad:
+            parts.append(_PAD[:pad])
+            end += pad
+        parts.append(f)
+        end += len(f)
+    return b"".join(parts)
+
+
+def _layout(
+    arrays: Mapping[str, np.ndarray] | None, pack: bool
+) -> tuple[list[dict[str, Any]], list[Frame], bool]:
+    """Descriptors, array frames and whether they are packed (``pack``: the peer reads 1.1)."""
+    descs, frames = _array_frames(arrays)
+    if pack and packs(frames):
+        return descs, [_packed_frame(frames)], True
+    return descs, frames, False
 def _to_msgpack(obj: Any) -> Any:
     """msgpack ``default`` hook: numpy scalars/arrays and other mappings/sequences."""
     if isinstance(obj, np.generic):
@@ -282,9 +335,14 @@ def encode_request(
     arrays: Mapping[str, np.ndarray] | None = None,
     *,
     version: Sequence[int] = PROTOCOL_VERSION,
+    pack: bool = False,
 ) -> list[Frame]:
-    """Frames ``[b"", header, *array_frames]`` of one request."""
-    descs, frames = _array_frames(arrays)
+    """Frames ``[b"", header, *array_frames]`` of one request.
+
+    ``pack``: the server speaks 1.1 or later (its hello said so), so the arrays may go
+    packed in one frame; they are when :func:`packs` says it pays.
+    """
+    descs, frames, packed = _layout(arrays, pack)
     header = {
         "v": _version(version),
         "id": int(request_id),
@@ -292,6 +350,8 @@ def encode_request(
         "args": dict(args or {}),
         "arrays": descs,
     }
+    if packed:
+        header["packed"] = True
     return [b"", _pack(header), *frames]
 
 
@@ -302,9 +362,10 @@ def encode_reply(
     arrays: Mapping[str, np.ndarray] | None = None,
     *,
     version: Sequence[int] = PROTOCOL_VERSION,
+    pack: bool = False,
 ) -> list[Frame]:
-    """Frames of a successful reply."""
-    descs, frames = _array_frames(arrays)
+    """Frames of a successful reply (``pack``: the request came from a 1.1 client)."""
+    descs, frames, packed = _layout(arrays, pack)
     header = {
         "v": _version(version),
         "id": int(request_id),
@@ -313,6 +374,8 @@ def encode_reply(
         "result": dict(result),
         "arrays": descs,
     }
+    if packed:
+        header["packed"] = True
     return [b"", _pack(header), *frames]
 
 
@@ -589,6 +652,11 @@ def _arrays(
 ) -> dict[str, np.ndarray]:
     descs = _descriptors(header, limits, ctx)
     payload = frames[2:]
+    packed = header.get("packed", False)
+    if packed is not False:
+        if packed is not True:
+            raise BadHeaderError(f"header.packed must be a bool, got {packed!r}", **ctx)
+        return _packed_arrays(payload, descs, ctx)
     if len(payload) != len(descs):
         raise BadArraysError(
             f"header describes {len(descs)} array(s) but {len(payload)} array frame(s) follow",
@@ -603,21 +671,63 @@ def _arrays(
                 f"{dtype.name}{list(shape)} needs {nbytes}",
                 **ctx,
             )
-        # A view on a received frame is nobody's to change: viewed through a read-only
-        # buffer (cheaper than clearing the array's flag), built by one call (no
-        # frombuffer + reshape); the byte count is checked above.
-        if nbytes:
-            a = np.ndarray(shape, dtype, buf if buf.readonly else buf.toreadonly())
-            if not a.flags.aligned:
-                a = a.copy()
-                a.flags.writeable = False
-        else:
-            a = np.empty(shape, dtype)
-            a.flags.writeable = False
-        if dtype is _BOOL and a.size and a.view(np.uint8).max() > 1:
-            raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
-        arrays[name] = a
+        arrays[name] = _view(buf if buf.readonly else buf.toreadonly(), 0, name, dtype, shape,
+                             nbytes, ctx)
     return arrays
+
+
+def _packed_arrays(payload: Sequence[Any], descs: _Layout, ctx: dict[str, Any]
+                   ) -> dict[str, np.ndarray]:
+    """The arrays of a packed message (PROTOCOL.md §4.1): one frame, 8-byte aligned offsets."""
+    if not descs:
+        if payload:
+            raise BadArraysError(
+                f"packed header describes no arrays but {len(payload)} array frame(s) follow",
+                **ctx,
+            )
+        return {}
+    if len(payload) != 1:
+        raise BadArraysError(
+            f"packed arrays travel in exactly one frame; {len(payload)} array frames follow",
+            **ctx,
+        )
+    need = 0
+    for _, _, _, nbytes in descs:
+        need += -need % PACK_ALIGN + nbytes
+    buf = memoryview(payload[0])
+    if buf.nbytes != need:
+        raise BadArraysError(
+            f"packed frame has {buf.nbytes} bytes; its {len(descs)} arrays, each at a "
+            f"multiple of {PACK_ALIGN} bytes, need {need}",
+            **ctx,
+        )
+    if not buf.readonly:
+        buf = buf.toreadonly()
+    arrays: dict[str, np.ndarray] = {}
+    offset = 0
+    for name, dtype, shape, nbytes in descs:
+        offset += -offset % PACK_ALIGN
+        arrays[name] = _view(buf, offset, name, dtype, shape, nbytes, ctx)
+        offset += nbytes
+    return arrays
+
+
+def _view(buf: memoryview, offset: int, name: str, dtype: np.dtype[Any],
+          shape: tuple[int, ...], nbytes: int, ctx: dict[str, Any]) -> np.ndarray:
+    """Array ``name`` on ``nbytes`` bytes of the read-only ``buf`` from ``offset`` (checked)."""
+    # A view on a received frame is nobody's to change: viewed through a read-only buffer
+    # (cheaper than clearing the array's flag), built by one call (no frombuffer + reshape).
+    if nbytes:
+        a = np.ndarray(shape, dtype, buf, offset)
+        if not a.flags.aligned:
+            a = a.copy()
+            a.flags.writeable = False
+    else:
+        a = np.empty(shape, dtype)
+        a.flags.writeable = False
+    if dtype is _BOOL and a.size and a.view(np.uint8).max() > 1:
+        raise BadArraysError(f"array {name!r}: bool bytes must be 0 or 1", **ctx)
+    return a
 
 
 def decode_request(frames: Sequence[Any], limits: Limits) -> Request:

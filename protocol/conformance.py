@@ -35,7 +35,7 @@ import msgpack
 import numpy as np
 import zmq
 
-from .codec import PROTOCOL_VERSION, WireReply, decode_reply, encode_request
+from .codec import PACKED_MINOR, PROTOCOL_VERSION, WireReply, decode_reply, encode_request
 from .errors import ErrorCode
 from .solver import COUPLING_ROLES, CouplingSpec
 from .transport import Heartbeat, make_dealer
@@ -57,6 +57,7 @@ RULES: dict[str, str] = {
     "D4": "an array dtype outside the allow-list gets BAD_ARRAYS",
     "D5": "array byte length, shape or frame count disagreeing with the header gets BAD_ARRAYS",
     "D6": "a message over max_message_bytes gets TOO_LARGE",
+    "K1": "packed arrays (1.1) are decoded, and a bad packed layout gets BAD_ARRAYS",
     "S2": "ops that need a configured session are refused in GREETED",
     "N1": "configure returns n_points and every coupling output",
     "S3": "ops that need initialize are refused in CONFIGURED",
@@ -66,6 +67,7 @@ RULES: dict[str, str] = {
     "A2": "input with the wrong per-sample shape gets BAD_SHAPE",
     "A3": "input that is not float64 gets INVALID_ARGUMENT",
     "N3": "step returns t+H, statistics and every coupling output; outputs repeats them",
+    "K2": "a 1.0 request gets an unpacked reply; a 1.1 request the same arrays",
     "I1": "a repeated request id gets the cached reply without a second step",
     "I2": "an older request id gets STALE_ID",
     "R1": "save -> step -> restore -> step is bit-identical, also after the tag is saved "
@@ -137,6 +139,12 @@ class _Peer:
         )
 
     def send_raw(self, frames: Sequence[Any], expect_id: int | None = None) -> WireReply:
+        return self.exchange(frames, expect_id)[1]
+
+    def exchange(
+        self, frames: Sequence[Any], expect_id: int | None = None
+    ) -> tuple[list[bytes], WireReply]:
+        """Send ``frames``; the reply with ``expect_id`` (any, if None), raw and decoded."""
         self.sock.send_multipart(list(frames))
         deadline = time.monotonic() + self.timeout
         while True:
@@ -149,7 +157,7 @@ class _Peer:
             except Exception as exc:
                 raise RuleFailedError(f"reply does not decode: {exc}") from exc
             if expect_id is None or rep.id == expect_id:
-                return rep
+                return raw, rep
 
     def receive_next(self) -> WireReply:
         """The next reply, whatever its id (pipelined requests)."""
@@ -450,7 +458,9 @@ class _Kit:
         self.still_answers("an unknown op")
         return ""
 
-    def _raw_step(self, descs: list[dict[str, Any]], payload: list[bytes]) -> WireReply:
+    def _raw_step(
+        self, descs: list[dict[str, Any]], payload: list[bytes], **extra: Any
+    ) -> WireReply:
         rid = self.peer.new_id()
         header = {
             "v": list(PROTOCOL_VERSION),
@@ -458,8 +468,16 @@ class _Kit:
             "op": "step",
             "args": self.step_args(),
             "arrays": descs,
+            **extra,
         }
         return self.peer.send_raw([b"", msgpack.packb(header), *payload], rid)
+
+    def negotiated_minor(self) -> int:
+        """The minor version hello (H1) negotiated; 0 when it did not say."""
+        proto = self.hello.get("protocol")
+        if isinstance(proto, list) and len(proto) == 2 and isinstance(proto[1], int):
+            return int(proto[1])
+        return 0
 
     def rule_d4(self) -> str:
         for dtype in ("complex128", "float16", ">f8", "object"):
@@ -493,6 +511,33 @@ class _Kit:
         self.expect_error(rep, ErrorCode.TOO_LARGE, f"a {8 * n}-byte message")
         self.still_answers("an oversize message")
         return f"limit {limit} bytes"
+
+    def rule_k1(self) -> str:
+        minor = self.negotiated_minor()
+        if minor < PACKED_MINOR:
+            raise RuleSkippedError(f"hello negotiated protocol 1.{minor}: no packed arrays")
+        descs = [
+            {"name": "k", "dtype": "int32", "shape": [1]},
+            {"name": "x", "dtype": "float64", "shape": [2]},
+        ]
+        k = np.array([7], dtype="<i4").tobytes()
+        x = np.array([1.0, 2.0], dtype="<f8").tobytes()
+        good = k + bytes(4) + x  # x at byte 8: the next multiple of 8 after k's 4 bytes
+        rep = self._raw_step(descs, [good], packed=True)
+        # Decoded, then refused for the state (GREETED), as any step here: not a decode error.
+        self.expect_error(rep, ErrorCode.WRONG_STATE, "a well-formed packed step in GREETED")
+        for payload, what in (
+            ([good[:-1]], "a packed frame 1 byte short"),
+            ([good + b"\0"], "a packed frame 1 byte long"),
+            ([good[:8], good[8:]], "packed arrays in two frames"),
+            ([k + x], "x at byte 4, not padded to 8"),
+        ):
+            rep = self._raw_step(descs, payload, packed=True)
+            self.expect_error(rep, ErrorCode.BAD_ARRAYS, what)
+        rep = self._raw_step(descs, [good], packed="yes")
+        self.expect_error(rep, ErrorCode.BAD_HEADER, 'packed = "yes"')
+        self.still_answers("packed messages")
+        return ""
 
     def rule_s2(self) -> str:
         self.wrong_state_ops(
@@ -641,6 +686,29 @@ class _Kit:
                 f"outputs.{name} differs from the step reply",
             )
         return f"t = {self.t:.6g} s"
+
+    def rule_k2(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        replies = {}
+        for version in ((PROTOCOL_VERSION[0], 0), (PROTOCOL_VERSION[0], PACKED_MINOR)):
+            frames = self.peer.frames("outputs", version=version)
+            raw, rep = self.peer.exchange(frames, msgpack.unpackb(frames[1])["id"])
+            expect(rep.ok, f"outputs with v = {list(version)} refused: {_describe(rep)}")
+            replies[version[1]] = (msgpack.unpackb(raw[1]).get("packed", False), rep)
+        packed_10, rep_10 = replies[0]
+        expect(packed_10 is False, "the reply to a request with v = [1, 0] is packed: a 1.0 "
+               "client cannot read it")
+        if self.negotiated_minor() < PACKED_MINOR:
+            return "server speaks 1.0: replies unpacked"
+        packed_11, rep_11 = replies[PACKED_MINOR]
+        expect(set(rep_11.arrays) == set(rep_10.arrays),
+               f"a 1.1 request got arrays {sorted(rep_11.arrays)}, a 1.0 one "
+               f"{sorted(rep_10.arrays)}")
+        for name, a in rep_10.arrays.items():
+            b = rep_11.arrays[name]
+            expect(a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(),
+                   f"{name} differs between the 1.0 and the 1.1 reply")
+        return "1.1 reply packed" if packed_11 is True else "1.1 reply not packed (allowed)"
 
     def rule_i1(self) -> str:
         self.need(self.running and self.last_step is not None, "a step (N3)")

@@ -59,7 +59,7 @@ class LocalEndpoint(EndpointMethods):
             )
         rid = self._next_id
         self._next_id += 1
-        request = _as_wire(encode_request(rid, op, args, arrays))
+        request = _as_wire(encode_request(rid, op, args, arrays, pack=self.pack_arrays))
         outcome = self.runtime.handle(request, _PEER)
         self._replies[rid] = (op, _as_wire(outcome.frames))
         if outcome.shutdown:

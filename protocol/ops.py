@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .codec import PROTOCOL_VERSION
+from .codec import PACKED_MINOR, PROTOCOL_VERSION
 from .endpoint import Reply
 from .errors import SETUP_OPS, CosimError, RunError, SetupError
 from .signals import MAX_ORDER
@@ -50,6 +50,8 @@ class EndpointMethods:
     address: str
     macro_step: int | None
     server_hello: Mapping[str, Any] | None = None
+    #: Whether requests may carry packed arrays: set by :meth:`hello` (the server's minor).
+    pack_arrays: bool = False
     client_name = "railcosim-master"
 
     # Provided by the transport class.
@@ -84,6 +86,8 @@ class EndpointMethods:
                 endpoint=self.address,
             )
         self.server_hello = dict(reply.result)
+        # Packed arrays (1.1) only to a server that negotiated them (PROTOCOL.md §4.1).
+        self.pack_arrays = isinstance(theirs[1], int) and theirs[1] >= PACKED_MINOR
         return reply
 
     def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> Reply:

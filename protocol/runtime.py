@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from .codec import (
+    PACKED_MINOR,
     PROTOCOL_VERSION,
     DecodeError,
     Frame,
@@ -372,7 +373,7 @@ class SolverRuntime:
             return self._error(req.id, req.op, exc)
         try:
             result, arrays = self._handlers[req.op](req, peer)
-            frames = encode_reply(req.id, req.op, result, arrays)
+            frames = encode_reply(req.id, req.op, result, arrays, pack=self._may_pack(req))
         except SolverError as exc:
             log.info("%s #%d failed: [%s] %s", req.op, req.id, exc.code.name, exc.message)
             self._after_failure(req.op)
@@ -385,6 +386,11 @@ class SolverRuntime:
         out.shutdown = req.op == "shutdown"
         out.session_ended = req.op == "finalize"
         return out
+
+    @staticmethod
+    def _may_pack(req: Request) -> bool:
+        """Packed reply arrays only for a client that speaks 1.1 (its request's v says so)."""
+        return req.version[1] >= PACKED_MINOR
 
     def _after_failure(self, op: str) -> None:
         # A failed configure may have half-overwritten the solver's model: configure again.

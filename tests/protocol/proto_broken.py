@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+import msgpack
 from proto_decay import DecaySolver
 
 from protocol.codec import Limits, Request
@@ -39,6 +40,39 @@ class NoOwnershipRuntime(SolverRuntime):
 
     def _check_owner(self, op: str, peer: bytes) -> None:
         return None
+
+
+class AlwaysPacksRuntime(SolverRuntime):
+    """Packs reply arrays whatever the client speaks (a 1.0 client cannot read them)."""
+
+    @staticmethod
+    def _may_pack(req: Request) -> bool:
+        return True
+
+
+class PackedUnawareRuntime(SolverRuntime):
+    """Says 1.1 in hello but decodes as 1.0 would: the header key ``packed`` is ignored."""
+
+    def handle(self, frames: Any, peer: bytes) -> Outcome:
+        frames = list(frames)
+        with contextlib.suppress(Exception):  # undecodable headers: left to the runtime
+            header = msgpack.unpackb(bytes(memoryview(frames[1])))
+            if isinstance(header, dict) and "packed" in header:
+                del header["packed"]
+                frames[1] = msgpack.packb(header)
+        return super().handle(frames, peer)
+
+
+class OneZeroRuntime(SolverRuntime):
+    """Not broken: a server of protocol 1.0 (negotiates 1.0, never packs)."""
+
+    @staticmethod
+    def _may_pack(req: Request) -> bool:
+        return False
+
+    def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        result, arrays = super()._op_hello(req, peer)
+        return {**result, "protocol": [1, 0]}, arrays
 
 
 class InexactRestoreSolver(DecaySolver):

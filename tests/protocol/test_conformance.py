@@ -9,10 +9,13 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 from proto_broken import (
+    AlwaysPacksRuntime,
     InexactRestoreSolver,
     NoOwnershipRuntime,
     NoReplyCacheRuntime,
     NoStateCheckRuntime,
+    OneZeroRuntime,
+    PackedUnawareRuntime,
     ReorderingServer,
     StaleResaveSolver,
     threaded_server,
@@ -51,9 +54,11 @@ def test_kit_passes_on_a_correct_server_process():
         (DecaySolver, NoOwnershipRuntime, {"B1"}),
         (InexactRestoreSolver, None, {"R1"}),
         (StaleResaveSolver, None, {"R1"}),
+        (DecaySolver, AlwaysPacksRuntime, {"K2"}),
+        (DecaySolver, PackedUnawareRuntime, {"K1"}),
     ],
     ids=["no-state-check", "no-reply-cache", "no-ownership", "inexact-restore",
-         "stale-resave"],
+         "stale-resave", "packs-for-1.0", "packed-unaware"],
 )
 def test_kit_fails_naming_the_broken_rule(solver, runtime, must_fail):
     kw = {} if runtime is None else {"runtime": runtime}
@@ -72,6 +77,24 @@ def test_kit_fails_naming_the_broken_rule(solver, runtime, must_fail):
     assert report(list(results.values()), lines.append) == 1
     for rid in must_fail:
         assert any(line.startswith(f"FAIL {rid} ") for line in lines)
+
+
+def test_a_protocol_1_0_server_passes_with_k1_skipped():
+    with threaded_server(DecaySolver(), runtime=OneZeroRuntime) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    bad = [r.line() for r in results.values() if not r.passed]
+    assert not bad, bad
+    assert results["K1"].skipped and "1.0" in results["K1"].reason
+    assert not results["K2"].skipped and "replies unpacked" in results["K2"].reason
+
+
+def test_packed_rule_failures_name_the_cause():
+    with threaded_server(DecaySolver(), runtime=AlwaysPacksRuntime) as ep:
+        k2 = _by_id(run_checks(ep, timeout=2))["K2"]
+    assert "v = [1, 0] is packed" in k2.reason
+    with threaded_server(DecaySolver(), runtime=PackedUnawareRuntime) as ep:
+        k1 = _by_id(run_checks(ep, timeout=2))["K1"]
+    assert "well-formed packed step" in k1.reason and "BAD_ARRAYS" in k1.reason
 
 
 def test_a_server_that_reorders_pipelined_requests_fails_p1_only_there():

@@ -247,11 +247,13 @@ def test_session_owner_busy_and_idle_drop(caplog):
 def test_version_rules():
     raw = Raw(SolverRuntime(DecaySolver()))
     rep = raw("hello", {"protocol": [2, 0]})
-    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 0]
+    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 1]
     rep = raw("ping", version=(2, 0))
     assert rep.error["code"] == ErrorCode.VERSION
     assert raw.runtime.state is State.NEW
     rep = raw("hello", {"protocol": [1, 7]}, version=(1, 7))  # newer minor: negotiated down
+    assert rep.ok and rep.result["protocol"] == [1, 1]
+    rep = raw("hello", {"protocol": [1, 0]}, version=(1, 0))  # an older minor: it is theirs
     assert rep.ok and rep.result["protocol"] == [1, 0]
     caps = rep.result["capabilities"]
     assert caps["name"] == "decay" and caps["rollback"] is True
