@@ -93,9 +93,10 @@ PROTOCOL_VERSION: tuple[int, int] = (1, 1)
 #: messages only if it speaks at least (1, PACKED_MINOR).
 PACKED_MINOR = 1
 
-#: Largest array payload the encoder packs into one frame. Packing copies the arrays and
-#: saves a ZeroMQ frame per array on both sides (~5 us of Python each, docs/performance.md
-#: §7); beyond this the copy costs more than the frames, and large arrays stay zero-copy.
+#: Largest array payload the encoder packs into one frame. Packing copies the arrays (the
+#: copy of 64 KiB: 1.7 us, hot) and saves the receiver a frame per array (about 3 us each,
+#: hot; docs/performance.md §8); beyond this the copy is not worth it and the arrays go
+#: zero-copy, one frame each.
 PACK_MAX_BYTES = 64 * 2**10
 
 #: Offsets of packed arrays are multiples of this (every wire dtype's itemsize divides it).
@@ -299,6 +300,8 @@ def _layout(
     if pack and packs(frames):
         return descs, [_packed_frame(frames)], True
     return descs, frames, False
+
+
 def _to_msgpack(obj: Any) -> Any:
     """msgpack ``default`` hook: numpy scalars/arrays and other mappings/sequences."""
     if isinstance(obj, np.generic):
