@@ -217,6 +217,9 @@ def main(argv: list[str]) -> None:
     ap.add_argument("--scheme", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--scenario", help="run this scenario on the project's servers")
+    ap.add_argument("--spin-wait", type=float, default=2e-3, metavar="S",
+                    help="no-op servers: the master's spin budget (0: block) [2e-3]; with "
+                    "--scenario give railcosim run's own --spin-wait after the scenario")
     args, rest = ap.parse_known_args(argv)
 
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
@@ -251,12 +254,13 @@ def main(argv: list[str]) -> None:
 
         procs = {r: _start("noop", str(Path(tmp) / r), stack) for r in ("upper", "lower")}
         noop = {role: _TimedClient(ep, role) for role, ep in procs.items()}
-        walls = master_steps(noop, 81, args.scheme, args.steps, spin_budget=2e-3)
+        walls = master_steps(noop, 81, args.scheme, args.steps, spin_budget=args.spin_wait)
         for c in noop.values():
             c.shutdown()
         stack.close()
         _report(f"== {args.scheme}, no-op servers, 162 floats each way, {args.steps} macro "
-                f"steps; master macro step: median {np.median(walls) * 1e6:.1f} us", noop, tmp)
+                f"steps, spin_wait {args.spin_wait:g} s; master macro step: median "
+                f"{np.median(walls) * 1e6:.1f} us", noop, tmp)
 
 
 if __name__ == "__main__":

@@ -16,11 +16,14 @@ oversize        a valid step request with frames summing over         103, id an
                 max_message_bytes (each frame under the hard limit)   op echoed
 msgpack         headers msgpack accepts but the protocol does not:    100 / 101
                 non-str keys, ext types, nesting over max_depth
-header          a header map with each of v, id, op, args, arrays     any typed
-                valid or of a wrong type/range, plus unknown keys     code but 900
+header          a header map with each of v, id, op, args, arrays,    any typed
+                packed valid or of a wrong type/range, plus unknown   code but 900
+                keys
 op              a valid header, op from the catalogue (not shutdown)  300 when the
                 with valid or fuzzed args/arrays, or the op a correct op is not
-                master sends next (moves the server through states)  allowed
+                master sends next (moves the server through states);  allowed
+                arrays one frame each or packed (protocol 1.1): the
+                same verdict either way
 configure       a valid configure with one model or coupling field    any typed
                 replaced by a hostile value                           code but 900
 ==============  ====================================================  ===========
@@ -130,6 +133,9 @@ _field_values = {
         ),
         values,
     ),
+    # protocol 1.1 (PROTOCOL.md §4.1): with the 0-2 random frames below, packed layouts
+    # of every wrong length, and a key of every wrong type
+    "packed": st.one_of(st.just(False), st.just(True), values),
 }
 header_cases = st.builds(
     lambda fields, extra, omit, nframes: Case(
@@ -152,14 +158,16 @@ _array_specs = st.lists(
     unique_by=lambda a: a[0],
 )
 op_cases = st.builds(
-    lambda op, valid, args, arrays, id_mode: Case(
-        "op", {"op": op, "valid": valid, "args": args, "arrays": arrays, "id": id_mode}
+    lambda op, valid, args, arrays, id_mode, pack: Case(
+        "op",
+        {"op": op, "valid": valid, "args": args, "arrays": arrays, "id": id_mode, "pack": pack},
     ),
     st.sampled_from(FUZZ_OPS),
     st.booleans(),
     st.dictionaries(st.sampled_from(ARG_NAMES), values, max_size=3),
     _array_specs,
     st.sampled_from(["next", "next", "next", "repeat", "stale"]),
+    st.booleans(),
 )
 
 _MODEL_FIELDS = sorted(example_configure("x-t", "upper", 1)["model"])
@@ -424,7 +432,8 @@ class Fuzzer:
         return {}, {}
 
     def _run_op(
-        self, op: str, valid: bool, args: dict, arrays: list, id: str, pick: int = 0
+        self, op: str, valid: bool, args: dict, arrays: list, id: str, pick: int = 0,
+        pack: bool = False,
     ) -> None:
         self.ping()
         if op == "advance":
@@ -437,7 +446,8 @@ class Fuzzer:
         if _packable(wire_args) is None:
             return
         rid = self._id_for(id)
-        reply = self.exchange(encode_request(rid, op, wire_args, wire_arrays))
+        # Packed or not (two or more arrays), the server must reach the same verdict.
+        reply = self.exchange(encode_request(rid, op, wire_args, wire_arrays, pack=pack))
         # The expected code follows the server's order of checks (PROTOCOL.md §9):
         # finiteness (4) before the request id (6) before the state (7).
         finite = all(a.dtype.kind != "f" or np.isfinite(a).all() for a in wire_arrays.values())
