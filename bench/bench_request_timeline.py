@@ -27,10 +27,11 @@ Printed per server, medians over the run (warm-up excluded):
 
     client encode+send    master: encode_request + send_frames
     transit to server     sent -> server starts handling (wake-up included)
-    server handle         SolverRuntime.handle
+    server handle         SolverRuntime.handle, of which decode_request, the solver's
+                          reported step wall time, and encode_reply
     server send           reply bookkeeping + send_frames
     transit to client     sent -> master starts reading it (its spin included)
-    client decode         recv_multipart + decode_reply + bookkeeping
+    client decode         recv_frames + decode_reply + bookkeeping
 
 The Python rows are what railcosim costs per request; compare them with the
 same code in a hot loop (bench/bench_cold.py) to see the cost of running once
@@ -70,13 +71,34 @@ WARM_UP = 100  # requests left out of the medians
 
 
 class _TimedRuntime(SolverRuntime):
-    log: ClassVar[list[list[float]]] = []  # one entry per request: handle in, out, sent
+    # One entry per request: handle in, handle out, sent, decode time, encode time.
+    log: ClassVar[list[list[float]]] = []
+    codec_times: ClassVar[list[float]] = [0.0, 0.0]  # this request's decode, encode
 
     def handle(self, frames, peer):  # type: ignore[no-untyped-def]
+        self.codec_times[:] = [0.0, 0.0]
         t0 = pc()
         out = super().handle(frames, peer)
-        self.log.append([t0, pc(), 0.0])
+        self.log.append([t0, pc(), 0.0, *self.codec_times])
         return out
+
+
+def _time_codec() -> None:
+    """Time the runtime's request decode and reply encode (the names it imported)."""
+    import protocol.runtime
+
+    def timed(fn, slot):  # type: ignore[no-untyped-def]
+        def wrapper(*a, **kw):  # type: ignore[no-untyped-def]
+            t0 = pc()
+            try:
+                return fn(*a, **kw)
+            finally:
+                _TimedRuntime.codec_times[slot] += pc() - t0
+
+        return wrapper
+
+    protocol.runtime.decode_request = timed(protocol.runtime.decode_request, 0)  # type: ignore[assignment]
+    protocol.runtime.encode_reply = timed(protocol.runtime.encode_reply, 1)  # type: ignore[assignment]
 
 
 class _TimedServer(SolverServer):
@@ -122,6 +144,7 @@ def serve(kind: str, out: str) -> None:
 
     solver.step = timed_step  # type: ignore[method-assign]
     _time_sends()
+    _time_codec()
     server = _TimedServer(solver, "tcp://127.0.0.1:*")
     signal.signal(signal.SIGTERM, lambda *_: server.close())  # stop, and save the logs
     Path(out + ".tmp").write_text(server.endpoint)
@@ -160,7 +183,9 @@ ROWS = (
     "client encode+send",
     "transit to server",
     "server handle",
+    "  of which decode",
     "  of which Solver.step",
+    "  of which encode",
     "server send",
     "transit to client",
     "client decode",
@@ -205,8 +230,9 @@ def _report(title: str, clients: dict[str, _TimedClient], tmp: str) -> None:
         got = np.array(c.replies[:n])[steps]
         s = srv[:n][steps]
         k = min(len(s), len(walls))
-        parts = [sent[:, 1] - sent[:, 0], s[:, 0] - sent[:, 1], s[:, 1] - s[:, 0],
-                 walls[:k], s[:, 2] - s[:, 1], got[:, 0] - s[:, 2], got[:, 1] - got[:, 0]]
+        parts = [sent[:, 1] - sent[:, 0], s[:, 0] - sent[:, 1], s[:, 1] - s[:, 0], s[:, 3],
+                 walls[:k], s[:, 4], s[:, 2] - s[:, 1], got[:, 0] - s[:, 2],
+                 got[:, 1] - got[:, 0]]
         cols.append([float(np.median(p[WARM_UP:])) * 1e6 for p in parts])
     for i, row in enumerate(ROWS):
         print(f"{row:>26s} " + " ".join(f"{col[i]:8.1f}" for col in cols))
