@@ -165,6 +165,10 @@ def test_the_runtime_packs_replies_only_for_1_1_requests():
 class _Recording:
     """A runtime that notes whether each request came packed."""
 
+    def __init__(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)  # type: ignore[call-arg]
+        self.packed_seen: list[bool] = []
+
     def handle(self, frames, peer):  # type: ignore[no-untyped-def]
         self.packed_seen.append(bool(_header(frames).get("packed", False)))
         return super().handle(frames, peer)  # type: ignore[misc]
@@ -182,7 +186,6 @@ class _Recording10(_Recording, OneZeroRuntime):
 def test_the_client_packs_requests_only_after_a_1_1_hello(server_minor):
     ep = LocalEndpoint(DecaySolver(), "decay")
     ep.runtime = (_Recording10 if server_minor == 0 else _Recording11)(DecaySolver())
-    ep.runtime.packed_seen = []
     assert ep.pack_arrays is False  # before hello: the server's version is unknown
     ep.hello()
     assert ep.pack_arrays is (server_minor == 1)
@@ -191,3 +194,31 @@ def test_the_client_packs_requests_only_after_a_1_1_hello(server_minor):
     assert ep.receive(rid).result["state"] == "CONFIGURED"
     assert ep.runtime.packed_seen[-1] is (server_minor == 1)
     assert not any(ep.runtime.packed_seen[:-1])  # hello and configure carry no arrays
+
+
+def test_a_1_1_client_and_a_1_0_server_over_sockets_give_the_same_outputs():
+    # The same solver behind a 1.1 server (replies packed) and a 1.0 one (never packed),
+    # both over real sockets: hello negotiates, and every step's outputs are bit-identical.
+    from proto_broken import threaded_server
+
+    from protocol.client import SolverClient, Timeouts
+
+    runs = {}
+    for runtime in (_Recording11, _Recording10):
+        with threaded_server(DecaySolver(), runtime=runtime) as ep:
+            c = SolverClient(ep, "decay", timeouts=Timeouts(connect=5, step=5, default=5))
+            try:
+                minor = c.hello().result["protocol"][1]
+                c.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+                outs = [c.initialize(0.0).arrays]
+                for n in range(4):
+                    u = np.full((3, 3), 1.0 + n)  # order 2: three samples, three points
+                    outs.append(c.step(n * 0.01, 0.01, {"ballast_force": u}).arrays)
+                assert c.pack_arrays is (minor == 1)
+                runs[minor] = [{k: v.tobytes() for k, v in o.items()} for o in outs]
+                c.finalize()
+            finally:
+                c.close()
+    assert sorted(runs) == [0, 1]
+    assert len(runs[1][0]) >= 2  # the decay solver's outputs: the 1.1 replies were packed
+    assert runs[0] == runs[1]
