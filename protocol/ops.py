@@ -77,7 +77,11 @@ class EndpointMethods:
     def hello(self) -> Reply:
         reply = self.call("hello", {"protocol": list(PROTOCOL_VERSION), "client": self.client_name})
         theirs = reply.result.get("protocol")
-        if not (isinstance(theirs, list) and len(theirs) == 2 and theirs[0] == PROTOCOL_VERSION[0]):
+        if not (
+            isinstance(theirs, list) and len(theirs) == 2
+            and all(type(x) is int and x >= 0 for x in theirs)
+            and theirs[0] == PROTOCOL_VERSION[0]
+        ):
             raise protocol_failure(
                 "hello",
                 f"server answered hello with protocol {theirs!r}; this master speaks "
@@ -87,7 +91,7 @@ class EndpointMethods:
             )
         self.server_hello = dict(reply.result)
         # Packed arrays (1.1) only to a server that negotiated them (PROTOCOL.md §4.1).
-        self.pack_arrays = isinstance(theirs[1], int) and theirs[1] >= PACKED_MINOR
+        self.pack_arrays = theirs[1] >= PACKED_MINOR
         return reply
 
     def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> Reply:

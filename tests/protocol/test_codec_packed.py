@@ -222,3 +222,22 @@ def test_a_1_1_client_and_a_1_0_server_over_sockets_give_the_same_outputs():
     assert sorted(runs) == [0, 1]
     assert len(runs[1][0]) >= 2  # the decay solver's outputs: the 1.1 replies were packed
     assert runs[0] == runs[1]
+
+
+class _OddMinorRuntime(SolverRuntime):
+    def _op_hello(self, req, peer):  # type: ignore[no-untyped-def]
+        result, arrays = super()._op_hello(req, peer)
+        return {**result, "protocol": self.answer}, arrays
+
+
+@pytest.mark.parametrize("answer", [[1, "1"], [1, True], [1, -1], [1, 1.0], [2, 1]])
+def test_a_malformed_negotiated_version_is_a_typed_setup_error(answer):
+    from protocol.errors import SetupError
+
+    ep = LocalEndpoint(DecaySolver(), "decay")
+    ep.runtime = _OddMinorRuntime(DecaySolver())
+    ep.runtime.answer = answer
+    with pytest.raises(SetupError, match="server answered hello with protocol") as info:
+        ep.hello()
+    assert info.value.server == "decay" and info.value.op == "hello"
+    assert ep.pack_arrays is False
