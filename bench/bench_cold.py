@@ -17,7 +17,7 @@ something else has run for a while:
   only other code and data going through the CPU);
 * ``sleep 1 ms``: ``time.sleep`` (the process blocks; an idle vCPU halts);
 * ``spin 1 ms``: busy-waiting on ``perf_counter``, yielding (what
-  protocol.spin does while a solver computes).
+  railcosim.protocol.spin does while a solver computes).
 
 In a co-simulation the protocol code runs between solver steps, i.e. always
 "after something else": if the ``python``/``sleep``/``spin`` rows are
@@ -49,11 +49,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_master_overhead import NoopSolver  # noqa: E402
-
-from master.couplings import COUPLING_TYPES  # noqa: E402
-from protocol.codec import decode_reply, encode_request  # noqa: E402
-from protocol.runtime import SolverRuntime  # noqa: E402
-from protocol.variables import variable_shape  # noqa: E402
+from railcosim.master.couplings import COUPLING_TYPES  # noqa: E402
+from railcosim.protocol.codec import decode_reply, encode_request  # noqa: E402
+from railcosim.protocol.runtime import SolverRuntime  # noqa: E402
+from railcosim.protocol.variables import variable_shape  # noqa: E402
 
 N_POINTS = 81  # 162 floats of ground motion in the reply, as in bench_master_overhead
 

@@ -26,12 +26,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from protocol.client import SolverClient
-from protocol.security import CurveClient, generate_keys
-from protocol.serve_cli import make_serve_command
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.client import SolverClient
+from railcosim.protocol.security import CurveClient, generate_keys
+from railcosim.protocol.serve_cli import make_serve_command
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
@@ -39,7 +38,7 @@ from protocol.solver import (
     Solver,
     StepResult,
 )
-from protocol.testing import spawn_server
+from railcosim.protocol.testing import spawn_server
 
 
 class EchoSolver(Solver):

@@ -14,7 +14,7 @@ file, and once with it) against, in the same run, a raw DEALER/ROUTER
 exchange carrying the same frames to two raw echo processes in the same
 pattern (Jacobi: send both, then receive both; Gauss-Seidel: one round
 trip after the other), sent with the same primitive as railcosim's client and
-server (protocol.transport send_frames and recv_frames: pyzmq's backend calls without the
+server (railcosim.protocol.transport send_frames and recv_frames: pyzmq's backend calls without the
 multipart wrappers), so the ratio does not credit railcosim with them.
 Payload: ground_motion of n points = 2n floats, so n = 81 gives the paper's
 162 floats and n = 50000 gives 1e5 floats.
@@ -22,13 +22,13 @@ Target: master <= 3x raw.
 
 Both sides are measured with two ways of waiting for a reply: blocking
 (``poll`` with a timeout; ``spin_wait = 0``) and railcosim's default
-spin-then-block (:mod:`protocol.spin`: poll without waiting, yielding the
+spin-then-block (:mod:`railcosim.protocol.spin`: poll without waiting, yielding the
 CPU, for up to the spin budget, then block), the raw client waiting the
 same way; ratios compare like with like. On a VM whose idle vCPUs halt,
 the spin is worth several hundred microseconds per exchange
 (bench/bench_wakeup.py).
 
-Part 2 - the two-mass oscillator (DESIGN §6), ZOH, X-T, Gauss-Seidel and
+Part 2 - the two-mass oscillator benchmark, ZOH, X-T, Gauss-Seidel and
 Jacobi, through railcosim (two oscillator servers; spin-then-block and, for
 comparison, blocking) and through mosaik 3 (the same OscillatorSolver
 physics wrapped as two mosaik simulators started as separate processes;
@@ -76,15 +76,15 @@ import zmq
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from protocol.solver import (  # noqa: E402
+from railcosim.protocol.solver import (  # noqa: E402
     Capabilities,
     ConfigureResult,
     OutputInfo,
     Solver,
     StepResult,
 )
-from protocol.transport import recv_frames, send_frames  # noqa: E402
-from protocol.variables import VARIABLES, variable_shape  # noqa: E402
+from railcosim.protocol.transport import recv_frames, send_frames  # noqa: E402
+from railcosim.protocol.variables import VARIABLES, variable_shape  # noqa: E402
 
 HERE = Path(__file__).resolve()
 
@@ -115,7 +115,7 @@ class NoopSolver(Solver):
 
 
 def serve_noop(argv: list[str]) -> None:
-    from protocol.serve_cli import make_serve_command
+    from railcosim.protocol.serve_cli import make_serve_command
 
     make_serve_command("noop", NoopSolver, "no-op solver (bench)")(argv, standalone_mode=True)
 
@@ -143,7 +143,7 @@ def serve_raw(argv: list[str]) -> None:
 @contextlib.contextmanager
 def spawn(argv: list[str], *, raw: bool = False):
     """A bench server subprocess; yields its endpoint; killed at exit."""
-    from protocol.testing import spawn_server
+    from railcosim.protocol.testing import spawn_server
 
     if not raw:
         with spawn_server(argv, timeout=60) as (ep, _):
@@ -166,9 +166,9 @@ def raw_steps(endpoints, request_sizes, scheme, steps, spin_budget=0.0):
     """Per-step wall times of the raw exchange (same frames, same pattern).
 
     ``spin_budget`` > 0: wait for replies as a railcosim client does
-    (protocol.spin: poll without waiting, yielding, for up to the budget, then block).
+    (railcosim.protocol.spin: poll without waiting, yielding, for up to the budget, then block).
     """
-    from protocol.spin import spin
+    from railcosim.protocol.spin import spin
 
     ctx = zmq.Context.instance()
     socks = []
@@ -206,10 +206,10 @@ def raw_steps(endpoints, request_sizes, scheme, steps, spin_budget=0.0):
 
 
 def master_steps(endpoints, n_points, scheme, steps, results_path=None, spin_budget=None):
-    from master.config import CosimConfig
-    from master.cosimulation import Cosimulation
-    from master.results import ResultsWriter
-    from protocol.spin import LatencyEstimate, SpinWait
+    from railcosim.master.config import CosimConfig
+    from railcosim.master.cosimulation import Cosimulation
+    from railcosim.master.results import ResultsWriter
+    from railcosim.protocol.spin import LatencyEstimate, SpinWait
 
     if spin_budget is not None:
         for ep in endpoints.values():
@@ -230,9 +230,9 @@ def master_steps(endpoints, n_points, scheme, steps, results_path=None, spin_bud
 
 
 def part1(steps: int, repeats: int) -> None:
-    from master.couplings import COUPLING_TYPES
-    from protocol.client import SolverClient
-    from protocol.spin import DEFAULT_SPIN_BUDGET
+    from railcosim.master.couplings import COUPLING_TYPES
+    from railcosim.protocol.client import SolverClient
+    from railcosim.protocol.spin import DEFAULT_SPIN_BUDGET
 
     ct = COUPLING_TYPES["x-t"]()
     spin = DEFAULT_SPIN_BUDGET
@@ -310,11 +310,11 @@ def part1(steps: int, repeats: int) -> None:
 
 def breakdown(steps: int) -> None:
     """Where a master step's time goes, without sockets (per macro step, medians)."""
-    from master.config import CosimConfig
-    from master.cosimulation import Cosimulation
-    from master.couplings import COUPLING_TYPES
-    from protocol.endpoint import Reply
-    from protocol.local import LocalEndpoint
+    from railcosim.master.config import CosimConfig
+    from railcosim.master.cosimulation import Cosimulation
+    from railcosim.master.couplings import COUPLING_TYPES
+    from railcosim.protocol.endpoint import Reply
+    from railcosim.protocol.local import LocalEndpoint
 
     ct = COUPLING_TYPES["x-t"]()
 
@@ -369,11 +369,10 @@ def breakdown(steps: int) -> None:
 def mosaik_sim_main(argv: list[str]) -> None:
     """Entry point of a mosaik simulator process: one oscillator mass."""
     import mosaik_api_v3
-
-    from oscillator_server.params import OscillatorParams
-    from oscillator_server.solver import ROLES, OscillatorSolver
-    from protocol.signals import InputSignal
-    from protocol.solver import CouplingSpec
+    from railcosim.oscillator_server.params import OscillatorParams
+    from railcosim.oscillator_server.solver import ROLES, OscillatorSolver
+    from railcosim.protocol.signals import InputSignal
+    from railcosim.protocol.solver import CouplingSpec
 
     class MosaikMass(mosaik_api_v3.Simulator):
         def __init__(self):
@@ -430,10 +429,9 @@ def mosaik_run(steps: int, H: float, scheme: str):
     """Seconds per step, physics seconds per step, and the final outputs of both masses."""
     import mosaik
     from loguru import logger
-
-    from oscillator_server.params import OscillatorParams
-    from oscillator_server.solver import ROLES, OscillatorSolver
-    from protocol.solver import CouplingSpec
+    from railcosim.oscillator_server.params import OscillatorParams
+    from railcosim.oscillator_server.solver import ROLES, OscillatorSolver
+    from railcosim.protocol.solver import CouplingSpec
 
     logger.remove()
     p = OscillatorParams()
@@ -469,11 +467,11 @@ def mosaik_run(steps: int, H: float, scheme: str):
 
 def railcosim_oscillator(steps: int, H: float, scheme: str = "gauss-seidel",
                          spin_budget: float | None = None):
-    from master.config import CosimConfig
-    from master.cosimulation import Cosimulation
-    from master.oscillator_demo import spawn_oscillators
-    from oscillator_server.params import OscillatorParams
-    from protocol.spin import LatencyEstimate, SpinWait
+    from railcosim.master.config import CosimConfig
+    from railcosim.master.cosimulation import Cosimulation
+    from railcosim.oscillator_server.params import OscillatorParams
+    from railcosim.protocol.spin import LatencyEstimate, SpinWait
+    from railcosim.railway.oscillator_demo import spawn_oscillators
 
     p = OscillatorParams().to_mapping()
     cfg = CosimConfig(
@@ -502,8 +500,8 @@ def part2(steps: int, repeats: int) -> None:
     except ImportError:
         print("== part 2 skipped: mosaik is not installed (pip install -e '.[bench]')")
         return
-    from master.couplings import COUPLING_TYPES
-    from protocol.spin import DEFAULT_SPIN_BUDGET
+    from railcosim.master.couplings import COUPLING_TYPES
+    from railcosim.protocol.spin import DEFAULT_SPIN_BUDGET
 
     H = 1e-3
     # The floor: the same exchanges (the oscillator's frames, one point) with no work on

@@ -25,7 +25,7 @@ docs/stability.md; use ``--t-end 0.1``).
 ``--stability FIGURE`` instead draws docs/stability.md's figure: the real
 co-simulations of the small paper-mesh box (Jacobi/GS, X-T/X-X, HHT/explicit
 soil) and the growth rate of the linearised map T for each soil time
-integration and mesh (monolithic.cosim_map), and prints the table behind it.
+integration and mesh (railcosim.monolithic.cosim_map), and prints the table behind it.
 """
 
 from __future__ import annotations
@@ -36,15 +36,14 @@ import statistics
 import time
 
 import numpy as np
-
-from master.cosimulation import Cosimulation
-from master.scenario import load_scenario
-from monolithic.integrator import State, Trapezoidal
-from monolithic.model import from_scenario
-from monolithic.reference import DEFAULT_MICROSTEP, integrate
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.monolithic.integrator import State, Trapezoidal
+from railcosim.monolithic.model import from_scenario
+from railcosim.monolithic.reference import DEFAULT_MICROSTEP, integrate
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.scenario import load_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 QUANTITIES = ("ground velocity", "ballast force", "wheel displacement", "contact force")
 
@@ -130,10 +129,9 @@ def box_soil(h, integrator):
 
 def map_rate(h, integrator, restart, coupling="x-t", scheme="jacobi", H=1e-3):
     """Growth rate (1/s) of the dominant non-neutral eigenvalue of T (ARPACK)."""
+    from railcosim.monolithic.cosim_map import CosimMap, SpectralResult
+    from railcosim.soil_server.parameters import SoilParameters
     from scipy.sparse.linalg import ArpackNoConvergence
-
-    from monolithic.cosim_map import CosimMap, SpectralResult
-    from soil_server.parameters import SoilParameters
 
     T = CosimMap(BOX_VEHICLE, SoilParameters.from_mapping(box_soil(h, integrator)), coupling,
                  scheme, H, restart=restart)
@@ -152,7 +150,7 @@ def map_rate(h, integrator, restart, coupling="x-t", scheme="jacobi", H=1e-3):
 
 
 def real_run(coupling, scheme, integrator, t_end=0.34):
-    from master.config import CosimConfig
+    from railcosim.master.config import CosimConfig
 
     model = box_soil([0.3, 0.6, 0.6], integrator)
     veh = {**BOX_VEHICLE, "wheelset": {"speed": 4.0}}

@@ -55,17 +55,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from protocol.client import SolverClient, Timeouts  # noqa: E402
-from protocol.solver import CouplingSpec  # noqa: E402
-from protocol.testing import spawn_server  # noqa: E402
+from railcosim.protocol.client import SolverClient, Timeouts  # noqa: E402
+from railcosim.protocol.solver import CouplingSpec  # noqa: E402
+from railcosim.protocol.testing import spawn_server  # noqa: E402
 
 log = logging.getLogger("bench_opensees")
 
 H_ELEM = 0.6
 N_COUPLING = 21
 SERVERS = {
-    "builtin-explicit": (["-m", "soil_server"], {"kind": "explicit"}),
-    "builtin-hht": (["-m", "soil_server"], {"kind": "hht"}),
+    "builtin-explicit": (["-m", "railcosim.soil_server"], {"kind": "explicit"}),
+    "builtin-hht": (["-m", "railcosim.soil_server"], {"kind": "hht"}),
     "opensees": (["-m", "examples.opensees_soil"], {"kind": "hht"}),
 }
 COUPLING = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
@@ -179,14 +179,14 @@ def bench_local(name: str, n_dofs: float, steps: int, H: float) -> dict[str, Any
 
 
 def _worker(name: str, n_dofs: float, steps: int, H: float) -> None:
-    from protocol.local import LocalEndpoint
+    from railcosim.protocol.local import LocalEndpoint
 
     if name == "opensees":
         from examples.opensees_soil.solver import OpenSeesSoilSolver
 
         solver: Any = OpenSeesSoilSolver()
     else:
-        from soil_server.solver import SoilSolver
+        from railcosim.soil_server.solver import SoilSolver
 
         solver = SoilSolver()
     model = model_for(n_dofs, H, SERVERS[name][1])
@@ -228,8 +228,8 @@ def accuracy_study() -> None:
     The OpenSees soil equals the built-in HHT at the same microstep (checked here once
     more, and in tests/opensees), so the HHT rows are the OpenSees server's accuracy.
     """
-    from protocol.local import LocalEndpoint
-    from soil_server.solver import SoilSolver
+    from railcosim.protocol.local import LocalEndpoint
+    from railcosim.soil_server.solver import SoilSolver
 
     def builtin(integrator: dict[str, Any], H: float) -> dict[str, np.ndarray]:
         return _small_run(LocalEndpoint(SoilSolver(), "soil"), integrator, H)

@@ -12,7 +12,7 @@ process, once one frame per array (protocol 1.0) and once packed, alternating
 message by message so a drift of the machine's speed hits both alike. Timed
 per message, medians:
 
-* ``encode+send``: :func:`protocol.codec.encode_reply` and the server's
+* ``encode+send``: :func:`railcosim.protocol.codec.encode_reply` and the server's
   ``send_frames``;
 * ``recv+decode``: the client's ``recv_frames`` and ``decode_reply``, once
   the message has arrived (the poll before it is not timed).
@@ -34,8 +34,8 @@ import zmq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from protocol.codec import REPLY_LIMITS, decode_reply, encode_reply
-from protocol.transport import recv_frames, send_frames
+from railcosim.protocol.codec import REPLY_LIMITS, decode_reply, encode_reply
+from railcosim.protocol.transport import recv_frames, send_frames
 
 
 def measure(n_scalars: int, messages: int) -> dict[bool, tuple[float, float]]:

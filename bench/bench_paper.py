@@ -7,7 +7,7 @@ Run by hand (not a test)::
                                 [--macro-steps 1e-3,1e-4] [--repeats 3] [--repeats-fine 1]
                                 [--coupling x-t] [--scheme gauss-seidel] [--no-baseline]
 
-Each run is what ``railcosim run`` does (:func:`master.run_command.execute_run`):
+Each run is what ``railcosim run`` does (:func:`railcosim.railway.runs.execute_run`):
 both servers spawned as subprocesses on loopback ports, the paper's model
 (101 sleepers, 300 km/h, the 524k-DOF half soil, explicit soil integrator),
 Gauss-Seidel X-T with the instability alarm, the HDF5 results file. Printed per
@@ -16,14 +16,14 @@ macro step H, medians over the repeats:
 * end to end: from spawning the servers to their exit (what a user waits for,
   summary excluded);
 * run: the co-simulation itself (:class:`Cosimulation.run`), split as in the run
-  summary (:mod:`master.run_report`): set-up (hello, configure — the soil's
+  summary (:mod:`railcosim.railway.run_report`): set-up (hello, configure — the soil's
   assembly — initialize, finalize), vehicle solver, soil solver, and
   communication + master (the loop's wall time minus the solvers' critical path);
 * baseline, measured in the same invocation: the soil solver alone over the same
   pass (in-process, zero ballast force: the same microsteps), and the ratio of the
   co-simulation's loop time to it — what the coupling costs on top of the soil.
 
-Targets (issue 5): <= 60 s at H = 1e-3 s and <= 120 s at H = 1e-4 s on the
+Targets: <= 60 s at H = 1e-3 s and <= 120 s at H = 1e-4 s on the
 project's 2 cores. Other jobs may share the cores: the load average is printed,
 and the ratio against the same-run baseline is the robust figure. The H = 1e-4 s
 case is long; ``--repeats-fine`` (default 1) runs it fewer times.
@@ -46,19 +46,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from master.results_reader import read_results  # noqa: E402
-from master.run_command import execute_run  # noqa: E402
-from master.run_report import WallSplit  # noqa: E402
-from master.scenario import Scenario, load_scenario  # noqa: E402
+from railcosim.railway.results_reader import read_results  # noqa: E402
+from railcosim.railway.run_report import WallSplit  # noqa: E402
+from railcosim.railway.runs import execute_run  # noqa: E402
+from railcosim.railway.scenario import Scenario, load_scenario  # noqa: E402
 
 log = logging.getLogger("bench_paper")
 
 
 def soil_endpoint(sc: Scenario) -> tuple[Any, dict[str, np.ndarray]]:
     """The scenario's soil in-process (LocalEndpoint), initialized; and a zero input."""
-    from protocol.local import LocalEndpoint
-    from protocol.solver import CouplingSpec
-    from soil_server.solver import SoilSolver
+    from railcosim.protocol.local import LocalEndpoint
+    from railcosim.protocol.solver import CouplingSpec
+    from railcosim.soil_server.solver import SoilSolver
 
     cfg = sc.cosim_config()
     ep = LocalEndpoint(SoilSolver(), "soil")

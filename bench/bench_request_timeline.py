@@ -58,10 +58,10 @@ ROOT = HERE.parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE.parent))
 
-from protocol.client import SolverClient, Timeouts  # noqa: E402
-from protocol.errors import CosimError  # noqa: E402
-from protocol.runtime import SolverRuntime  # noqa: E402
-from protocol.server import SolverServer  # noqa: E402
+from railcosim.protocol.client import SolverClient, Timeouts  # noqa: E402
+from railcosim.protocol.errors import CosimError  # noqa: E402
+from railcosim.protocol.runtime import SolverRuntime  # noqa: E402
+from railcosim.protocol.server import SolverServer  # noqa: E402
 
 pc = time.perf_counter
 WARM_UP = 100  # requests left out of the medians
@@ -85,7 +85,7 @@ class _TimedRuntime(SolverRuntime):
 
 def _time_codec() -> None:
     """Time the runtime's request decode and reply encode (the names it imported)."""
-    import protocol.runtime
+    import railcosim.protocol.runtime
 
     def timed(fn, slot):  # type: ignore[no-untyped-def]
         def wrapper(*a, **kw):  # type: ignore[no-untyped-def]
@@ -97,8 +97,8 @@ def _time_codec() -> None:
 
         return wrapper
 
-    protocol.runtime.decode_request = timed(protocol.runtime.decode_request, 0)  # type: ignore[assignment]
-    protocol.runtime.encode_reply = timed(protocol.runtime.encode_reply, 1)  # type: ignore[assignment]
+    railcosim.protocol.runtime.decode_request = timed(railcosim.protocol.runtime.decode_request, 0)  # type: ignore[assignment]
+    railcosim.protocol.runtime.encode_reply = timed(railcosim.protocol.runtime.encode_reply, 1)  # type: ignore[assignment]
 
 
 class _TimedServer(SolverServer):
@@ -106,25 +106,25 @@ class _TimedServer(SolverServer):
 
 
 def _time_sends() -> None:
-    """Time the server's reply sends (protocol.server sends through send_frames)."""
-    import protocol.server
+    """Time the server's reply sends (railcosim.protocol.server sends through send_frames)."""
+    import railcosim.protocol.server
 
-    send = protocol.server.send_frames
+    send = railcosim.protocol.server.send_frames
 
     def timed_send(*a, **kw):  # type: ignore[no-untyped-def]
         send(*a, **kw)
         _TimedRuntime.log[-1][2] = pc()
 
-    protocol.server.send_frames = timed_send  # type: ignore[assignment]
+    railcosim.protocol.server.send_frames = timed_send  # type: ignore[assignment]
 
 
 def _solver(kind: str):  # type: ignore[no-untyped-def]
     if kind == "vehicle":
-        from vehicle_server.solver import VehicleSolver
+        from railcosim.vehicle_server.solver import VehicleSolver
 
         return VehicleSolver()
     if kind == "soil":
-        from soil_server.solver import SoilSolver
+        from railcosim.soil_server.solver import SoilSolver
 
         return SoilSolver()
     from bench_master_overhead import NoopSolver
@@ -250,8 +250,8 @@ def main(argv: list[str]) -> None:
 
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         if args.scenario:
-            import protocol.client
-            from master.cli import main as railcosim
+            import railcosim.protocol.client
+            from railcosim.railway.cli import main as railcosim
 
             eps = {r: _start(k, str(Path(tmp) / r), stack)
                    for r, k in (("upper", "vehicle"), ("lower", "soil"))}
@@ -264,7 +264,7 @@ def main(argv: list[str]) -> None:
 
             # The run command builds its clients itself: hand it timed ones (a subclass,
             # so the module's isinstance tests still hold).
-            protocol.client.SolverClient = _RunClient  # type: ignore[misc]
+            railcosim.protocol.client.SolverClient = _RunClient  # type: ignore[misc]
             cmd = ["run", args.scenario, "--vehicle", eps["upper"], "--soil", eps["lower"],
                    "--scheme", args.scheme, *rest]
             try:

@@ -37,8 +37,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench_paper import soil_endpoint  # noqa: E402
-
-from master.scenario import load_scenario  # noqa: E402
+from railcosim.railway.scenario import load_scenario  # noqa: E402
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ absorbing boundary, 3 rigid footprints, 22 receivers) is built and timed:
   of building the model and integrator, per DOF.
 
 Then one HHT-alpha factorisation and solve at ~50k DOF (pardiso when
-installed, else SuperLU). Targets (issue 4): >= 150 M DOF*steps/s at 500k DOF,
+installed, else SuperLU). Targets: >= 150 M DOF*steps/s at 500k DOF,
 >= 10x the CSR baseline, cost per DOF flat across sizes. Other jobs share the
 cores: compare the ratios of one run, not absolute figures across runs.
 
@@ -43,11 +43,10 @@ import tracemalloc
 
 import numba
 import numpy as np
-
-from soil_server.explicit import ExplicitIntegrator
-from soil_server.hht import HHTIntegrator
-from soil_server.parameters import SoilParameters
-from soil_server.system import SoilSystem
+from railcosim.soil_server.explicit import ExplicitIntegrator
+from railcosim.soil_server.hht import HHTIntegrator
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.system import SoilSystem
 
 log = logging.getLogger("bench_soil")
 

@@ -11,7 +11,7 @@ macro steps, rigid ground: ground_motion held at zero) three ways:
 
 * kernel    -- the compiled Newmark kernel alone (``Newmark.advance``): the baseline;
 * solver    -- ``VehicleSolver.step`` (input signal, checks, outputs, counters);
-* endpoint  -- through ``protocol.local.LocalEndpoint`` (the runtime and the
+* endpoint  -- through ``railcosim.protocol.local.LocalEndpoint`` (the runtime and the
   codec a server runs, no sockets): what a master pays per step besides
   the network.
 
@@ -35,12 +35,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from protocol.local import LocalEndpoint  # noqa: E402
-from protocol.signals import InputSignal  # noqa: E402
-from protocol.solver import CouplingSpec  # noqa: E402
-from vehicle_server.integrator import S_MICRO, Newmark, Status  # noqa: E402
-from vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver  # noqa: E402
-from vehicle_server.statics import static_equilibrium  # noqa: E402
+from railcosim.protocol.local import LocalEndpoint  # noqa: E402
+from railcosim.protocol.signals import InputSignal  # noqa: E402
+from railcosim.protocol.solver import CouplingSpec  # noqa: E402
+from railcosim.vehicle_server.integrator import S_MICRO, Newmark, Status  # noqa: E402
+from railcosim.vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver  # noqa: E402
+from railcosim.vehicle_server.statics import static_equilibrium  # noqa: E402
 
 T_PASS = 0.7
 

@@ -18,7 +18,7 @@ round trips, medians:
   of microseconds, because a process that blocked long enough for its vCPU
   to halt is woken through the hypervisor.
 * the client blocking in ``poll`` against the client spinning (``poll(0)``
-  with ``sched_yield``, as :mod:`protocol.spin` does) while the servers
+  with ``sched_yield``, as :mod:`railcosim.protocol.spin` does) while the servers
   block: the spin keeps the master's vCPU awake.
 * servers spinning as well (three processes busy-waiting on two cores,
   yielding). In this raw exchange it helps a little more; in railcosim's

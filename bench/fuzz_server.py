@@ -23,12 +23,11 @@ sys.path.insert(0, str(HERE.parent / "tests" / "deploy"))
 
 from deploy_fuzz import MAX_BYTES, Fuzzer, cases, normal_session  # noqa: E402
 from hypothesis import HealthCheck, given, seed, settings  # noqa: E402
-
-from oscillator_server.solver import OscillatorSolver  # noqa: E402
-from protocol.client import SolverClient  # noqa: E402
-from protocol.codec import encode_request  # noqa: E402
-from protocol.local import LocalEndpoint  # noqa: E402
-from protocol.testing import spawn_server  # noqa: E402
+from railcosim.oscillator_server.solver import OscillatorSolver  # noqa: E402
+from railcosim.protocol.client import SolverClient  # noqa: E402
+from railcosim.protocol.codec import encode_request  # noqa: E402
+from railcosim.protocol.local import LocalEndpoint  # noqa: E402
+from railcosim.protocol.testing import spawn_server  # noqa: E402
 
 
 def main() -> int:
@@ -36,7 +35,7 @@ def main() -> int:
     p.add_argument("--cases", type=int, default=100_000)
     p.add_argument("--seed", type=int, default=None, help="hypothesis seed (default: random)")
     a = p.parse_args()
-    argv = [sys.executable, "-m", "oscillator_server", "--log-level", "ERROR"]
+    argv = [sys.executable, "-m", "railcosim.oscillator_server", "--log-level", "ERROR"]
     argv += ["--max-message-bytes", str(MAX_BYTES)]
     t0 = time.perf_counter()
     with spawn_server(argv, timeout=60) as (ep, proc):

@@ -1,8 +1,8 @@
-"""Accelerations of the coupling iteration within a macro step (DESIGN §2, beyond the paper).
+"""Accelerations of the coupling iteration within a macro step (beyond the paper).
 
-The iteration (:mod:`master.iteration`) looks for the fixed point x = S(x) of
+The iteration (:mod:`railcosim.master.iteration`) looks for the fixed point x = S(x) of
 one macro step's interface map: x holds the iterated coupling outputs at
-t_{n+1} (flattened, in their units: :class:`master.iteration.InterfaceVector`),
+t_{n+1} (flattened, in their units: :class:`railcosim.master.iteration.InterfaceVector`),
 S(x) what the solvers return when their inputs interpolate through x. The
 residual is r = S(x) - x. Inner products and least squares are weighted by
 ``weights`` (one per component: 1 / the variable's magnitude), so forces in

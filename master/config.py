@@ -1,7 +1,7 @@
 """Run configuration: frozen dataclasses parsed once at the edge (CLI, scenario file).
 
 Unknown keys are rejected by name; every value is checked here so that the
-run loop receives objects it can trust (STYLE rule 8).
+run loop receives objects it can trust.
 """
 
 from __future__ import annotations
@@ -10,22 +10,20 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from protocol.errors import SetupError
-from protocol.signals import MAX_ORDER
-from protocol.solver import COUPLING_ROLES
+from railcosim.protocol.signals import MAX_ORDER
+from railcosim.protocol.solver import COUPLING_ROLES
 
-if TYPE_CHECKING:
-    from .iteration import IterationConfig
+from .config_error import ConfigError, known_keys_only
+from .couplings import COUPLING_TYPES
+from .extrapolation import EXTRAPOLATIONS
+from .iteration import IterationConfig
+from .schemes import SCHEMES
 
 __all__ = ["ConfigError", "CosimConfig", "known_keys_only"]
 
 STARTUP_POLICIES = ("auto", "iterate", "reduced")
-
-
-class ConfigError(SetupError):
-    """A run configuration value is missing, unknown or out of range (names the key)."""
 
 
 def _frozen_models(models: Mapping[str, Any]) -> Mapping[str, Mapping[str, Any]]:
@@ -39,19 +37,19 @@ class CosimConfig:
     * ``H``: the macro step (s); ``t_end - t0`` must be an integer multiple of
       it (to 1e-9 relative), and the k-th step starts at exactly
       ``t0 + k*H`` (no accumulated drift).
-    * ``coupling``: a key of :data:`master.couplings.COUPLING_TYPES`;
-      ``scheme``: a key of :data:`master.schemes.SCHEMES`; ``order``: the
-      input polynomial order, a key of :data:`master.extrapolation.EXTRAPOLATIONS`.
+    * ``coupling``: a key of :data:`railcosim.master.couplings.COUPLING_TYPES`;
+      ``scheme``: a key of :data:`railcosim.master.schemes.SCHEMES`; ``order``: the
+      input polynomial order, a key of :data:`railcosim.master.extrapolation.EXTRAPOLATIONS`.
     * ``first``: the role stepped first by Gauss-Seidel ("upper" = vehicle,
       the paper's choice).
     * ``startup``: "iterate" repeats the first macro steps (save/restore)
       while the output history is too short for ``order`` so that the start
-      does not lower the global order (see :mod:`master.cosimulation`), and
+      does not lower the global order (see :mod:`railcosim.master.cosimulation`), and
       is refused at set-up when a solver declares no rollback; "reduced" just
       extrapolates with the points available; "auto" (default) iterates when
       both solvers can roll back and otherwise starts reduced, with a warning.
     * ``iteration``: None (the paper's explicit coupling: one pass per macro
-      step) or a :class:`master.iteration.IterationConfig` (or its map):
+      step) or a :class:`railcosim.master.iteration.IterationConfig` (or its map):
       every macro step iterated to convergence with save/restore and an
       acceleration; needs rollback on both solvers.
     * ``models``: the configure ``model`` map sent to each role.
@@ -71,11 +69,6 @@ class CosimConfig:
     )
 
     def __post_init__(self) -> None:
-        # Imported here: the registries import this module's ConfigError.
-        from .couplings import COUPLING_TYPES
-        from .extrapolation import EXTRAPOLATIONS
-        from .schemes import SCHEMES
-
         for name in ("t0", "t_end", "H"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -114,8 +107,6 @@ class CosimConfig:
         object.__setattr__(self, "models", _frozen_models(full))
 
     def _check_iteration(self) -> None:
-        from .iteration import IterationConfig
-
         if isinstance(self.iteration, Mapping):
             object.__setattr__(self, "iteration", IterationConfig.from_mapping(self.iteration))
         elif self.iteration is not None and not isinstance(self.iteration, IterationConfig):
@@ -152,16 +143,6 @@ class CosimConfig:
                 v = None if v is None else v.to_mapping()
             out[f.name] = v
         return out
-
-
-def known_keys_only(d: Any, cls: type, prefix: str) -> None:
-    """ConfigError naming ``prefix.key`` unless ``d`` is a map whose keys are fields of ``cls``."""
-    if not isinstance(d, Mapping):
-        raise ConfigError(f"{prefix}: must be a map, got {type(d).__name__}")
-    known = {f.name for f in fields(cls)}
-    for key in d:
-        if key not in known:
-            raise ConfigError(f"{prefix}.{key}: unknown key; known keys: {sorted(known)}")
 
 
 def _choice(name: str, value: Any, allowed: Any) -> None:

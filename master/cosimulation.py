@@ -1,4 +1,4 @@
-"""The co-simulation run loop (paper §4, Fig. 6; DESIGN §2).
+"""The co-simulation run loop (paper §4, Fig. 6).
 
 ::
 
@@ -35,23 +35,23 @@ the input error by a factor O(H) per pass (waveform iteration), so after k+1
 passes the one-off error is below O(H^(k+1)). ``"reduced"`` uses the points
 available; so does ``"auto"`` when a solver declares no rollback, with a
 warning that the start is of lower order; ``"iterate"`` then is refused at
-set-up (:class:`~protocol.errors.CapabilityMismatch` naming the solver).
+set-up (:class:`~railcosim.protocol.errors.CapabilityMismatch` naming the solver).
 
-The master reaches the solvers only through :class:`protocol.endpoint.Endpoint`.
-Every :class:`~protocol.errors.CosimError` raised in the loop is completed
+The master reaches the solvers only through :class:`railcosim.protocol.endpoint.Endpoint`.
+Every :class:`~railcosim.protocol.errors.CosimError` raised in the loop is completed
 with the macro step, the results file is closed with status
 ``"failed: <message>"`` holding every completed step, the other solver's
 session is finalized (best effort), and the error is re-raised.
 
-Iterative coupling (:mod:`master.iteration`). With ``config.iteration``
+Iterative coupling (:mod:`railcosim.master.iteration`). With ``config.iteration``
 every macro step is saved, stepped, judged and, until the iterated coupling
 outputs at t_{n+1} converge, restored and stepped again with inputs that
 interpolate through the accelerated iterate (the start-up repeats above are
 then unnecessary: every step iterates). Both solvers must declare rollback
-(a :class:`~protocol.errors.CapabilityMismatch` at set-up otherwise). The
+(a :class:`~railcosim.protocol.errors.CapabilityMismatch` at set-up otherwise). The
 record keeps each step's passes and final relative residual.
 
-Instability alarm (:mod:`master.stability`). With ``alarm``, every macro
+Instability alarm (:mod:`railcosim.master.stability`). With ``alarm``, every macro
 step feeds it the coupling variables at t_{n+1} (both roles, catalogue
 variables only), the energy residual R and the lower side's interface work;
 the progress bar shows :meth:`InstabilityAlarm.indicator`. On the first
@@ -72,10 +72,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from protocol.endpoint import Endpoint, Reply
-from protocol.errors import CapabilityMismatch, CosimError, RunError, SetupError
-from protocol.solver import COUPLING_ROLES
+from railcosim.protocol.endpoint import Endpoint, Reply
+from railcosim.protocol.errors import CapabilityMismatch, CosimError, RunError, SetupError
+from railcosim.protocol.solver import COUPLING_ROLES
 
 from .config import CosimConfig
 from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
@@ -168,7 +167,8 @@ class Cosimulation:
             log.warning(
                 "aitken relaxation with the %s scheme: one factor cannot damp the "
                 "interface modes of both signs a parallel scheme has and may not "
-                "converge; iqn-ils is the robust choice (master.iteration)", config.scheme)
+                "converge; iqn-ils is the robust choice (railcosim.master.iteration)",
+                config.scheme)
 
     # ---- set-up ---------------------------------------------------------------------
 

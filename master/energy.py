@@ -25,8 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-
-from protocol.solver import COUPLING_ROLES
+from railcosim.protocol.solver import COUPLING_ROLES
 
 from .couplings import CouplingType
 

@@ -1,7 +1,7 @@
 """Extrapolation / interpolation of coupling inputs from the output history.
 
 For macro step [t, t+H] with input order k, the master sends the k+1 samples
-u(tau_j), tau_j = :func:`protocol.signals.sample_nodes` (t, H, k), of the
+u(tau_j), tau_j = :func:`railcosim.protocol.signals.sample_nodes` (t, H, k), of the
 Lagrange polynomial through the last k+1 history points (t_i, y_i)::
 
     p(tau) = sum_i y_i * prod_{m != i} (tau - t_m) / (t_i - t_m)
@@ -24,8 +24,7 @@ from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
-
-from protocol.signals import sample_nodes
+from railcosim.protocol.signals import sample_nodes
 
 __all__ = [
     "EXTRAPOLATIONS",

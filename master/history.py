@@ -13,8 +13,7 @@ from collections import deque
 from collections.abc import Mapping
 
 import numpy as np
-
-from protocol.signals import MAX_ORDER
+from railcosim.protocol.signals import MAX_ORDER
 
 __all__ = ["OutputHistory"]
 

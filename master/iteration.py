@@ -1,4 +1,4 @@
-"""Iterative (implicit) coupling within a macro step (DESIGN §2, beyond the paper).
+"""Iterative (implicit) coupling within a macro step (beyond the paper).
 
 The paper's co-simulation is explicit: each solver steps once per macro step
 with inputs held (ZOH) or extrapolated from outputs up to t_n. With an
@@ -9,11 +9,11 @@ at t_{n+1} agree with the ones the inputs were built from:
 1. pass 0 is the explicit step (the scheme as usual, inputs extrapolated);
 2. after each pass the *iterated* outputs at t_{n+1} -- those a solver
    reads before they are recomputed within the pass
-   (:attr:`master.schemes.Scheme.iterated_roles`: Jacobi both roles, Gauss-
+   (:attr:`railcosim.master.schemes.Scheme.iterated_roles`: Jacobi both roles, Gauss-
    Seidel the second one) -- give the residual r = S(x) - x against the
    values x the inputs interpolated through;
 3. converged when for every iterated variable |r|_2 <= atol + rtol |S(x)|_2;
-   otherwise an acceleration (:mod:`master.acceleration`) proposes the next
+   otherwise an acceleration (:mod:`railcosim.master.acceleration`) proposes the next
    x, which becomes the provisional t_{n+1} point of the output history, both
    solvers are restored to t_n and the step is repeated: every input now
    *interpolates* through x (order 0: holds x; 1: the line t_n -> t_{n+1};
@@ -21,7 +21,7 @@ at t_{n+1} agree with the ones the inputs were built from:
 
 With order >= 1 the converged coupling is energy-consistent: both sides
 see the same interface power at both ends of every step, so the energy
-residual (:mod:`master.energy`) falls to rounding (tested). Order 0 holds
+residual (:mod:`railcosim.master.energy`) falls to rounding (tested). Order 0 holds
 the t_{n+1} value over the whole step (a backward-Euler interface): first
 order and not energy-consistent; prefer order 1 or 2 when iterating.
 
@@ -37,7 +37,7 @@ the largest seen so far in the run), so forces in N and motions in m count
 alike. A weighted residual that grows by :data:`DIVERGENCE` over the step's
 first (both weighted alike, with the current weights: a variable that was
 exactly zero at pass 0, as the soil's motion at the first step, is no
-divergence when it moves), or turns non-finite, is a :class:`~protocol.errors.RunError`
+divergence when it moves), or turns non-finite, is a :class:`~railcosim.protocol.errors.RunError`
 ("coupling iteration diverged"); so is, by default, a step still
 unconverged after ``max_iterations`` passes (``require_convergence = false``
 accepts its last pass with a warning and counts it in the run summary:
@@ -62,12 +62,11 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import RunError
-from protocol.solver import COUPLING_ROLES
+from railcosim.protocol.errors import RunError
+from railcosim.protocol.solver import COUPLING_ROLES
 
 from .acceleration import ACCELERATIONS, IQNILS
-from .config import ConfigError, known_keys_only
+from .config_error import ConfigError, known_keys_only
 
 __all__ = ["DIVERGENCE", "CouplingIteration", "InterfaceVector", "IterationConfig", "PassVerdict"]
 
@@ -81,7 +80,7 @@ DIVERGENCE = 1e4
 class IterationConfig:
     """How a macro step is iterated (module doc); values checked here, keys named."""
 
-    acceleration: str = "iqn-ils"  # a key of master.acceleration.ACCELERATIONS
+    acceleration: str = "iqn-ils"  # a key of railcosim.master.acceleration.ACCELERATIONS
     max_iterations: int = 20  # passes per macro step, the explicit first one included
     tolerance: float = 1e-8  # relative, per iterated variable
     absolute_tolerance: float = 1e-12  # in the variable's unit: the floor for values ~ 0
@@ -131,7 +130,7 @@ class IterationConfig:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def acceleration_object(self) -> Any:
-        """A fresh :class:`master.acceleration.Acceleration` for this configuration."""
+        """A fresh :class:`railcosim.master.acceleration.Acceleration` for this configuration."""
         if self.reuse:  # only iqn-ils has it (checked in __post_init__)
             return IQNILS(self.omega, reuse=self.reuse)
         return ACCELERATIONS[self.acceleration](self.omega)

@@ -1,6 +1,6 @@
 """One macro step as a scheme sees it: inputs from the history, send, receive, publish.
 
-A scheme (:mod:`master.schemes`) only decides *in which order* solvers step
+A scheme (:mod:`railcosim.master.schemes`) only decides *in which order* solvers step
 and *which outputs* each one's inputs are built from; this object does the
 rest: builds the input samples with the extrapolation, talks to the
 endpoints (the only way the master reaches a solver), validates replies and
@@ -8,7 +8,7 @@ keeps what was exchanged for the record.
 
 Overlap. ``idle`` is work the master has left over from the previous macro
 step (its record, energy monitor, results file, alarm: see
-:class:`master.cosimulation.Cosimulation`). It runs once, just before this
+:class:`railcosim.master.cosimulation.Cosimulation`). It runs once, just before this
 step first waits for a reply, i.e. after the first request of the step is
 sent: the master does it while the solvers compute instead of keeping them
 waiting for it.
@@ -21,10 +21,9 @@ import math
 from collections.abc import Callable, Mapping
 
 import numpy as np
-
-from protocol.client import gather as client_gather
-from protocol.endpoint import Endpoint, Reply
-from protocol.errors import CosimError, RunError
+from railcosim.protocol.client import gather as client_gather
+from railcosim.protocol.endpoint import Endpoint, Reply
+from railcosim.protocol.errors import CosimError, RunError
 
 from .couplings import CouplingType
 from .extrapolation import Extrapolation
@@ -38,7 +37,7 @@ log = logging.getLogger(__name__)
 def gather(endpoints: Mapping[str, Endpoint], pending: Mapping[str, int]) -> dict[str, Reply]:
     """Replies to several pending requests, waited for under one deadline.
 
-    :func:`protocol.client.gather` polls every socket endpoint at once and
+    :func:`railcosim.protocol.client.gather` polls every socket endpoint at once and
     receives other endpoints (LocalEndpoint, fakes) one after the other.
     """
     roles = list(pending)

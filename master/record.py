@@ -7,8 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from protocol.endpoint import StepStats
+from railcosim.protocol.endpoint import StepStats
 
 __all__ = ["STAT_FIELDS", "RunRecord", "StepRecord"]
 

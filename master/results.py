@@ -48,9 +48,8 @@ from typing import Any
 
 import h5py
 import numpy as np
-
-import protocol
-from protocol.variables import VARIABLES
+from railcosim.protocol.codec import PROTOCOL_VERSION
+from railcosim.protocol.variables import VARIABLES
 
 from .record import STAT_FIELDS, StepRecord
 
@@ -71,7 +70,7 @@ FORMAT_VERSION = 1
 
 _MONITOR_UNITS = {"power": "W", "work": "J", "residual": "J"}
 
-#: Varying-length receiver outputs (soil_server.receivers) and where they are stored.
+#: Varying-length receiver outputs (railcosim.soil_server.receivers) and where they are stored.
 RECEIVER_OUTPUTS = {"receiver_velocity": "receivers/velocity", "receiver_times": "receivers/time"}
 #: configure ``info`` keys naming the receivers and their node coordinates (soil_server).
 _RECEIVER_INFO = ("receiver_names", "receiver_positions")
@@ -91,7 +90,7 @@ def versions() -> dict[str, Any]:
         rc = "0+unknown"
     return {
         "railcosim": rc,
-        "protocol": list(protocol.PROTOCOL_VERSION),
+        "protocol": list(PROTOCOL_VERSION),
         "h5py": h5py.__version__,
         "numpy": np.__version__,
     }
@@ -403,7 +402,7 @@ class ResultsWriter:
                     np.shape(arr),
                     self._catalogue_unit(var),
                     **self._var_attrs(var),
-                    samples="at protocol.signals.sample_nodes(t_start, H, order)",
+                    samples="at railcosim.protocol.signals.sample_nodes(t_start, H, order)",
                 )
         for role in rec.stats:
             gs = f.require_group(f"stats/{role}")

@@ -2,14 +2,14 @@
 
 :func:`solver_endpoints` yields ``role -> connected client`` for a set of
 :class:`ServerSpec`. A spec without an address is spawned here as a
-subprocess on a free loopback port (:func:`protocol.testing.spawn_server`,
+subprocess on a free loopback port (:func:`railcosim.protocol.testing.spawn_server`,
 with ``--exit-with-parent`` so it cannot outlive this master); all spawned
 servers start at the same time (their imports dominate the start). When the
 block ends normally they are shut down politely; in every case (error,
 Ctrl-C) they are killed and reaped, so no process is left behind. A remote
 server is only connected to, and left running: it belongs to whoever
 started it. ``wait`` (s) first waits for every remote server to answer
-``hello`` (:func:`protocol.wait.wait_for_servers`), for start-up ordering.
+``hello`` (:func:`railcosim.protocol.wait.wait_for_servers`), for start-up ordering.
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol.endpoint import Endpoint
-from protocol.errors import CosimError
-from protocol.transport import SocketSecurity
+from railcosim.protocol.endpoint import Endpoint
+from railcosim.protocol.errors import CosimError
+from railcosim.protocol.transport import SocketSecurity
 
 __all__ = ["ServerSpec", "server_argv", "solver_endpoints"]
 
@@ -55,7 +55,7 @@ def _spawn_all(
     stack: contextlib.ExitStack, specs: Mapping[str, ServerSpec], start_timeout: float
 ) -> dict[str, str]:
     """Start every spec without an address at once; role -> bound endpoint."""
-    from protocol.testing import spawn_server
+    from railcosim.protocol.testing import spawn_server
 
     local = {r: s for r, s in specs.items() if s.address is None}
     if not local:
@@ -97,19 +97,19 @@ def solver_endpoints(
     """Connected clients ``role -> SolverClient`` for ``specs`` (module doc).
 
     ``connect_timeout`` bounds the handshake (an unreachable address fails with
-    :class:`protocol.errors.ServerUnreachable` naming it within that time);
+    :class:`railcosim.protocol.errors.ServerUnreachable` naming it within that time);
     ``step_timeout`` every later call but configure/initialize, which get
     the larger of it and two minutes (a large soil assembles and factorises).
     ``heartbeat_timeout`` (s, default the protocol's 2 s): silence after which a
     connection counts as lost, on the clients and on the servers spawned here
     (``--heartbeat-timeout``); a remote server keeps its own setting.
-    ``spin_wait`` (s, default :data:`protocol.spin.DEFAULT_SPIN_BUDGET`): how
+    ``spin_wait`` (s, default :data:`railcosim.protocol.spin.DEFAULT_SPIN_BUDGET`): how
     long the clients may busy-wait for a fast server's reply (0: never).
     """
-    from protocol.client import SolverClient, Timeouts
-    from protocol.spin import SpinWait
-    from protocol.transport import Heartbeat
-    from protocol.wait import wait_for_servers
+    from railcosim.protocol.client import SolverClient, Timeouts
+    from railcosim.protocol.spin import SpinWait
+    from railcosim.protocol.transport import Heartbeat
+    from railcosim.protocol.wait import wait_for_servers
 
     spin = SpinWait() if spin_wait is None else SpinWait.checked(spin_wait)
     heartbeat = None

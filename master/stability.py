@@ -45,7 +45,7 @@ background. Series that start from exact rest and may see such onsets
 should get a ``floors`` entry (a physically negligible amplitude).
 
 **Interface energy.** Given the energy residual R (J; energy created by the
-coupling, ``master.energy``: R = W_upper - W_lower) and the cumulative work
+coupling, ``railcosim.master.energy``: R = W_upper - W_lower) and the cumulative work
 W through the interface as one side sees it, the alarm keeps the exchanged
 energy E = sum_n |W_n - W_{n-1}| (the energy that crossed the interface, both
 directions) and flags when, after the first window, R > ``energy_bound`` * E:
@@ -66,10 +66,9 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from railcosim.protocol.variables import VARIABLES
 
-from protocol.variables import VARIABLES
-
-from .config import ConfigError
+from .config_error import ConfigError
 
 __all__ = ["AlarmCriteria", "InstabilityAlarm", "Verdict", "coupling_series", "fit_growth"]
 
@@ -401,7 +400,7 @@ def coupling_series(
 ) -> dict[str, np.ndarray]:
     """Named amplitude series from one step's outputs ``role -> variable -> array``.
 
-    Only the catalogue's coupling variables (protocol.variables) are taken,
+    Only the catalogue's coupling variables (railcosim.protocol.variables) are taken,
     plus any named in ``extra``: solver extras such as receiver histories or
     wheel positions are not coupling variables and some grow by design.
     Variables with a [value, rate] pair per point (e.g. ``ground_motion``

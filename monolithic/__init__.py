@@ -1,10 +1,10 @@
 """monolithic: the vehicle/track and soil discretisations integrated together, in one process.
 
 Every co-simulated run has a reference of its own discretisation here: the
-same vehicle model (vehicle_server.model.VehicleModel) and the same soil
-model (soil_server.system.SoilSystem) the servers build from the scenario,
+same vehicle model (railcosim.vehicle_server.model.VehicleModel) and the same soil
+model (railcosim.soil_server.system.SoilSystem) the servers build from the scenario,
 integrated as one system with the interface solved exactly at every
-microstep — no coupling splitting error (DESIGN §6, issue 5). It imports both
+microstep — no coupling splitting error. It imports both
 physics packages, so it lives beside them, not in master/ (which reaches
 solvers only through the protocol).
 
@@ -14,7 +14,7 @@ model.py            a scenario's coupled system from the two servers' model APIs
 soil_solve.py       solves with the soil block (PCG, or a sparse direct factor)
 integrator.py       one trapezoidal rule for both, contact condensed, Schur on the upper
 reference.py        ``run(scenario)``: outputs on the co-simulation's grid
-results.py          the results file (master.results format) and its reader
+results.py          the results file (railcosim.master.results format) and its reader
 compare.py          a run's error against the reference; the discretisation id
 cli.py              ``railcosim monolithic SCENARIO --out FILE``
 cosim_map.py        the linearised co-simulation map T (stability: docs/stability.md)
@@ -24,15 +24,15 @@ Design (and why):
 
 * **One global system.** The coupling-zone ballast elements connect each
   coupling sleeper to its rigid-surface DOF inside the global K and C
-  (monolithic.system), so the force on the soil and the reaction on the
+  (railcosim.monolithic.system), so the force on the soil and the reaction on the
   sleeper are one number: action = reaction exactly (the energy tests check
   it to 1e-11 J). Everything else is the servers' own matrices, taken
   through their public model APIs, not rebuilt.
 * **Gravity as in the co-simulation.** Step 0 is the vehicle server's own
-  static equilibrium on fixed ground (vehicle_server.statics); the soil starts
+  static equilibrium on fixed ground (railcosim.vehicle_server.statics); the soil starts
   at rest and a constant upward force k_b |q_s,static| on each rigid DOF
   cancels the static ballast force, so the soil feels only the dynamic part
-  — the co-simulation's convention (DESIGN §2), hence directly comparable
+  — the co-simulation's convention, hence directly comparable
   outputs (ballast_force, sleeper_motion relative to static).
 * **One implicit scheme, trapezoidal (Newmark 1/4, 1/2), for both.** It is
   the vehicle server's scheme (no numerical damping, second order,
@@ -40,7 +40,7 @@ Design (and why):
   vehicle server does, with the microstep chosen for accuracy only; the Hertz
   contact is condensed onto one scalar Newton equation (the vehicle server's
   trick) with the soil's flexibility inside the Schur complement
-  (monolithic.integrator), so a Newton iteration costs nothing.
+  (railcosim.monolithic.integrator), so a Newton iteration costs nothing.
 * **Cost.** One soil solve per microstep. At h = 2.5e-5 s the soil block is
   the scaled lumped mass plus a 6e-4 correction (soft soil), so Jacobi-
   preconditioned CG needs two sparse products (no factorisation, no fill-in;
@@ -92,9 +92,9 @@ What the reference does and does not include:
   directly.
 
 Entry points: :func:`run` (scenario -> :class:`MonolithicResult`),
-:func:`write_results` / :func:`read_results`, monolithic.compare
+:func:`write_results` / :func:`read_results`, railcosim.monolithic.compare
 (``discretisation_id``, ``run_histories``, ``errors``) and the click command
-``monolithic.cli.monolithic_command``.
+``railcosim.railway.monolithic_command.monolithic_command``.
 """
 
 from __future__ import annotations
@@ -104,10 +104,10 @@ from typing import Any
 __all__ = ["MonolithicResult", "read_results", "run", "write_results"]
 
 _LAZY = {
-    "MonolithicResult": "monolithic.reference",
-    "run": "monolithic.reference",
-    "read_results": "monolithic.results",
-    "write_results": "monolithic.results",
+    "MonolithicResult": "railcosim.monolithic.reference",
+    "run": "railcosim.monolithic.reference",
+    "read_results": "railcosim.monolithic.results",
+    "write_results": "railcosim.monolithic.results",
 }
 
 
@@ -117,4 +117,4 @@ def __getattr__(name: str) -> Any:
         import importlib
 
         return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'monolithic' has no attribute {name!r}")
+    raise AttributeError(f"module 'railcosim.monolithic' has no attribute {name!r}")

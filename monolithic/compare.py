@@ -10,7 +10,7 @@
   rigid surfaces and the mid sleeper's), ballast force, wheel displacement and
   contact force, and the PPV (max_t |v_z|, paper Eq. 6b) of every receiver.
 * :func:`run_histories` takes those histories from a co-simulated
-  :class:`master.record.RunRecord` (receiver samples concatenated over steps).
+  :class:`railcosim.master.record.RunRecord` (receiver samples concatenated over steps).
 """
 
 from __future__ import annotations
@@ -21,8 +21,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = ["discretisation_id", "errors", "histories", "run_histories"]
 
@@ -66,7 +65,7 @@ def histories(times: np.ndarray, output: Any, rec_t: np.ndarray, rec_v: np.ndarr
 
 
 def run_histories(record: Any) -> dict[str, np.ndarray]:
-    """Histories of a co-simulated :class:`master.record.RunRecord`."""
+    """Histories of a co-simulated :class:`railcosim.master.record.RunRecord`."""
     ts, vs = [], []
     for st in record.steps:
         out = st.outputs.get("lower", {})

@@ -3,17 +3,17 @@
 For a linear problem a non-iterative coupling with zeroth-order hold is a
 linear recursion z_{n+1} = T z_n over the macro steps; it is stable iff the
 spectral radius rho(T) < 1, and an unstable mode grows like exp(sigma t),
-sigma = ln(rho)/H (the rate the instability alarm, master.stability,
+sigma = ln(rho)/H (the rate the instability alarm, railcosim.master.stability,
 measures). Here T is built from exactly what the co-simulation runs:
 
 * the **lower** subsystem is the soil server's own integrator object
-  (soil_server.explicit.ExplicitIntegrator or soil_server.hht.HHTIntegrator,
-  built by soil_server.solver.INTEGRATORS from the same parameters, with the
+  (railcosim.soil_server.explicit.ExplicitIntegrator or railcosim.soil_server.hht.HHTIntegrator,
+  built by railcosim.soil_server.solver.INTEGRATORS from the same parameters, with the
   X-X ballast copy k_b, d_b on the rigid DOFs when the coupling is X-X),
   driven through its public ``advance`` / ``ground_motion`` with a held
   (ZOH) force — the very code a co-simulated step runs, so its microstep,
   rigid-surface mass, dashpots and output velocity definition are all in T;
-* the **upper** subsystem is the vehicle model of vehicle_server.model
+* the **upper** subsystem is the vehicle model of railcosim.vehicle_server.model
   linearised around its static state: the Hertz contact replaced by its
   tangent spring k_t = 1.5 k_Hz delta_s^(1/2) with the wheel frozen at
   ``x_contact``, integrated like the vehicle server (trapezoidal rule,
@@ -30,7 +30,7 @@ data flow is the master's (master/schemes, master/couplings):
   with s_{n+1} (order 0: the newest value held).
 
 The upper output at t_{n+1} uses the input it held over the step, exactly as
-vehicle_server.solver does: f = k_b (u_q - dq_s) + d_b (u_v - dq_s').
+railcosim.vehicle_server.solver does: f = k_b (u_q - dq_s) + d_b (u_v - dq_s').
 """
 
 from __future__ import annotations
@@ -42,14 +42,13 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.soil_server.kernels import stencil_apply
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.solver import INTEGRATORS
+from railcosim.soil_server.system import SoilSystem
+from railcosim.vehicle_server.model import VehicleModel
 from scipy.sparse.linalg import LinearOperator, eigs
-
-from protocol.errors import InvalidArgument
-from soil_server.kernels import stencil_apply
-from soil_server.parameters import SoilParameters
-from soil_server.solver import INTEGRATORS
-from soil_server.system import SoilSystem
-from vehicle_server.model import VehicleModel
 
 __all__ = ["CosimMap", "LinearVehicle", "SoilOperator", "SpectralResult"]
 

@@ -6,7 +6,7 @@ the global displacement x = [q ; u] (rounding stays at the level of D):
     A D = F - K x_n + M (4/h v_n + a_n) + C v_n - g_{n+1} f_c,   A = K + 2/h C + 4/h^2 M,
     v_{n+1} = 2/h D - v_n,   a_{n+1} = 4/h^2 D - 4/h v_n - a_n,
 
-with K, C, M the global matrices of :class:`monolithic.system.CoupledSystem`
+with K, C, M the global matrices of :class:`railcosim.monolithic.system.CoupledSystem`
 (the ballast elements inside them, so the interface is solved exactly every
 microstep) and f_c the Hertz force at t_{n+1}. Block elimination by the
 Schur complement on the upper block:
@@ -21,7 +21,7 @@ Schur complement on the upper block:
 The contact is the only nonlinearity and lives on the upper block: with
 D_v,b the increment without it and y = S^-1 g, the compression solves the
 scalar equation delta + (g . y) k_Hz delta^1.5 = g . (q_n + D_v,b) + r by
-Newton (vehicle_server.contact.compression_root) — the same condensation as
+Newton (railcosim.vehicle_server.contact.compression_root) — the same condensation as
 the vehicle server's integrator, now with the soil's flexibility inside S.
 So a Newton iteration costs nothing extra: no refactorisation, one soil
 solve per microstep whatever the contact does.
@@ -29,7 +29,7 @@ solve per microstep whatever the contact does.
 The soil solve starts from the predictor D_s0 = h v_n + h^2/2 a_n, whose
 residual r_s - A_s D_s0 is the dynamic residual of the soil rows at the
 predicted state (one sparse product with K_s), and corrects it by PCG
-(:mod:`monolithic.soil_solve`).
+(:mod:`railcosim.monolithic.soil_solve`).
 
 Undamped and with a constant load, this scheme conserves
 E = 1/2 v^T M v + 1/2 x^T K x - F^T x exactly; with damping,
@@ -42,9 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-
-from protocol.errors import SolverFailure
-from vehicle_server.contact import compression_root
+from railcosim.protocol.errors import SolverFailure
+from railcosim.vehicle_server.contact import compression_root
 
 from .soil_solve import SoilBlockSolver, _norm
 from .system import CoupledSystem

@@ -1,9 +1,9 @@
 """The coupled system of a scenario, from the two servers' own public model APIs.
 
-Upper block: :class:`vehicle_server.model.VehicleModel` built from the same
+Upper block: :class:`railcosim.vehicle_server.model.VehicleModel` built from the same
 configure map the vehicle server receives (its M, C, K, weights, coupling
 sleepers, contact vector, Hertz law and static state). Lower block:
-:class:`soil_server.system.SoilSystem` built from the soil server's parameters
+:class:`railcosim.soil_server.system.SoilSystem` built from the soil server's parameters
 (its reduced M, C = beta K + dashpots, K and rigid-surface DOFs). Nothing is
 re-derived here: the same discretisations the co-simulation runs.
 """
@@ -15,12 +15,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
-from soil_server.parameters import SoilParameters
-from soil_server.system import ReducedMatrices, SoilSystem
-from vehicle_server.model import VehicleModel
-from vehicle_server.statics import StaticState
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.system import ReducedMatrices, SoilSystem
+from railcosim.vehicle_server.model import VehicleModel
+from railcosim.vehicle_server.statics import StaticState
 
 from .system import CoupledSystem, LowerBlock, UpperBlock
 
@@ -96,7 +95,7 @@ def build(vehicle_model: Any, soil: SoilParameters, t0: float = 0.0) -> CoupledM
 
 
 def from_scenario(scenario: Any) -> CoupledModel:
-    """The coupled system of a parsed :class:`master.scenario.Scenario`."""
+    """The coupled system of a parsed :class:`railcosim.railway.scenario.Scenario`."""
     return build(_plain(scenario.vehicle_model), scenario.soil, t0=scenario.run.t0)
 
 

@@ -1,6 +1,6 @@
 """``run(scenario)``: the monolithic reference of a scenario, on the co-simulation's grid.
 
-Outputs, with the co-simulation's names, units and signs (protocol.variables,
+Outputs, with the co-simulation's names, units and signs (railcosim.protocol.variables,
 vehicle_server and soil_server docstrings), at the macro grid
 t_n = t0 + n H of the scenario (H = ``run.macro_step``):
 
@@ -25,8 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .compare import discretisation_id
 from .integrator import State, Trapezoidal
@@ -196,7 +195,7 @@ def integrate(
 
 
 def run(scenario: Any, **options: Any) -> MonolithicResult:
-    """The monolithic reference of a parsed :class:`master.scenario.Scenario`.
+    """The monolithic reference of a parsed :class:`railcosim.railway.scenario.Scenario`.
 
     ``options``: microstep (s), receiver_every, soil_solver, rtol (see :func:`integrate`).
     """

@@ -1,6 +1,6 @@
-"""The monolithic reference in the co-simulation's results format (master.results).
+"""The monolithic reference in the co-simulation's results format (railcosim.master.results).
 
-Written by :class:`master.results.ResultsWriter` (format "railcosim-results"),
+Written by :class:`railcosim.master.results.ResultsWriter` (format "railcosim-results"),
 so every macro-grid history sits where a co-simulated run has it::
 
     /time                         (N+1,)            s
@@ -21,7 +21,7 @@ per macro step), one documented extra group — the flat sample stream::
         attrs: names (JSON), positions (JSON, m)
 
 The root attribute ``kind`` is "monolithic". :func:`read_results` reads a
-file back into a :class:`~monolithic.reference.MonolithicResult`.
+file back into a :class:`~railcosim.monolithic.reference.MonolithicResult`.
 """
 
 from __future__ import annotations
@@ -33,12 +33,11 @@ from typing import Any
 
 import h5py
 import numpy as np
-
-from master.record import StepRecord
-from master.results import ResultsWriter
-from protocol.endpoint import StepStats
-from protocol.variables import VARIABLES
-from vehicle_server.solver import MONITORED
+from railcosim.master.record import StepRecord
+from railcosim.master.results import ResultsWriter
+from railcosim.protocol.endpoint import StepStats
+from railcosim.protocol.variables import VARIABLES
+from railcosim.vehicle_server.solver import MONITORED
 
 from .reference import LOWER_OUTPUTS, UPPER_OUTPUTS, MonolithicResult
 

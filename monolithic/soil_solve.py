@@ -9,12 +9,12 @@ matrix D^-1 (A_s - D) has a norm eps of about (beta h/2 + h^2/4) lambda_max(M^-1
 by D (``pcg``) converge by a factor ~eps per iteration: two or three
 sparse products per microstep, no factorisation, and no fill-in on 3D meshes.
 For stiff soils or long microsteps (eps >= 0.5) ``auto`` takes a sparse direct
-factorisation instead (soil_server.linear_solver: SuperLU below 50k DOF,
+factorisation instead (railcosim.soil_server.linear_solver: SuperLU below 50k DOF,
 else PARDISO where installed), computed once per microstep size.
 
 The response of the soil block to a unit force on each rigid DOF,
 Z = A_s^-1 E_r, is needed once per microstep size (the Schur complement on the
-upper block, :mod:`monolithic.integrator`). It is local: within one microstep
+upper block, :mod:`railcosim.monolithic.integrator`). It is local: within one microstep
 a force reaches a few mesh hops only (|Z| falls by ~eps per hop), so Z is
 stored sparse, dropping entries below 1e-16 of each column's largest.
 """
@@ -25,9 +25,8 @@ import logging
 
 import numpy as np
 import scipy.sparse as sp
-
-from protocol.errors import InvalidArgument, SolverFailure
-from soil_server.linear_solver import factorize
+from railcosim.protocol.errors import InvalidArgument, SolverFailure
+from railcosim.soil_server.linear_solver import factorize
 
 from .system import LowerBlock
 

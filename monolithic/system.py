@@ -11,19 +11,19 @@ rigid surface i (lower DOF r_i) are joined by the two-node ballast element
 
 with E_c, E_r the selections of the coupling sleepers and the rigid DOFs.
 K_v and C_v already carry k_b, d_b on every sleeper's diagonal (the upper
-subsystem's own half of the element, vehicle_server.model); the lower half is
+subsystem's own half of the element, railcosim.vehicle_server.model); the lower half is
 added here. The force the element puts on the soil (down +) is
 k_b (q_g - q_s) + d_b (q_g' - q_s'), and it enters both blocks with opposite
 signs: action = reaction by construction.
 
 Loads: F = [f_v ; f_s] constant (f_v the weights, f_s the upward force that
 cancels the static ballast force on the soil, so the soil feels only the
-dynamic part, DESIGN §2) and the Hertz contact -g(t) f_c on the upper block
+dynamic part) and the Hertz contact -g(t) f_c on the upper block
 (:class:`Contact`).
 
 The lower block keeps the soil server's structure: lumped (diagonal) mass m,
 C_s = beta K_s + diag(c) (stiffness-proportional damping plus the
-Lysmer-Kuhlemeyer dashpots, soil_server.system.ReducedMatrices).
+Lysmer-Kuhlemeyer dashpots, railcosim.soil_server.system.ReducedMatrices).
 """
 
 from __future__ import annotations
@@ -33,8 +33,7 @@ from typing import Protocol
 
 import numpy as np
 import scipy.sparse as sp
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = ["Contact", "CoupledSystem", "LowerBlock", "UpperBlock"]
 

@@ -1,4 +1,4 @@
-"""``railcosim serve oscillator`` / ``python -m oscillator_server``: serve one mass.
+"""``railcosim serve oscillator`` / ``python -m railcosim.oscillator_server``: serve one mass.
 
 The role (upper = mass 1, lower = mass 2) is chosen by the master at
 configure time, so the same command serves either mass.
@@ -6,7 +6,7 @@ configure time, so the same command serves either mass.
 
 from __future__ import annotations
 
-from protocol.serve_cli import make_serve_command
+from railcosim.protocol.serve_cli import make_serve_command
 
 from .solver import OscillatorSolver
 

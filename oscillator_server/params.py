@@ -1,6 +1,6 @@
 """Parameters of the two-mass oscillator, parsed once from the configure payload.
 
-Defaults are the benchmark of DESIGN §6: m1 = m2 = 1 kg, k1 = 10, kc = 100,
+Defaults are the classic co-simulation benchmark: m1 = m2 = 1 kg, k1 = 10, kc = 100,
 k2 = 1000 N/m, no damping, x0 = (0, 0) m, v0 = (100, -100) m/s.
 """
 
@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = ["OscillatorParams"]
 

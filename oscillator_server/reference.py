@@ -6,7 +6,7 @@ With z = [x1, v1, x2, v2] (x up, relative to the unloaded springs)::
     m2 x2'' = -k2 x2 - d2 x2' - kc (x2 - x1) - dc (x2' - x1')
 
 i.e. z' = A z, and z(t) = expm(A (t - t0)) z0 exactly (to rounding). The
-ballast (coupling) force on mass 2, positive downward (protocol.variables),
+ballast (coupling) force on mass 2, positive downward (railcosim.protocol.variables),
 is f = kc (x2 - x1) + dc (v2 - v1).
 """
 

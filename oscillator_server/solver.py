@@ -1,6 +1,6 @@
-"""One mass of the two-mass oscillator as a :class:`~protocol.solver.Solver`.
+"""One mass of the two-mass oscillator as a :class:`~railcosim.protocol.solver.Solver`.
 
-Roles (protocol.variables vocabulary, n_points = 1, x positive upward):
+Roles (railcosim.protocol.variables vocabulary, n_points = 1, x positive upward):
 
 ======  =====  ====================  =====================================
 type    role   inputs                outputs
@@ -36,11 +36,9 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
-
-from protocol.errors import InvalidArgument, Unsupported
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.errors import InvalidArgument, Unsupported
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
@@ -48,7 +46,8 @@ from protocol.solver import (
     Solver,
     StepResult,
 )
-from protocol.variables import VARIABLES
+from railcosim.protocol.variables import VARIABLES
+from scipy.linalg import expm
 
 from .params import OscillatorParams
 
@@ -94,7 +93,7 @@ class OscillatorSolver(Solver):
         coupling={"x-t": ("upper", "lower"), "x-x": ("upper", "lower")},
         input_orders=(0, 1, 2),
         rollback=True,
-        description="one mass of the two-mass oscillator (DESIGN §6), exact expm integration",
+        description="one mass of the two-mass oscillator, exact expm integration",
         extra={"conformance": example_configure("x-t", "upper", 1)},
     )
 

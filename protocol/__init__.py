@@ -3,8 +3,8 @@
 Imports no physics. See PROTOCOL.md for the normative specification.
 
 The names below are loaded lazily (PEP 562): a physics package that imports
-``protocol.solver`` or ``protocol.errors`` must not pull in ZeroMQ through
-this ``__init__`` (physics knows no ZeroMQ; STYLE principle 6).
+``railcosim.protocol.solver`` or ``railcosim.protocol.errors`` must not pull in ZeroMQ through
+this ``__init__`` (physics knows no ZeroMQ).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ __all__ = sorted(_EXPORTS)
 def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
-        raise AttributeError(f"module 'protocol' has no attribute {name!r}")
+        raise AttributeError(f"module 'railcosim.protocol' has no attribute {name!r}")
     value = getattr(importlib.import_module(f".{module}", __name__), name)
     globals()[name] = value
     return value

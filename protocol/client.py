@@ -16,12 +16,12 @@ Guarantees (PROTOCOL.md §11):
   "authentication failed or server unreachable";
 * replies whose id is not pending (late replies to calls that timed out)
   are dropped;
-* error replies re-raise through :func:`protocol.errors.remote_error`,
+* error replies re-raise through :func:`railcosim.protocol.errors.remote_error`,
   naming the server, endpoint, op and :attr:`SolverClient.macro_step`;
 * a fast server's reply is waited for by busy-polling (yielding the CPU)
-  for up to :attr:`protocol.spin.SpinWait.budget` before blocking, which
+  for up to :attr:`railcosim.protocol.spin.SpinWait.budget` before blocking, which
   spares the wake-up of an idle CPU; a slow server's reply is blocked on at
-  once (:mod:`protocol.spin`).
+  once (:mod:`railcosim.protocol.spin`).
 
 :func:`gather` waits for pending replies of several clients with one
 :class:`zmq.Poller` and one deadline, so Jacobi solvers compute at the same
@@ -104,7 +104,7 @@ class Timeouts:
 
 
 class SolverClient(EndpointMethods):
-    """:class:`protocol.endpoint.Endpoint` over ZeroMQ to one solver server."""
+    """:class:`railcosim.protocol.endpoint.Endpoint` over ZeroMQ to one solver server."""
 
     def __init__(
         self,
@@ -134,7 +134,7 @@ class SolverClient(EndpointMethods):
         self._next_id = 1
         self._pending: dict[int, str] = {}  # id -> op
         self._sent_at: dict[int, float] = {}  # id -> monotonic time sent (latency estimate)
-        #: This server's reply latency, and how long a wait may spin (protocol.spin).
+        #: This server's reply latency, and how long a wait may spin (railcosim.protocol.spin).
         self.latency = LatencyEstimate(spin_wait or SpinWait())
         self._done: dict[int, Reply | CosimError] = {}
         self._lost: str | None = None  # why the connection is gone

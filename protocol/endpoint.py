@@ -3,21 +3,21 @@
 The master reaches every solver through an object of this shape and nothing
 else. Two implementations exist:
 
-* :class:`protocol.client.SolverClient` — a solver server over ZeroMQ
+* :class:`railcosim.protocol.client.SolverClient` — a solver server over ZeroMQ
   (DEALER to the server's ROUTER), with deadlines, heartbeats and a socket
   monitor;
-* :class:`protocol.local.LocalEndpoint` — a :class:`~protocol.solver.Solver`
+* :class:`railcosim.protocol.local.LocalEndpoint` — a :class:`~railcosim.protocol.solver.Solver`
   in this process, through the same runtime dispatch and codec (tests,
   monolithic comparisons, no sockets).
 
 Every method either returns a :class:`Reply` or raises a
-:class:`~protocol.errors.CosimError` (``SetupError`` for hello/configure/
+:class:`~railcosim.protocol.errors.CosimError` (``SetupError`` for hello/configure/
 initialize, ``RunError`` afterwards) naming the server, endpoint, op and the
 current :attr:`Endpoint.macro_step`.
 
 ``step`` and every other op are also available split in two (``send`` then
 ``receive``) so that a Jacobi scheme can have several solvers working at the
-same time; :func:`protocol.client.gather` waits for several pending replies
+same time; :func:`railcosim.protocol.client.gather` waits for several pending replies
 under one deadline.
 """
 

@@ -1,10 +1,10 @@
 """LocalEndpoint: a Solver in this process, through the runtime and the codec.
 
 Everything a request goes through over the network happens here too, in the
-same code: :func:`protocol.codec.encode_request`, the bytes copied as a socket
-would, :meth:`protocol.runtime.SolverRuntime.handle` (decode, version, ids,
-state machine, dispatch, error replies), then :func:`protocol.codec.decode_reply`
-and :func:`protocol.errors.remote_error`. Only the sockets are missing, so a
+same code: :func:`railcosim.protocol.codec.encode_request`, the bytes copied as a socket
+would, :meth:`railcosim.protocol.runtime.SolverRuntime.handle` (decode, version, ids,
+state machine, dispatch, error replies), then :func:`railcosim.protocol.codec.decode_reply`
+and :func:`railcosim.protocol.errors.remote_error`. Only the sockets are missing, so a
 master tested against LocalEndpoints behaves the same against servers.
 
 ``send`` runs the request at once and keeps the reply; ``receive`` returns it.
@@ -36,7 +36,7 @@ def _as_wire(frames: list[Any]) -> list[bytes]:
 
 
 class LocalEndpoint(EndpointMethods):
-    """:class:`protocol.endpoint.Endpoint` for a :class:`Solver` in this process."""
+    """:class:`railcosim.protocol.endpoint.Endpoint` for a :class:`Solver` in this process."""
 
     def __init__(self, solver: Solver, name: str = "local", *, limits: Limits | None = None):
         self.name = name

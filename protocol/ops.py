@@ -2,7 +2,7 @@
 
 :class:`EndpointMethods` builds the arguments of each op (PROTOCOL.md §5)
 and calls ``self.send`` / ``self.receive``; an Endpoint implementation
-(:class:`~protocol.client.SolverClient`, :class:`~protocol.local.LocalEndpoint`)
+(:class:`~railcosim.protocol.client.SolverClient`, :class:`~railcosim.protocol.local.LocalEndpoint`)
 only provides transport: ``send``, ``receive``, ``close``.
 """
 

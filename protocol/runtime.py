@@ -1,10 +1,10 @@
 """The solver runtime: state machine, session, reply cache and op dispatch.
 
 :class:`SolverRuntime` turns the frames of one request into the frames of its
-reply, around a :class:`~protocol.solver.Solver`. It owns everything the
+reply, around a :class:`~railcosim.protocol.solver.Solver`. It owns everything the
 protocol promises independently of the transport (PROTOCOL.md §7-10):
 
-* decoding and validation through :mod:`protocol.codec` (typed 1xx errors);
+* decoding and validation through :mod:`railcosim.protocol.codec` (typed 1xx errors);
 * version check (200), unknown op (104), non-finite input arrays (402);
 * session ownership: the peer that configured owns the session; another
   peer gets BUSY (302) unless the owner has been idle past ``idle_timeout``,
@@ -13,12 +13,12 @@ protocol promises independently of the transport (PROTOCOL.md §7-10):
   again), an older id gets STALE_ID (105);
 * the state machine (:data:`ALLOWED`), enforced here and not by each solver,
   with WRONG_STATE (300) naming the state and the allowed ones;
-* every :class:`~protocol.errors.SolverError` becomes an error reply with its
+* every :class:`~railcosim.protocol.errors.SolverError` becomes an error reply with its
   code, message and details; any other exception becomes INTERNAL (900) with
   the traceback in details. :meth:`SolverRuntime.handle` never raises.
 
-The ZeroMQ server (:mod:`protocol.server`) and the in-process
-:class:`~protocol.local.LocalEndpoint` both call :meth:`SolverRuntime.handle`,
+The ZeroMQ server (:mod:`railcosim.protocol.server`) and the in-process
+:class:`~railcosim.protocol.local.LocalEndpoint` both call :meth:`SolverRuntime.handle`,
 so both paths behave identically.
 """
 

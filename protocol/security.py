@@ -17,12 +17,12 @@ certificate format)::
 * A **master** (:class:`CurveClient`) uses its own ``.key_secret`` and the
   server's public ``.key``: a wrong server key makes the handshake fail (the
   client cannot prove it talks to the right server, the server cannot
-  decrypt the client's hello), reported by :class:`~protocol.client.SolverClient`
+  decrypt the client's hello), reported by :class:`~railcosim.protocol.client.SolverClient`
   as "authentication failed or server unreachable".
 
-Both are ``security`` hooks of :mod:`protocol.transport` (callables applied
+Both are ``security`` hooks of :mod:`railcosim.protocol.transport` (callables applied
 to a socket before bind/connect); :class:`CurveServer` also has ``close()``,
-which :class:`~protocol.server.SolverServer` calls to stop its authenticator.
+which :class:`~railcosim.protocol.server.SolverServer` calls to stop its authenticator.
 
 IP filtering: pyzmq's ``Authenticator.allow()``/``deny()`` compare the peer
 address as an exact string (no CIDR ranges, no host names), so this module

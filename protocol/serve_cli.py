@@ -11,7 +11,8 @@ Standard options: ``--bind`` (default ``tcp://*:5601``), ``--ready-file``
 (receives the bound endpoint once the socket is bound, written atomically;
 with ``--bind tcp://127.0.0.1:*`` that is how a parent learns the port),
 ``--log-level``, ``--idle-timeout``, ``--exit-after-session``,
-``--exit-with-parent``, ``--max-message-bytes``, and CurveZMQ security (:mod:`protocol.security`):
+``--exit-with-parent``, ``--max-message-bytes``, and CurveZMQ security
+(:mod:`railcosim.protocol.security`):
 ``--curve-secret-key`` (the server's ``.key_secret``) with
 ``--curve-clients-dir`` (the public keys of the masters allowed in).
 Logging goes to stderr; stdout stays unused.

@@ -1,7 +1,7 @@
 """SolverServer: one Solver served on a ZeroMQ ROUTER socket.
 
 The loop is deliberately small: receive a multipart message, split off the
-peer identity, hand the rest to :meth:`protocol.runtime.SolverRuntime.handle`
+peer identity, hand the rest to :meth:`railcosim.protocol.runtime.SolverRuntime.handle`
 (which decodes, enforces the state machine, the session and the reply cache,
 calls the solver and encodes the reply or the typed error), send the reply
 back to that identity. Requests are served one at a time; a server is one

@@ -31,11 +31,11 @@ class InputSignal:
     """u(tau) on [t, t+H] from polynomial samples of shape (order+1, *shape).
 
     ``evaluate`` writes into a caller-owned array so that a solver's hot loop
-    allocates nothing per microstep (STYLE rule 11).
+    allocates nothing per microstep.
 
     ``finite`` is True when the samples are already known to hold no NaN or
     infinity: the server runtime checks every input array on admission
-    (PROTOCOL.md §7), so :meth:`protocol.solver.Solver.step` need not check
+    (PROTOCOL.md §7), so :meth:`railcosim.protocol.solver.Solver.step` need not check
     them again; a signal built by hand says False and is checked there.
     """
 

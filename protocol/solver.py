@@ -1,6 +1,6 @@
 """The contract for anyone writing a solver: the :class:`Solver` base class.
 
-A solver is a plain Python object. The server runtime (``protocol.server``)
+A solver is a plain Python object. The server runtime (``railcosim.protocol.server``)
 wraps it, speaks ZeroMQ and msgpack, enforces the state machine and turns
 exceptions into error replies; the solver itself never sees a socket.
 Third-party solvers in other languages implement the same rules directly
@@ -207,7 +207,7 @@ class Solver(ABC):
        evaluate it at your own microstep times (``signal.evaluate(tau, out)``).
        Return a :class:`StepResult` with every declared output at ``t + H``.
        Microsteps must end exactly on ``t + H``.
-    5. Units are SI and signs are those of ``protocol.variables``: motion
+    5. Units are SI and signs are those of ``railcosim.protocol.variables``: motion
        positive upward, ballast force on the lower subsystem positive
        downward, both relative to the static state.
     6. If you cannot advance (Newton failure, tolerance not met, divergence),

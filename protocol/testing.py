@@ -1,11 +1,11 @@
 """Test helpers: start a solver server subprocess on an ephemeral loopback port.
 
 :func:`spawn_server` runs a serve command (anything built with
-:func:`protocol.serve_cli.make_serve_command`) with ``--bind
+:func:`railcosim.protocol.serve_cli.make_serve_command`) with ``--bind
 tcp://127.0.0.1:*`` and ``--ready-file``, waits until the endpoint is written
 and the server answers ``ping``, yields ``(endpoint, process)``, and kills and
 reaps the process on exit whatever happened. A server started with CURVE
-options needs ``security`` (a client hook, :class:`protocol.security.CurveClient`)
+options needs ``security`` (a client hook, :class:`railcosim.protocol.security.CurveClient`)
 for that readiness ping.
 """
 

@@ -9,11 +9,11 @@ its connection alive; a hung step is caught by the client's deadline instead.
 
 ``security`` is the hook for CurveZMQ: a callable applied to the socket after
 the standard options and before bind/connect (the only moment CURVE options
-take effect): :class:`protocol.security.CurveServer` sets
+take effect): :class:`railcosim.protocol.security.CurveServer` sets
 ``CURVE_SERVER``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY`` and starts the ZAP
-authenticator, :class:`protocol.security.CurveClient` sets
+authenticator, :class:`railcosim.protocol.security.CurveClient` sets
 ``CURVE_SERVERKEY``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY``. A hook may also
-have a ``close()`` method, which :class:`~protocol.server.SolverServer` calls
+have a ``close()`` method, which :class:`~railcosim.protocol.server.SolverServer` calls
 after closing its socket. Nothing else in the package creates protocol sockets.
 """
 

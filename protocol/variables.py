@@ -11,7 +11,7 @@ Conventions, for every variable:
 
 * vertical displacement and velocity: metres and metres per second,
   **positive upward**, measured from the static-equilibrium state of step 0
-  (the soil never sees the static weight; DESIGN §2);
+  (the soil never sees the static weight);
 * ballast force: newtons, the force the ballast exerts **on the lower
   subsystem**, **positive downward** (compression of the ballast is positive),
   dynamic part only;

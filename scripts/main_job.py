@@ -25,7 +25,7 @@ from _env import BIN, ROOT, ensure_env, run
 
 SCENARIO = "scenarios/quick.toml"
 DEFAULT_OUT = "results/quick/main-job.h5"
-EXIT_UNSTABLE = 3  # master.run_command: the run finished, the alarm found it unstable
+EXIT_UNSTABLE = 3  # railcosim.railway.run_command: the run finished, the alarm found it unstable
 
 
 def results_path(args: list[str]) -> tuple[list[str], str]:

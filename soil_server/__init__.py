@@ -19,14 +19,14 @@ linear_solver.py   PARDISO (pypardiso) or SuperLU
 analytic.py        Pekeris (Lamb's problem, nu = 1/4) and Boussinesq
 snapshots.py       surface velocity VTU files for ParaView (meshio)
 solver.py          SoilSolver: the Solver served over the protocol
-cli.py             ``railcosim serve soil`` / ``python -m soil_server``
+cli.py             ``railcosim serve soil`` / ``python -m railcosim.soil_server``
 =================  ===========================================================
 
 For a monolithic vehicle+soil reference, build the same model in-process and
-take its assembled matrices (see :mod:`soil_server.system`)::
+take its assembled matrices (see :mod:`railcosim.soil_server.system`)::
 
-    from soil_server.parameters import SoilParameters
-    from soil_server.system import SoilSystem
+    from railcosim.soil_server.parameters import SoilParameters
+    from railcosim.soil_server.system import SoilSystem
     red = SoilSystem(SoilParameters.from_mapping(model)).reduced_matrices()
     # red.M, red.C, red.K (scipy CSR), red.rigid_dofs[i] = DOF of sleeper i's
     # rigid surface (upward), red.T / red.red_index: full field <-> reduced DOFs.

@@ -3,7 +3,7 @@
 Vertical surface displacement of an elastic half-space (nu = 1/4, shear
 modulus mu, shear speed c_s) under a vertical point load P(t) = P H(t) at the
 surface, at distance r, with tau = c_s t / r and gamma^2 = (3 + sqrt 3)/4
-(the Rayleigh wave arrives at tau = gamma); w positive downward (DESIGN §6):
+(the Rayleigh wave arrives at tau = gamma); w positive downward:
 
     tau < 1/sqrt 3:        0
     1/sqrt 3 < tau < 1:    P/(32 pi mu r) [6 - sqrt(3 sqrt3 + 5)/sqrt(gamma^2 - tau^2)

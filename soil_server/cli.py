@@ -1,8 +1,9 @@
-"""``railcosim serve soil`` / ``python -m soil_server``: serve the 3D FE soil (lower subsystem)."""
+"""``railcosim serve soil`` / ``python -m railcosim.soil_server``: serve the 3D FE soil
+(lower subsystem)."""
 
 from __future__ import annotations
 
-from protocol.serve_cli import make_serve_command
+from railcosim.protocol.serve_cli import make_serve_command
 
 from .solver import SoilSolver
 

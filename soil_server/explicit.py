@@ -34,8 +34,7 @@ import math
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import Divergence
+from railcosim.protocol.errors import Divergence
 
 from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import explicit_microstep, gather_receivers, rigid_tentative, stencil_apply

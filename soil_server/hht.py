@@ -13,7 +13,7 @@ with b = (1 - alpha)^2 / 4, g = 1/2 - alpha (second order, unconditionally
 stable, numerical dissipation growing with |alpha|; alpha = -0.05 is
 ABAQUS/Standard's default). The effective matrix
 A = M + (1+alpha)(g dt C + b dt^2 K_t) is factorised once per microstep size
-(:mod:`soil_server.linear_solver`); each microstep is one product with K and
+(:mod:`railcosim.soil_server.linear_solver`); each microstep is one product with K and
 one solve. Default microstep: 20 steps per period of the mesh's achievable
 frequency c_s / (n_per_wavelength h). Receivers are sampled at the microstep ends.
 """
@@ -25,8 +25,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-
-from protocol.errors import Divergence
+from railcosim.protocol.errors import Divergence
 
 from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import csr_matvec

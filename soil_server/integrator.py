@@ -1,6 +1,6 @@
 """What both soil integrators share: the forcing interface, the step record, the base class.
 
-An integrator advances the semi-discrete system of :class:`~soil_server.system.SoilSystem`
+An integrator advances the semi-discrete system of :class:`~railcosim.soil_server.system.SoilSystem`
 (plus, in X-X, a spring ``k_extra`` and damper ``d_extra`` on each rigid DOF: the
 soil's copy of the ballast element) from t to exactly t + H in equal
 microsteps, asking a :class:`Forcing` for the external vertical force on each

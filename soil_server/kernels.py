@@ -1,7 +1,7 @@
 """Numba kernels of the structured-grid soil: matrix-free K*w, the explicit update, CSR build.
 
 All kernels take nodal fields as (3, nz, ny, nx) float64 arrays and the
-per-node-type tables of :mod:`soil_server.assembly`. Parallel kernels split
+per-node-type tables of :mod:`railcosim.soil_server.assembly`. Parallel kernels split
 the grid into x-lines (one (k, j) pair each) over the cores with ``prange``;
 every output value is written by exactly one thread in a fixed order, so
 results are bit-identical from run to run (save/restore relies on it). The

@@ -13,8 +13,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-
-from protocol.errors import InvalidArgument, SolverFailure
+from railcosim.protocol.errors import InvalidArgument, SolverFailure
 
 __all__ = ["Factor", "factorize", "pardiso_available"]
 

@@ -17,8 +17,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .parameters import DEFAULT_ELEMENT_SIZE, Material, MeshParameters, TrackParameters
 

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = [
     "PRESETS",
@@ -272,7 +272,7 @@ LINEAR_SOLVERS = ("auto", "pardiso", "superlu")
 
 @dataclass(frozen=True)
 class IntegratorParameters:
-    """Time integration (DESIGN §3).
+    """Time integration.
 
     ``explicit``: central differences, lumped mass, stable microstep
     safety * 2/omega_max * (sqrt(1 + xi^2) - xi). ``hht``: HHT-alpha with

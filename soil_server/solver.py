@@ -1,6 +1,6 @@
 """SoilSolver: the lower subsystem (paper §2 Eq. 2, Fig. 3; §3 Eqs. 3b, 5b) as a Solver.
 
-Coupling (role "lower" in both types, DESIGN §2):
+Coupling (role "lower" in both types):
 
 * X-T (ABAQUS UAMP analogue): input ``ballast_force`` (n,) — the force of each
   coupling ballast element on its rigid surface, positive downward — applied
@@ -12,7 +12,7 @@ Coupling (role "lower" in both types, DESIGN §2):
   k_b (q_g - q_s) + d_b (dq_g/dt - dq_s/dt) (on the soil, positive downward).
 
 Every step also returns ``receiver_velocity`` (n_samples, n_receivers, 3) and
-``receiver_times`` (n_samples,) (see :mod:`soil_server.receivers`); receiver
+``receiver_times`` (n_samples,) (see :mod:`railcosim.soil_server.receivers`); receiver
 names and positions are in configure's ``info``. The soil starts at rest: all
 quantities are the dynamic part relative to the static equilibrium of step 0.
 """
@@ -24,10 +24,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,

@@ -27,8 +27,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .assembly import TypeTables, axis_types, expand, level_index, mesh_tables, stiffness_csr
 from .boundary import Faces

@@ -1,12 +1,13 @@
 """vehicle_server: the vehicle/track (upper) subsystem of the paper as a protocol server.
 
-Physics (no ZeroMQ here): :mod:`~vehicle_server.parameters` (paper defaults,
-validation), :mod:`~vehicle_server.track` (rail beam elements, railpads,
-sleepers, ballast), :mod:`~vehicle_server.contact` (Hertz, Hermite shape
-functions), :mod:`~vehicle_server.profile` (rail irregularity),
-:mod:`~vehicle_server.banded` (banded kernels), :mod:`~vehicle_server.integrator`
-(adaptive Newmark), :mod:`~vehicle_server.statics` (step 0),
-:mod:`~vehicle_server.model` (the assembled model; public linear matrices),
-:mod:`~vehicle_server.solver` (the :class:`~protocol.solver.Solver`).
-Serving: :mod:`~vehicle_server.cli`, ``python -m vehicle_server``.
+Physics (no ZeroMQ here): :mod:`~railcosim.vehicle_server.parameters` (paper defaults,
+validation), :mod:`~railcosim.vehicle_server.track` (rail beam elements, railpads,
+sleepers, ballast), :mod:`~railcosim.vehicle_server.contact` (Hertz, Hermite shape
+functions), :mod:`~railcosim.vehicle_server.profile` (rail irregularity),
+:mod:`~railcosim.vehicle_server.banded` (banded kernels),
+:mod:`~railcosim.vehicle_server.integrator`
+(adaptive Newmark), :mod:`~railcosim.vehicle_server.statics` (step 0),
+:mod:`~railcosim.vehicle_server.model` (the assembled model; public linear matrices),
+:mod:`~railcosim.vehicle_server.solver` (the :class:`~railcosim.protocol.solver.Solver`).
+Serving: :mod:`~railcosim.vehicle_server.cli`, ``python -m railcosim.vehicle_server``.
 """

@@ -1,7 +1,7 @@
 """Banded linear algebra for the track matrices (compiled kernels, half-bandwidth 4).
 
 With the track's DOF ordering (rail node w, theta, then its sleeper; see
-:mod:`vehicle_server.track`) every matrix of the model has half-bandwidth
+:mod:`railcosim.vehicle_server.track`) every matrix of the model has half-bandwidth
 KD = 4 (w_j ... theta_{j+1} with a sleeper between), so the kernels are
 written for KD = 4 with the inner loops unrolled: a triangular solve is a
 latency-bound recurrence and this is what makes it fast. Storage, row-wise
@@ -16,7 +16,7 @@ so each row is contiguous:
 A factorisation costs O(n KD^2), a solve O(n KD): microseconds for ~500
 DOF. :func:`band_solve2` solves two right-hand sides in the same sweep, which
 hides the recurrence's latency (the second solve is almost free). All
-kernels work in place on caller-owned arrays (STYLE rule 11).
+kernels work in place on caller-owned arrays.
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
-"""``railcosim serve vehicle`` / ``python -m vehicle_server``: serve the upper subsystem.
+"""``railcosim serve vehicle`` / ``python -m railcosim.vehicle_server``: serve the upper subsystem.
 
 The coupling type (x-t or x-x) is chosen by the master at configure time;
 the model parameters (paper defaults) travel in the configure ``model`` map
-(see :mod:`vehicle_server.parameters`).
+(see :mod:`railcosim.vehicle_server.parameters`).
 """
 
 from __future__ import annotations
 
-from protocol.serve_cli import make_serve_command
+from railcosim.protocol.serve_cli import make_serve_command
 
 from .solver import VehicleSolver
 

@@ -16,7 +16,7 @@ the step is condensed exactly (a bordered system of size one): with
 dq_b = K_eff^-1 rhs and y = K_eff^-1 g (one factorisation, two solves),
 dq = dq_b - y f and the compression solves the scalar equation
 delta + (g.y) k_Hz delta^1.5 = g.(q_i + dq_b) + r by Newton
-(:func:`~vehicle_server.contact.compression_root`): no refactorisation per
+(:func:`~railcosim.vehicle_server.contact.compression_root`): no refactorisation per
 Newton iteration, and no Newton at all while out of contact.
 
 Adaptive microstep: h = H / 2^m, m in [min_halvings, max_halvings], so the
@@ -97,7 +97,7 @@ MODE_MOVING_FORCE = 1
 class KernelData:
     """Everything :func:`macro_step` reads besides the state (built once at configure)."""
 
-    Mb: np.ndarray  # (N, 2 KD + 1) row band form of M (see vehicle_server.banded)
+    Mb: np.ndarray  # (N, 2 KD + 1) row band form of M (see railcosim.vehicle_server.banded)
     Cb: np.ndarray
     Kb: np.ndarray
     Mfac: np.ndarray  # (N, KD + 1) Cholesky factor of M

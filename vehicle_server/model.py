@@ -4,7 +4,7 @@ This is also the public, pure-Python view of the upper subsystem for anyone
 who needs its equations without the server (e.g. a monolithic vehicle + soil
 reference)::
 
-    from vehicle_server.model import VehicleModel
+    from railcosim.vehicle_server.model import VehicleModel
     m = VehicleModel.from_mapping({"sleeper": {"n_coupling": 21}})
     M, C, K = m.M, m.C, m.K            # scipy.sparse CSR, n_dof x n_dof
     f_g = m.f_gravity                   # weights (N), downward negative
@@ -145,7 +145,7 @@ class VehicleModel:
         return float(val[:4] @ q[idx[:4]])
 
     def static_state(self):
-        """Step 0: the static equilibrium (see :mod:`vehicle_server.statics`)."""
+        """Step 0: the static equilibrium (see :mod:`railcosim.vehicle_server.statics`)."""
         from .statics import static_equilibrium
 
         return static_equilibrium(self)

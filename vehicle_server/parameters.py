@@ -1,6 +1,6 @@
 """Parameters of the vehicle/track (upper) subsystem, parsed once at configure.
 
-Defaults are the paper's Tables 1-2 (DESIGN §3), SI units:
+Defaults are the paper's Tables 1-2, SI units:
 
 =========  ===========================================  =====================
 section    parameter                                    default
@@ -24,7 +24,7 @@ zone sees no static load; the 0.7 s pass at 300 km/h then ends 0.67 m before
 the rail's end).
 
 Every parameter is checked here; a bad one raises
-:class:`~protocol.errors.InvalidArgument` naming it (``model.rail.E``) and its
+:class:`~railcosim.protocol.errors.InvalidArgument` naming it (``model.rail.E``) and its
 allowed range. Unknown keys are refused by name.
 """
 
@@ -36,8 +36,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = [
     "CONTACT_MODELS",
@@ -54,7 +53,7 @@ __all__ = [
 
 #: Contact laws: "hertz" is the paper's f = k_Hz * delta^1.5 (delta > 0);
 #: "moving_force" replaces the contact by the constant static wheel load
-#: m_v * g moving at the wheel speed (the moving-load problem of DESIGN §6).
+#: m_v * g moving at the wheel speed (the moving-load problem).
 CONTACT_MODELS = ("hertz", "moving_force")
 
 

@@ -1,6 +1,6 @@
 """Rail vertical profile r(x) (irregularity), m, positive upward.
 
-The samples of :class:`~vehicle_server.parameters.ProfileParams` are turned
+The samples of :class:`~railcosim.vehicle_server.parameters.ProfileParams` are turned
 once into a not-a-knot cubic spline (``scipy.interpolate.CubicSpline``) whose
 piecewise coefficients the compiled integrator evaluates; outside the sampled
 range the end value is held. No profile (the default) is r = 0, stored as an

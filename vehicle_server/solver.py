@@ -1,6 +1,6 @@
-"""The upper (vehicle/track) subsystem as a :class:`~protocol.solver.Solver`.
+"""The upper (vehicle/track) subsystem as a :class:`~railcosim.protocol.solver.Solver`.
 
-Coupling (protocol.variables vocabulary; n = number of coupling sleepers):
+Coupling (railcosim.protocol.variables vocabulary; n = number of coupling sleepers):
 
 ======  =====  ========================  ==========================================
 type    role   inputs                    outputs (always all of them)
@@ -29,10 +29,9 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument, SolverFailure, Unsupported
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.errors import InvalidArgument, SolverFailure, Unsupported
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
@@ -40,7 +39,7 @@ from protocol.solver import (
     Solver,
     StepResult,
 )
-from protocol.variables import VARIABLES
+from railcosim.protocol.variables import VARIABLES
 
 from .integrator import (
     F_T0,

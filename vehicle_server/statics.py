@@ -22,8 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from protocol.errors import SolverFailure
+from railcosim.protocol.errors import SolverFailure
 
 from .banded import KD, band_cholesky, band_solve, to_rows
 from .contact import hertz_static_compression
@@ -44,7 +43,7 @@ class StaticState:
 
 
 def static_equilibrium(model, max_iterations: int = 20, rtol: float = 1e-12) -> StaticState:
-    """Static equilibrium of ``model`` (a :class:`~vehicle_server.model.VehicleModel`)."""
+    """Static equilibrium of ``model`` (a :class:`~railcosim.vehicle_server.model.VehicleModel`)."""
     p = model.params
     tr = model.track
     dm = tr.dofs

@@ -13,7 +13,7 @@ DOF ordering (chosen so the matrices are banded with half-bandwidth
 max(4, 2)): for each rail node j: w_j, theta_j, then the sleeper under it
 if there is one; the wheel's vertical displacement z_v is the last DOF. The
 wheel has mass only; it is coupled to the rail by the contact alone
-(:mod:`vehicle_server.contact`), which is not part of these linear matrices.
+(:mod:`railcosim.vehicle_server.contact`), which is not part of these linear matrices.
 
 Equations (absolute displacements from the unloaded, unstressed state):
 
@@ -22,7 +22,7 @@ Equations (absolute displacements from the unloaded, unstressed state):
 with f_g the weights (rail: consistent load of rho*A*g; sleepers m_s*g;
 wheel m_v*g; all downward), q_g, q_g' the ground motion of the coupling
 sleepers (zero under the start and end zones: paper Eq. 4), and the last
-term the contact force (:mod:`vehicle_server.contact`).
+term the contact force (:mod:`railcosim.vehicle_server.contact`).
 """
 
 from __future__ import annotations

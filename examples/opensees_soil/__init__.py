@@ -1,7 +1,7 @@
 """opensees_soil: a soil server backed by OpenSees, written as a third party would.
 
-It uses only the public protocol SDK (``protocol.solver``, ``protocol.signals``,
-``protocol.errors``, ``protocol.serve_cli``) and PROTOCOL.md, none of the
+It uses only the public protocol SDK (``railcosim.protocol.solver``, ``railcosim.protocol.signals``,
+``railcosim.protocol.errors``, ``railcosim.protocol.serve_cli``) and PROTOCOL.md, none of the
 built-in ``soil_server``, and computes the same soil model with OpenSees
 (OpenSeesPy): 8-node bricks, Lysmer dashpots, rigid sleeper footprints,
 HHT-alpha. Served from a checkout of the repository::
@@ -18,7 +18,7 @@ geometry.py    the box, faces, lumped masses, dashpots, footprints, receivers
 domain.py      the OpenSees model: commands, analysis, loads, readers
 memory.py      memory estimate checked at configure
 solver.py      OpenSeesSoilSolver: the protocol Solver (X-T and X-X, lower role)
-cli.py         the serve command (``protocol.serve_cli.make_serve_command``)
+cli.py         the serve command (``railcosim.protocol.serve_cli.make_serve_command``)
 =============  ===============================================================
 
 docs/writing-a-soil-solver.md walks through it as the example of writing your

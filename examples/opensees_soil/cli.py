@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import click
-
-from protocol.serve_cli import make_serve_command
+from railcosim.protocol.serve_cli import make_serve_command
 
 from .solver import OpenSeesSoilSolver
 

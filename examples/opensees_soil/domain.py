@@ -55,8 +55,7 @@ import os
 import tempfile
 
 import numpy as np
-
-from protocol.errors import SolverFailure
+from railcosim.protocol.errors import SolverFailure
 
 from .geometry import Box
 from .parameters import LINEAR_SOLVERS, OpenSeesSoilParameters

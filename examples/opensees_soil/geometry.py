@@ -29,8 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .parameters import Material, OpenSeesSoilParameters
 

@@ -31,7 +31,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-from protocol.errors import InvalidArgument, Unsupported
+from railcosim.protocol.errors import InvalidArgument, Unsupported
 
 __all__ = [
     "LINEAR_SOLVERS",

@@ -1,7 +1,7 @@
 """OpenSeesSoilSolver: the lower subsystem (the soil) computed by OpenSees, as a protocol Solver.
 
-Written against the public SDK only (``protocol.solver``, ``protocol.signals``,
-``protocol.errors``) and PROTOCOL.md, as a third party would.
+Written against the public SDK only (``railcosim.protocol.solver``, ``railcosim.protocol.signals``,
+``railcosim.protocol.errors``) and PROTOCOL.md, as a third party would.
 
 Coupling (role "lower", PROTOCOL.md §6):
 
@@ -39,10 +39,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import Divergence, InvalidArgument, SolverFailure
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.errors import Divergence, InvalidArgument, SolverFailure
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,

@@ -22,11 +22,10 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
-
-from protocol.errors import CapabilityMismatch
-from protocol.finite import DOT_LIMIT
-from protocol.solver import COUPLING_ROLES, CouplingSpec
-from protocol.variables import VARIABLES, variable_shape
+from railcosim.protocol.errors import CapabilityMismatch
+from railcosim.protocol.finite import DOT_LIMIT
+from railcosim.protocol.solver import COUPLING_ROLES, CouplingSpec
+from railcosim.protocol.variables import VARIABLES, variable_shape
 
 __all__ = ["CouplingType", "Link", "PowerTerm", "SolverInfo"]
 

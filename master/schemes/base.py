@@ -3,7 +3,7 @@
 :meth:`Scheme.advance` does the bookkeeping (logging, timing, checking that
 every role stepped exactly once and that its outputs are published);
 :meth:`Scheme._advance_impl` is the scheme proper, written against
-:class:`master.macro_step.MacroStep` only — a scheme never sees a solver's
+:class:`railcosim.master.macro_step.MacroStep` only — a scheme never sees a solver's
 name or internals (STYLE).
 """
 
@@ -14,8 +14,8 @@ import time
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
-from protocol.errors import RunError
-from protocol.solver import COUPLING_ROLES
+from railcosim.protocol.errors import RunError
+from railcosim.protocol.solver import COUPLING_ROLES
 
 from ..macro_step import MacroStep
 
@@ -43,7 +43,8 @@ class Scheme(ABC):
 
     @property
     def iterated_roles(self) -> tuple[str, ...]:
-        """Roles whose outputs at t_{n+1} a coupling iteration iterates on (master.iteration):
+        """Roles whose outputs at t_{n+1} a coupling iteration iterates on
+        (railcosim.master.iteration):
         those a solver reads before they are recomputed within a pass. Parallel schemes:
         every role; sequential: all but the first (which reads them from the last pass)."""
         roles = self.order_of_roles

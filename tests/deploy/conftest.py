@@ -8,7 +8,7 @@ from deploy_support import KeyRing
 
 @pytest.fixture(scope="session")
 def keyring(tmp_path_factory) -> KeyRing:
-    from protocol.security import generate_keys
+    from railcosim.protocol.security import generate_keys
 
     root = tmp_path_factory.mktemp("keys")
     clients = root / "clients"

@@ -44,14 +44,13 @@ import msgpack
 import numpy as np
 import zmq
 from hypothesis import strategies as st
-
-from oscillator_server.solver import example_configure
-from protocol.codec import DTYPES, decode_reply, encode_request
-from protocol.errors import ErrorCode
-from protocol.runtime import ALLOWED, OPS
-from protocol.solver import CouplingSpec
-from protocol.transport import Heartbeat, make_dealer
-from protocol.variables import VARIABLES, variable_shape
+from railcosim.oscillator_server.solver import example_configure
+from railcosim.protocol.codec import DTYPES, decode_reply, encode_request
+from railcosim.protocol.errors import ErrorCode
+from railcosim.protocol.runtime import ALLOWED, OPS
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.protocol.transport import Heartbeat, make_dealer
+from railcosim.protocol.variables import VARIABLES, variable_shape
 
 REPLY_WAIT = 5.0  # s: a reply later than this is a hung server
 MAX_BYTES = 65536  # the fuzzed server's max_message_bytes: small, so oversize cases are cheap

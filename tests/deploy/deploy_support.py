@@ -24,14 +24,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-
-from protocol.client import SolverClient, Timeouts
+from railcosim.protocol.client import SolverClient, Timeouts
 
 HERE = Path(__file__).parent
 ROOT = HERE.parents[1]  # the repository
 
 PY = sys.executable
-OSC_ARGV = [PY, "-m", "oscillator_server", "--log-level", "INFO"]
+OSC_ARGV = [PY, "-m", "railcosim.oscillator_server", "--log-level", "INFO"]
 TAG_VAR = "RAILCOSIM_DEPLOY_TAG"
 
 
@@ -40,7 +39,7 @@ def railcosim_argv() -> list[str]:
     script = Path(PY).with_name("railcosim")
     if script.exists():
         return [str(script)]
-    return [PY, "-c", "import sys; from master.cli import main; sys.exit(main())"]
+    return [PY, "-c", "import sys; from railcosim.railway.cli import main; sys.exit(main())"]
 
 
 def tagged_env(tag: str) -> dict[str, str]:

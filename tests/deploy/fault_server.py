@@ -13,9 +13,8 @@ import logging
 import time
 
 import click
-
-from oscillator_server.solver import OscillatorSolver
-from protocol.serve_cli import make_serve_command
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.serve_cli import make_serve_command
 
 log = logging.getLogger("fault_server")
 

@@ -27,11 +27,10 @@ from pathlib import Path
 import pytest
 import yaml
 from deploy_support import PY, new_tag, run_cli, spawn_all, tagged_env, wait_no_tagged_processes
-
-from master import cli
-from protocol.client import SolverClient
-from protocol.security import CurveClient, generate_keys
-from protocol.testing import spawn_server
+from railcosim.protocol.client import SolverClient
+from railcosim.protocol.security import CurveClient, generate_keys
+from railcosim.protocol.testing import spawn_server
+from railcosim.railway import cli
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -180,7 +179,9 @@ def compose_servers(keys, tmp_path_factory):
             sec = None
             if variant == "curve":
                 sec = CurveClient(keys / "master/master.key_secret", keys / f"{name}/{name}.key")
-            argv = [PY, "-c", "import sys; from master.cli import main; sys.exit(main())", *args]
+            argv = [PY, "-c",
+                    "import sys; from railcosim.railway.cli import main; sys.exit(main())",
+                    *args]
             starts.append(spawn_server(argv, timeout=120, env=tagged_env(tag), security=sec))
             names.append((variant, name))
     with contextlib.ExitStack() as stack:

@@ -63,14 +63,13 @@ from deploy_support import (
     wait_no_tagged_processes,
     wait_running,
 )
-
-from oscillator_server.solver import example_configure
-from protocol.client import SolverClient, Timeouts
-from protocol.codec import decode_reply, encode_request
-from protocol.errors import CosimError, ErrorCode, RemoteRunError, ServerLost
-from protocol.solver import CouplingSpec
-from protocol.testing import spawn_server
-from protocol.transport import Heartbeat, make_dealer
+from railcosim.oscillator_server.solver import example_configure
+from railcosim.protocol.client import SolverClient, Timeouts
+from railcosim.protocol.codec import decode_reply, encode_request
+from railcosim.protocol.errors import CosimError, ErrorCode, RemoteRunError, ServerLost
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.protocol.testing import spawn_server
+from railcosim.protocol.transport import Heartbeat, make_dealer
 
 FAULT_ARGV = [PY, str(HERE / "fault_server.py"), "--log-level", "INFO"]
 SLOW = [*FAULT_ARGV, "--step-delay", "0.005"]
@@ -121,7 +120,7 @@ def test_server_killed_or_frozen_mid_run_is_detected_named_and_results_kept(
     assert rc == 1, master.stderr
     n = check_failure(master, "mass2", lower)
     assert n >= 20  # it failed mid-run, after the steps wait_running saw
-    detected = log_time(master.stderr, "WARNING protocol.client: mass2 at") - t_fault
+    detected = log_time(master.stderr, "WARNING railcosim.protocol.client: mass2 at") - t_fault
     if sig == "SIGKILL":
         # The TCP connection closes with the process: the socket monitor sees it at once.
         assert detected < 2.0, detected

@@ -22,14 +22,13 @@ import zmq
 from deploy_fuzz import MAX_BYTES, REPLY_WAIT, Fuzzer, cases, normal_session
 from deploy_support import OSC_ARGV
 from hypothesis import HealthCheck, given, settings
-
-from oscillator_server.solver import OscillatorSolver, example_configure
-from protocol.client import SolverClient
-from protocol.codec import encode_request
-from protocol.errors import ErrorCode, RemoteSetupError
-from protocol.local import LocalEndpoint
-from protocol.testing import spawn_server
-from protocol.transport import Heartbeat, make_dealer
+from railcosim.oscillator_server.solver import OscillatorSolver, example_configure
+from railcosim.protocol.client import SolverClient
+from railcosim.protocol.codec import encode_request
+from railcosim.protocol.errors import ErrorCode, RemoteSetupError
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.protocol.testing import spawn_server
+from railcosim.protocol.transport import Heartbeat, make_dealer
 
 N_CASES = 1000
 

@@ -47,13 +47,12 @@ from deploy_support import (
     tagged_env,
     wait_no_tagged_processes,
 )
-
-from master import cli
-from master.run_command import execute_run
-from master.scenario import load_scenario
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway import cli
+from railcosim.railway.runs import execute_run
+from railcosim.railway.scenario import load_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 pytestmark = pytest.mark.netns
 
@@ -207,7 +206,7 @@ def test_link_down_is_detected_by_heartbeat_and_named(topo, servers, tmp_path):
     n = check_failure(master, "mass2", lower)
     # No FIN or RST crosses a dead link: only the heartbeat (PING every 0.5 s, dropped 2 s
     # after the last traffic) can tell; the step deadline is 30 s.
-    detected = log_time(master.stderr, "WARNING protocol.client: mass2 at") - t_down
+    detected = log_time(master.stderr, "WARNING railcosim.protocol.client: mass2 at") - t_down
     assert 1.5 <= detected <= 3.0, detected
     check_results(master.results, n)
     assert wait_no_tagged_processes(tag) == []

@@ -1,4 +1,4 @@
-"""CurveZMQ security (protocol.security) over real server processes.
+"""CurveZMQ security (railcosim.protocol.security) over real server processes.
 
 ::
 
@@ -25,14 +25,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from deploy_support import OSC_ARGV, spawn_all, wait_for_log
-
-from master import cli
-from oscillator_server.solver import example_configure
-from protocol.client import SolverClient, Timeouts
-from protocol.errors import ServerUnreachable
-from protocol.security import CurveClient, load_public_key
-from protocol.solver import CouplingSpec
-from protocol.testing import spawn_server
+from railcosim.oscillator_server.solver import example_configure
+from railcosim.protocol.client import SolverClient, Timeouts
+from railcosim.protocol.errors import ServerUnreachable
+from railcosim.protocol.security import CurveClient, load_public_key
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.protocol.testing import spawn_server
+from railcosim.railway import cli
 
 CONNECT = 3.0  # s: connect timeout of the refused clients; refusals must come well before it
 
@@ -135,7 +134,7 @@ def test_unknown_client_key_is_refused_and_logged(servers, keyring):
         assert info.value.server == name and info.value.endpoint == ep
     key = load_public_key(keyring.public("intruder")).decode()
     text = wait_for_log(log, f"refused CURVE client {key}", timeout=3.0)
-    assert "WARNING protocol.security[" in text and f"refused CURVE client {key}" in text
+    assert "WARNING railcosim.protocol.security[" in text and f"refused CURVE client {key}" in text
     # The admitted master is still served.
     admitted = CurveClient(keyring.master_secret(), keyring.public("upper"))
     with SolverClient(ep, "master", security=admitted) as c:

@@ -1,6 +1,6 @@
 """In-process endpoints for master unit tests (no sockets, no codec).
 
-:class:`DirectEndpoint` calls a :class:`~protocol.solver.Solver` directly
+:class:`DirectEndpoint` calls a :class:`~railcosim.protocol.solver.Solver` directly
 and logs every call and the data exchanged, so tests can assert *what the
 master sent and when*. Solver errors become the master-side error families,
 as a real endpoint would raise them.
@@ -13,11 +13,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.endpoint import Reply
-from protocol.errors import SETUP_OPS, SolverError, remote_error
-from protocol.signals import InputSignal
-from protocol.solver import CouplingSpec, Solver
+from railcosim.protocol.endpoint import Reply
+from railcosim.protocol.errors import SETUP_OPS, SolverError, remote_error
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec, Solver
 
 
 class DirectEndpoint:
@@ -153,13 +152,13 @@ def is_setup(op: str) -> bool:
 
 # ---- scripted solvers: outputs are known functions of time ---------------------------
 
-from protocol.solver import (  # noqa: E402
+from railcosim.protocol.solver import (  # noqa: E402
     Capabilities,
     ConfigureResult,
     OutputInfo,
     StepResult,
 )
-from protocol.variables import VARIABLES, variable_shape  # noqa: E402
+from railcosim.protocol.variables import VARIABLES, variable_shape  # noqa: E402
 
 
 def value_at(role: str, var: str, t: float, n_points: int) -> np.ndarray:

@@ -18,7 +18,7 @@ import pytest
 
 HERE = Path(__file__).parent
 
-OSCILLATOR_ARGV = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
+OSCILLATOR_ARGV = [sys.executable, "-m", "railcosim.oscillator_server", "--log-level", "WARNING"]
 VARIANT_ARGV = [
     sys.executable,
     str(HERE / "oscillator_variants_server.py"),
@@ -32,10 +32,10 @@ def server_pair(upper_argv, lower_argv, *, step_timeout=20.0, lower_step_timeout
     """Two servers in their own processes on ephemeral loopback ports, with clients.
 
     Yields ({role: SolverClient}, {role: Popen}); the processes are killed and
-    reaped at the end whatever happened (protocol.testing.spawn_server).
+    reaped at the end whatever happened (railcosim.protocol.testing.spawn_server).
     """
-    from protocol.client import SolverClient, Timeouts
-    from protocol.testing import spawn_server
+    from railcosim.protocol.client import SolverClient, Timeouts
+    from railcosim.protocol.testing import spawn_server
 
     with contextlib.ExitStack() as stack:
         eps, procs = {}, {}

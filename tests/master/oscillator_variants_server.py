@@ -14,10 +14,9 @@ import signal
 import time
 
 import click
-
-from oscillator_server.solver import OscillatorSolver
-from protocol.errors import SolverFailure
-from protocol.serve_cli import make_serve_command
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.errors import SolverFailure
+from railcosim.protocol.serve_cli import make_serve_command
 
 
 class VariantSolver(OscillatorSolver):

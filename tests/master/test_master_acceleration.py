@@ -24,8 +24,7 @@ import itertools
 
 import numpy as np
 import pytest
-
-from master.acceleration import ACCELERATIONS, IQNILS, Aitken, ConstantRelaxation
+from railcosim.master.acceleration import ACCELERATIONS, IQNILS, Aitken, ConstantRelaxation
 
 
 def iterate(acc, A, b, x0, n):

@@ -7,8 +7,7 @@ import sys
 
 import h5py
 from click.testing import CliRunner
-
-from master import cli
+from railcosim.railway import cli
 
 
 def test_group_lists_commands_and_serve_subcommands():
@@ -35,7 +34,7 @@ def test_broken_solver_package_does_not_break_the_cli(monkeypatch):
 
 def test_python_m_oscillator_server_help():
     out = subprocess.run(
-        [sys.executable, "-m", "oscillator_server", "--help"],
+        [sys.executable, "-m", "railcosim.oscillator_server", "--help"],
         capture_output=True,
         text=True,
         timeout=60,

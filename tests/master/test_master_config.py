@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import pytest
-
-from master.config import ConfigError, CosimConfig
+from railcosim.master.config import ConfigError, CosimConfig
 
 
 def test_exact_step_count_and_times_without_drift():

@@ -1,7 +1,7 @@
 """Every scheme x coupling type x extrapolation order converges to the exact
 two-mass oscillator solution with the expected order — over real sockets.
 
-Servers: two ``python -m oscillator_server`` processes on ephemeral loopback
+Servers: two ``python -m railcosim.oscillator_server`` processes on ephemeral loopback
 ports (shared session fixture); the master reaches them through SolverClient.
 Each oscillator subsystem is integrated exactly (matrix exponential), so the
 error against the monolithic exact solution is the coupling error alone and
@@ -19,7 +19,7 @@ must be k+1 within +-0.15 (issue 2). Why this range:
   amplitudes of ~3 m, eight orders above rounding;
 * t_end = 0.2 s is one period of the fast mode and a sixth of the slow one,
   long enough for the accumulated error to dominate the one-off start-up
-  error (the start-up iteration, master.cosimulation, keeps that at
+  error (the start-up iteration, railcosim.master.cosimulation, keeps that at
   O(H^(k+1)) — without it order 2 would show slope 2, see
   test_master_startup.py) and short enough for the CI budget
   (12 cases x 350 macro steps).
@@ -32,14 +32,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.couplings import COUPLING_TYPES
-from master.extrapolation import EXTRAPOLATIONS
-from master.oscillator_demo import oscillator_errors
-from master.schemes import SCHEMES
-from oscillator_server.params import OscillatorParams
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.master.extrapolation import EXTRAPOLATIONS
+from railcosim.master.schemes import SCHEMES
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.railway.oscillator_demo import oscillator_errors
 
 # the session fixture oscillator_servers (two servers shared by the socket tests)
 pytest_plugins = ["master_servers"]

@@ -7,11 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from master.couplings import COUPLING_TYPES, SolverInfo
-from protocol.errors import CapabilityMismatch
-from protocol.solver import COUPLING_ROLES
-from protocol.variables import VARIABLES
+from railcosim.master.couplings import COUPLING_TYPES, SolverInfo
+from railcosim.protocol.errors import CapabilityMismatch
+from railcosim.protocol.solver import COUPLING_ROLES
+from railcosim.protocol.variables import VARIABLES
 
 TYPES = sorted(COUPLING_TYPES)
 

@@ -1,7 +1,7 @@
 """The interface energy residual goes to zero as H -> 0, at the coupling's rate.
 
 R(t) = W_upper(t) - W_lower(t), the work through the coupling element as
-seen by each side (master.energy). Measured on the convergence sweeps of
+seen by each side (railcosim.master.energy). Measured on the convergence sweeps of
 test_master_convergence.py (same servers, same runs, cached): max_t |R| for
 H = 4, 2, 1 ms. Monolithically R = 0; co-simulated, each side's power
 differs by the coupling error of its inputs, O(H^(k+1)), and the trapezoidal

@@ -1,12 +1,11 @@
-"""Extrapolation/interpolation of coupling inputs (master.extrapolation)."""
+"""Extrapolation/interpolation of coupling inputs (railcosim.master.extrapolation)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from master.extrapolation import EXTRAPOLATIONS, lagrange_weights
-from protocol.signals import sample_nodes
+from railcosim.master.extrapolation import EXTRAPOLATIONS, lagrange_weights
+from railcosim.protocol.signals import sample_nodes
 
 
 @pytest.mark.parametrize("order", sorted(EXTRAPOLATIONS))

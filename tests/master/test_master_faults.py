@@ -17,15 +17,20 @@ import time
 import h5py
 import pytest
 from master_servers import OSCILLATOR_ARGV, VARIANT_ARGV
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.results import ResultsWriter
-from master.schemes import SCHEMES
-from oscillator_server.params import OscillatorParams
-from protocol.client import SolverClient, Timeouts
-from protocol.errors import DeadlineExceeded, ErrorCode, RemoteRunError, RunError, ServerLost
-from protocol.testing import spawn_server
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.results import ResultsWriter
+from railcosim.master.schemes import SCHEMES
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.protocol.client import SolverClient, Timeouts
+from railcosim.protocol.errors import (
+    DeadlineExceeded,
+    ErrorCode,
+    RemoteRunError,
+    RunError,
+    ServerLost,
+)
+from railcosim.protocol.testing import spawn_server
 
 AT_STEP = 3
 STEP_DEADLINE = 1.0  # s, for the faulty server
@@ -36,7 +41,7 @@ EXPECTED = {"kill": ServerLost, "hang": DeadlineExceeded, "error": RemoteRunErro
 def healthy_upper():
     with spawn_server(OSCILLATOR_ARGV, timeout=60.0) as (address, _):
         # Jacobi gathers both replies under one deadline, the larger of the two
-        # servers' step deadlines (protocol.client.gather): give both the same.
+        # servers' step deadlines (railcosim.protocol.client.gather): give both the same.
         client = SolverClient(address, "mass1", timeouts=Timeouts(step=STEP_DEADLINE))
         yield client
         client.close()

@@ -5,10 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from master.oscillator_demo import SERVER_ARGV
-from master.scenario import ScenarioError, load_scenario
-from master.servers import ServerSpec, solver_endpoints
+from railcosim.master.servers import ServerSpec, solver_endpoints
+from railcosim.railway.oscillator_demo import SERVER_ARGV
+from railcosim.railway.scenario import ScenarioError, load_scenario
 
 CI = Path(__file__).resolve().parents[2] / "scenarios" / "ci.toml"
 

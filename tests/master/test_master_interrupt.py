@@ -30,7 +30,8 @@ def alive(pid: int) -> bool:
 def test_ctrl_c_stops_servers_and_marks_the_file(tmp_path):
     path = tmp_path / "run.h5"
     proc = subprocess.Popen(
-        [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING",
+        [sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING",
          "oscillator", "--t-end", "1000", "-H", "1e-3", "-o", str(path), "--no-progress"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )

@@ -1,4 +1,4 @@
-"""Iterative (implicit) coupling on the two-mass oscillator (master.iteration).
+"""Iterative (implicit) coupling on the two-mass oscillator (railcosim.master.iteration).
 
 References, all independent of the code under test:
 
@@ -28,19 +28,18 @@ import logging
 import h5py
 import numpy as np
 import pytest
-
-from master.config import ConfigError, CosimConfig
-from master.cosimulation import Cosimulation
-from master.couplings import COUPLING_TYPES
-from master.extrapolation import EXTRAPOLATIONS
-from master.iteration import IterationConfig
-from master.oscillator_demo import oscillator_errors
-from master.results import ResultsWriter
-from master.schemes import SCHEMES
-from oscillator_server.params import OscillatorParams
-from oscillator_server.solver import OscillatorSolver
-from protocol.errors import CapabilityMismatch, RunError
-from protocol.local import LocalEndpoint
+from railcosim.master.config import ConfigError, CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.master.extrapolation import EXTRAPOLATIONS
+from railcosim.master.iteration import IterationConfig
+from railcosim.master.results import ResultsWriter
+from railcosim.master.schemes import SCHEMES
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.errors import CapabilityMismatch, RunError
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.oscillator_demo import oscillator_errors
 
 # the session fixture oscillator_servers (two servers shared by the socket tests)
 pytest_plugins = ["master_servers"]
@@ -148,7 +147,7 @@ def test_aitken_with_jacobi_is_warned_about_and_erratic(caplog):
     # the same solution, but needs many more passes than iqn-ils (measured: up to 40
     # against 5; an earlier weighting of the variables made it diverge).
     kw = {"H": 2e-3, "coupling": "x-t", "scheme": "jacobi", "order": 1}
-    with caplog.at_level(logging.WARNING, logger="master.cosimulation"):
+    with caplog.at_level(logging.WARNING, logger="railcosim.master.cosimulation"):
         aitken = run(iteration={"acceleration": "aitken", "tolerance": 1e-10,
                                 "max_iterations": 200}, **kw)
     assert "iqn-ils is the robust choice" in caplog.text
@@ -161,7 +160,7 @@ def test_a_variable_that_starts_at_zero_is_no_divergence():
     # returns exactly zero motion at pass 0; at pass 1 (now given a force) it moves.
     # That is not growth of the residual (a weighting fixed at pass 0 took it for
     # a 7e5x divergence on the CI case).
-    from master.iteration import CouplingIteration
+    from railcosim.master.iteration import CouplingIteration
 
     sources = {"upper": {"ground_motion": "lower"}, "lower": {"ballast_force": "upper"}}
     it = CouplingIteration(IterationConfig(), sources, ("upper", "lower"))
@@ -192,7 +191,7 @@ def test_unconverged_steps_raise_by_default_or_are_counted_when_allowed(tmp_path
     with pytest.raises(RunError, match=r"did not converge in 3 passes.*require_convergence"):
         run(iteration=loose, **kw)
     path = tmp_path / "r.h5"
-    with caplog.at_level(logging.WARNING, logger="master.iteration"):
+    with caplog.at_level(logging.WARNING, logger="railcosim.master.iteration"):
         res = run(iteration={**loose, "require_convergence": False},
                   results=ResultsWriter(path), **kw)
     assert res.record.n_done == 100 and set(res.record.passes) == {3}

@@ -9,13 +9,12 @@
 from __future__ import annotations
 
 import numpy as np
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.oscillator_demo import oscillator_errors
-from oscillator_server.params import OscillatorParams
-from oscillator_server.solver import OscillatorSolver
-from protocol.local import LocalEndpoint
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.oscillator_demo import oscillator_errors
 
 # the session fixture oscillator_servers (two servers shared by the socket tests)
 pytest_plugins = ["master_servers"]

@@ -1,6 +1,6 @@
 """The master does a step's bookkeeping while the solvers compute the next one.
 
-:class:`master.cosimulation.Cosimulation` (module doc, "Overlap"): the energy
+:class:`railcosim.master.cosimulation.Cosimulation` (module doc, "Overlap"): the energy
 monitor, record, results file and alarm of macro step n run after step n+1's
 first request is sent and before the master waits for a reply, and nothing
 is lost when step n+1 fails, at its send or at its wait.
@@ -11,13 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from master_fakes import DirectEndpoint, ScriptedSolver
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.results import ResultsWriter
-from master.results_reader import read_results
-from master.schemes import SCHEMES
-from protocol.errors import RunError, ServerLost
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.results import ResultsWriter
+from railcosim.master.schemes import SCHEMES
+from railcosim.protocol.errors import RunError, ServerLost
+from railcosim.railway.results_reader import read_results
 
 N_STEPS, H = 6, 0.1
 

@@ -14,10 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from master_servers import VARIANT_ARGV, server_pair
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.schemes import SCHEMES
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.schemes import SCHEMES
 
 DELAY = 0.05
 N_STEPS = 4

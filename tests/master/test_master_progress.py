@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import io
 
-from master.progress import ProgressBar
+from railcosim.master.progress import ProgressBar
 
 
 class Tty(io.StringIO):

@@ -10,11 +10,10 @@ import h5py
 import numpy as np
 import pytest
 from master_fakes import DirectEndpoint, ScriptedSolver
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.results import ResultsWriter
-from protocol.errors import RemoteRunError, SolverFailure
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.results import ResultsWriter
+from railcosim.protocol.errors import RemoteRunError, SolverFailure
 
 
 class FailingSolver(ScriptedSolver):

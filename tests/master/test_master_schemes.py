@@ -18,14 +18,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from master_fakes import DirectEndpoint, ScriptedSolver, value_at
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.couplings import COUPLING_TYPES
-from master.extrapolation import EXTRAPOLATIONS, lagrange_weights
-from master.schemes import SCHEMES
-from protocol.errors import CapabilityMismatch
-from protocol.signals import sample_nodes
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.master.extrapolation import EXTRAPOLATIONS, lagrange_weights
+from railcosim.master.schemes import SCHEMES
+from railcosim.protocol.errors import CapabilityMismatch
+from railcosim.protocol.signals import sample_nodes
 
 
 class EventLog:
@@ -232,7 +231,7 @@ class _SlowScripted(ScriptedSolver):
 
 
 def _jacobi_run(delays, *, order_fixed=False, monkeypatch=None):
-    from master.schemes.jacobi import Jacobi
+    from railcosim.master.schemes.jacobi import Jacobi
 
     if order_fixed:
         monkeypatch.setattr(Jacobi, "send_order", property(lambda self: self.order_of_roles))

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-
-from monolithic.integrator import State, Trapezoidal
-from monolithic.model import build
-from soil_server.parameters import SoilParameters
+from railcosim.monolithic.integrator import State, Trapezoidal
+from railcosim.monolithic.model import build
+from railcosim.soil_server.parameters import SoilParameters
 
 #: A short track: 2 + 5 + 2 sleepers (rail from x = -2.4 m to 2.4 m).
 SHORT_VEHICLE = {"sleeper": {"n_start": 2, "n_coupling": 5, "n_end": 2}}

@@ -1,9 +1,9 @@
 """Co-simulation converges to the monolithic reference of its own discretisation.
 
 Co-simulation: Gauss-Seidel X-T with ZOH through the real master
-(master.cosimulation.Cosimulation) and the real solvers in-process
-(protocol.local.LocalEndpoint around vehicle_server.solver.VehicleSolver and
-soil_server.solver.SoilSolver), on the CI-size scenario (scenarios/ci.toml:
+(railcosim.master.cosimulation.Cosimulation) and the real solvers in-process
+(railcosim.protocol.local.LocalEndpoint around railcosim.vehicle_server.solver.VehicleSolver and
+railcosim.soil_server.solver.SoilSolver), on the CI-size scenario (scenarios/ci.toml:
 paper parameters, soft soil, 21 coupling sleepers, 14,850-DOF soil mesh,
 explicit soil integrator), cut at t = 0.1 s (the wheel is then 7 m into the
 coupling zone). Reference: monolithic.run on the same scenario.
@@ -35,15 +35,14 @@ import dataclasses
 
 import numpy as np
 import pytest
-
-from master.cosimulation import Cosimulation
-from master.iteration import IterationConfig
-from master.scenario import load_scenario
-from monolithic.model import from_scenario
-from monolithic.reference import integrate
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.iteration import IterationConfig
+from railcosim.monolithic.model import from_scenario
+from railcosim.monolithic.reference import integrate
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.scenario import load_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 T_END = 0.1
 QUANTITIES = ("ground velocity", "ballast force", "wheel displacement", "contact force")

@@ -6,7 +6,7 @@ weights and the static ballast compensation kept as a constant load F. From
 the static state (of the model with contact, so without it the wheel drops
 and the rail springs back: potential energy is released too) plus random
 velocities (0.01 m/s rms on every DOF), the trapezoidal rule gives, with the
-global matrices of monolithic.system,
+global matrices of railcosim.monolithic.system,
 
     E = 1/2 v'Mv + 1/2 x'Kx - F'x,
     E_{n+1} - E_n = -h/4 (v_n + v_{n+1})' C (v_n + v_{n+1})   (exactly),

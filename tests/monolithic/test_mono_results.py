@@ -1,6 +1,6 @@
 """``railcosim monolithic`` end to end on a tiny scenario: the results file and its reader.
 
-The file must be the co-simulation's format (master.results: /time, /outputs/<role>/<var>
+The file must be the co-simulation's format (railcosim.master.results: /time, /outputs/<role>/<var>
 with units, the scenario and config in the root attributes, status "completed")
 holding exactly the in-memory result, plus the documented receiver sample stream;
 receiver velocities must be the soil velocities at the receivers' DOFs (checked
@@ -16,16 +16,15 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-from master.cosimulation import Cosimulation
-from master.scenario import load_scenario
-from monolithic.cli import monolithic_command
-from monolithic.compare import discretisation_id, errors, histories, run_histories
-from monolithic.reference import run
-from monolithic.results import read_results, write_results
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.monolithic.compare import discretisation_id, errors, histories, run_histories
+from railcosim.monolithic.reference import run
+from railcosim.monolithic.results import read_results, write_results
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.monolithic_command import monolithic_command
+from railcosim.railway.scenario import load_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 TINY = """
 [run]

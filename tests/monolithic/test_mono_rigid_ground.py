@@ -27,10 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 from mono_cases import SHORT_VEHICLE, small_model, small_soil
-
-from monolithic.reference import integrate
-from protocol.solver import CouplingSpec
-from vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
+from railcosim.monolithic.reference import integrate
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
 
 H = 1e-3
 STEPS = 20

@@ -3,7 +3,7 @@
 Model (docs/stability.md): the paper's track and soft soil on a small soil box under
 5 coupling sleepers with the paper's element size along the track
 (hx = 0.3 m, hy = hz = 0.6 m: rigid-surface mass 208 kg, as in scenarios/paper.toml).
-T is the linearised co-simulation map of monolithic.cosim_map — the soil
+T is the linearised co-simulation map of railcosim.monolithic.cosim_map — the soil
 server's own integrator objects plus the linearised vehicle — and rho(T) its
 spectral radius (ARPACK), leaving out the neutral static modes (lambda = 1,
 0 Hz) that a box held only by dashpots has.
@@ -29,14 +29,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from monolithic.cosim_map import CosimMap
-from protocol.local import LocalEndpoint
-from soil_server.parameters import SoilParameters
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.monolithic.cosim_map import CosimMap
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 H = 1e-3
 VEHICLE = {"sleeper": {"n_start": 2, "n_coupling": 5, "n_end": 2}}

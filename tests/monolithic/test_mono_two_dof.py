@@ -6,7 +6,7 @@
        |  ballast k_b, d_b        <- the element the monolith joins across the blocks
     ground m_g   (lower block, 1 DOF: spring k_g, dashpot c_g and beta k_g damping to fixed)
 
-The reference is built here by hand, not from monolithic.system: the
+The reference is built here by hand, not from railcosim.monolithic.system: the
 first-order system y' = A y + f with
 
     M = diag(m_s, m_g),  K = [[k_b, -k_b], [-k_b, k_b + k_g]],
@@ -33,9 +33,8 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from mono_cases import State, Trapezoidal
+from railcosim.monolithic.system import CoupledSystem, LowerBlock, UpperBlock
 from scipy.linalg import expm
-
-from monolithic.system import CoupledSystem, LowerBlock, UpperBlock
 
 M_S, M_G = 90.84, 416.0
 K_B, D_B = 25.5e6, 40e3

@@ -51,7 +51,7 @@ needs_opensees = pytest.mark.skipif(_PROBLEM is not None, reason=_PROBLEM or "")
 
 def spawn_opensees(*extra: str, log_file: Path | None = None):  # type: ignore[no-untyped-def]
     """The OpenSees soil server in its own process, from the repository root."""
-    from protocol.testing import spawn_server
+    from railcosim.protocol.testing import spawn_server
 
     return spawn_server([*SERVER_ARGV, *extra], timeout=120.0, cwd=ROOT, log_file=log_file)
 
@@ -82,7 +82,7 @@ def moving_load(positions: np.ndarray, *, speed: float = 40.0, width: float = 1.
 
 
 def coupling(spec: tuple) -> Any:
-    from protocol.solver import CouplingSpec
+    from railcosim.protocol.solver import CouplingSpec
 
     return CouplingSpec(*spec)
 
@@ -108,8 +108,8 @@ def run_endpoint(ep: Any, model: Mapping[str, Any], spec: tuple, inputs: Callabl
 def builtin(model: Mapping[str, Any], spec: tuple, inputs: Callable[[float], Any],
             n_steps: int, H: float) -> dict[str, np.ndarray]:
     """The same run on the built-in soil, in this process (through the runtime)."""
-    from protocol.local import LocalEndpoint
-    from soil_server.solver import SoilSolver
+    from railcosim.protocol.local import LocalEndpoint
+    from railcosim.soil_server.solver import SoilSolver
 
     ep = LocalEndpoint(SoilSolver(), "soil")
     ep.hello()
@@ -117,7 +117,7 @@ def builtin(model: Mapping[str, Any], spec: tuple, inputs: Callable[[float], Any
 
 
 def client(endpoint: str, step_timeout: float = 120.0) -> Any:
-    from protocol.client import SolverClient, Timeouts
+    from railcosim.protocol.client import SolverClient, Timeouts
 
     c = SolverClient(endpoint, "opensees-soil", timeouts=Timeouts(step=step_timeout))
     c.hello()

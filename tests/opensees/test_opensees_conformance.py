@@ -1,6 +1,6 @@
 """The OpenSees soil server passes the conformance kit for everything it declares.
 
-``railcosim check`` (protocol.conformance.run_checks) against a fresh server
+``railcosim check`` (railcosim.protocol.conformance.run_checks) against a fresh server
 process, once with the configure payload the server advertises (X-T) and
 once in X-X. The server declares ``rollback = false`` (OpenSees has no exact
 in-memory restore), so rule R1 must be the only one skipped, and only after
@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import pytest
 from opensees_cases import XX, coupling, needs_opensees, spawn_opensees
-
-from protocol.conformance import RULES, run_checks
+from railcosim.protocol.conformance import RULES, run_checks
 
 pytestmark = needs_opensees
 

@@ -25,13 +25,12 @@ import logging
 import numpy as np
 import pytest
 from opensees_cases import client, needs_opensees, ppv, relative_error, small_model, spawn_opensees
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from protocol.errors import CapabilityMismatch
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.protocol.errors import CapabilityMismatch
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 pytestmark = needs_opensees
 
@@ -90,7 +89,7 @@ def test_cosimulation_matches_the_builtin_soil(opensees):
 
 
 def test_no_rollback_means_reduced_start_and_no_save(opensees, caplog):
-    caplog.set_level(logging.WARNING, logger="master.cosimulation")
+    caplog.set_level(logging.WARNING, logger="railcosim.master.cosimulation")
     cfg = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="auto")
     res, gm, _, _ = _run(cfg, opensees)
     assert list(res.record.passes) == [1] * 5  # no step repeated: nothing was saved/restored

@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from railcosim.protocol.errors import InvalidArgument, Unsupported
+from railcosim.soil_server.assembly import lumped_mass
+from railcosim.soil_server.boundary import Faces, constrained_mask, dashpot_diagonal
+from railcosim.soil_server.mesh import build_mesh
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.receivers import build_receivers
+from railcosim.soil_server.rigid_surface import build_rigid_surfaces
 
 from examples.opensees_soil.geometry import build_box
 from examples.opensees_soil.parameters import OpenSeesSoilParameters
-from protocol.errors import InvalidArgument, Unsupported
-from soil_server.assembly import lumped_mass
-from soil_server.boundary import Faces, constrained_mask, dashpot_diagonal
-from soil_server.mesh import build_mesh
-from soil_server.parameters import SoilParameters
-from soil_server.receivers import build_receivers
-from soil_server.rigid_surface import build_rigid_surfaces
 
 TRACK21 = {"n_coupling": 21, "spacing": 0.6}
 MODELS = {

@@ -29,7 +29,8 @@ from opensees_cases import ROOT, needs_opensees, spawn_opensees
 pytestmark = needs_opensees
 
 CI = ROOT / "scenarios" / "ci.toml"
-CLI = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+CLI = [sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING"]
 
 
 def _variant(tmp_path: Path, replacements: list[tuple[str, str]]) -> Path:
@@ -51,8 +52,8 @@ def _run(scenario: Path, out: Path, soil: str | None,
 
 
 def test_railcosim_run_with_a_running_opensees_server(tmp_path):
-    from master.results_reader import read_results
-    from protocol.client import SolverClient
+    from railcosim.protocol.client import SolverClient
+    from railcosim.railway.results_reader import read_results
 
     scenario = _variant(tmp_path, [
         ("half_width = 8.0", "half_width = 3.6"),
@@ -85,7 +86,7 @@ def test_railcosim_run_spawns_the_opensees_soil_with_soil_solver_flag(tmp_path):
     """``--soil-solver opensees``: the master spawns the OpenSees server itself (from the
     checkout, whatever the working directory) and stops it afterwards. Ten macro steps
     on the small box: the route, not the physics (the test above checks those)."""
-    from master.results_reader import read_results
+    from railcosim.railway.results_reader import read_results
 
     scenario = _variant(tmp_path, [
         ("half_width = 8.0", "half_width = 3.6"),
@@ -109,7 +110,7 @@ def test_railcosim_run_spawns_the_opensees_soil_with_soil_solver_flag(tmp_path):
 @pytest.mark.slow
 def test_ci_scenario_with_opensees_matches_builtin_ppv(tmp_path):
     """The shipped CI scenario (14,850 DOF, 240 steps): minutes on two busy cores."""
-    from master.results_reader import read_results
+    from railcosim.railway.results_reader import read_results
 
     paths = {"opensees": tmp_path / "opensees.h5", "builtin": tmp_path / "builtin.h5"}
     log = tmp_path / "opensees.log"

@@ -6,13 +6,12 @@ from __future__ import annotations
 import sys
 
 from click.testing import CliRunner
-
-from master.cli import main
-from protocol.testing import spawn_server
+from railcosim.protocol.testing import spawn_server
+from railcosim.railway.cli import main
 
 
 def test_oscillator_server_is_conformant():
-    argv = [sys.executable, "-m", "oscillator_server", "--log-level", "WARNING"]
+    argv = [sys.executable, "-m", "railcosim.oscillator_server", "--log-level", "WARNING"]
     with spawn_server(argv, timeout=60.0) as (endpoint, _):
         r = CliRunner().invoke(main, ["check", endpoint])
     assert r.exit_code == 0, r.output

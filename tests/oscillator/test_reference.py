@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.reference import ballast_force, exact_solution, system_matrix
 from scipy.integrate import solve_ivp
-
-from oscillator_server.params import OscillatorParams
-from oscillator_server.reference import ballast_force, exact_solution, system_matrix
 
 
 def test_matches_solve_ivp_over_the_benchmark():

@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.solver import ROLES, OscillatorSolver
+from railcosim.protocol.errors import InvalidArgument, Unsupported
+from railcosim.protocol.signals import InputSignal, sample_nodes
+from railcosim.protocol.solver import CouplingSpec
 from scipy.integrate import solve_ivp
-
-from oscillator_server.params import OscillatorParams
-from oscillator_server.solver import ROLES, OscillatorSolver
-from protocol.errors import InvalidArgument, Unsupported
-from protocol.signals import InputSignal, sample_nodes
-from protocol.solver import CouplingSpec
 
 DAMPED = OscillatorParams(d1=0.7, dc=1.3, d2=2.1, x0=(0.02, -0.01), v0=(1.5, -0.5))
 UNDAMPED = OscillatorParams(x0=(0.02, -0.01), v0=(1.5, -0.5))
@@ -100,7 +99,7 @@ def test_subsystem_matches_solve_ivp(coupling, role, order, p):
 
 def test_ballast_force_sign_is_compression_positive_downward():
     # Sleeper (mass 1) 1 cm below its rest, ground at rest: the coupling spring
-    # is compressed and pushes the ground DOWN, so f > 0 (protocol.variables).
+    # is compressed and pushes the ground DOWN, so f > 0 (railcosim.protocol.variables).
     p = OscillatorParams(x0=(-0.01, 0.0), v0=(0.0, 0.0))
     up = make("x-t", "upper", p, 0)
     out = up.initialize(0.0)

@@ -14,11 +14,10 @@ from typing import Any
 
 import msgpack
 from proto_decay import DecaySolver
-
-from protocol.codec import Limits, Request
-from protocol.runtime import Outcome, SolverRuntime
-from protocol.server import SolverServer
-from protocol.solver import Solver
+from railcosim.protocol.codec import Limits, Request
+from railcosim.protocol.runtime import Outcome, SolverRuntime
+from railcosim.protocol.server import SolverServer
+from railcosim.protocol.solver import Solver
 
 
 class NoStateCheckRuntime(SolverRuntime):

@@ -25,10 +25,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument, SolverFailure
-from protocol.signals import InputSignal
-from protocol.solver import (
+from railcosim.protocol.errors import InvalidArgument, SolverFailure
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
@@ -142,7 +141,7 @@ class DecaySolver(Solver):
 
 
 def main() -> None:
-    from protocol.serve_cli import make_serve_command
+    from railcosim.protocol.serve_cli import make_serve_command
 
     make_serve_command("decay", DecaySolver, "Serve the protocol-test decay solver.")()
 

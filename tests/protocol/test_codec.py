@@ -10,8 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-
-from protocol.codec import (
+from railcosim.protocol.codec import (
     DTYPES,
     BadArraysError,
     BadHeaderError,
@@ -27,7 +26,7 @@ from protocol.codec import (
     encode_request,
     message_size,
 )
-from protocol.errors import ErrorCode, NonFinite
+from railcosim.protocol.errors import ErrorCode, NonFinite
 
 LIMITS = Limits(max_message_bytes=1 << 16, max_header_bytes=4096)
 

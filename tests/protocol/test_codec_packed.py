@@ -11,8 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from proto_broken import OneZeroRuntime
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
-
-from protocol.codec import (
+from railcosim.protocol.codec import (
     DTYPES,
     PACK_MAX_BYTES,
     BadArraysError,
@@ -24,8 +23,8 @@ from protocol.codec import (
     encode_request,
     packs,
 )
-from protocol.local import LocalEndpoint
-from protocol.runtime import SolverRuntime
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.protocol.runtime import SolverRuntime
 
 
 def _wire(frames):
@@ -200,8 +199,7 @@ def test_a_1_1_client_and_a_1_0_server_over_sockets_give_the_same_outputs():
     # The same solver behind a 1.1 server (replies packed) and a 1.0 one (never packed),
     # both over real sockets: hello negotiates, and every step's outputs are bit-identical.
     from proto_broken import threaded_server
-
-    from protocol.client import SolverClient, Timeouts
+    from railcosim.protocol.client import SolverClient, Timeouts
 
     runs = {}
     for runtime in (_Recording11, _Recording10):
@@ -232,7 +230,7 @@ class _OddMinorRuntime(SolverRuntime):
 
 @pytest.mark.parametrize("answer", [[1, "1"], [1, True], [1, -1], [1, 1.0], [2, 1]])
 def test_a_malformed_negotiated_version_is_a_typed_setup_error(answer):
-    from protocol.errors import SetupError
+    from railcosim.protocol.errors import SetupError
 
     ep = LocalEndpoint(DecaySolver(), "decay")
     ep.runtime = _OddMinorRuntime(DecaySolver())

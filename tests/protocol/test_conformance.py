@@ -21,10 +21,9 @@ from proto_broken import (
     threaded_server,
 )
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
-
-from protocol.conformance import RULES, check_command, report, run_checks
-from protocol.solver import Capabilities
-from protocol.testing import spawn_server
+from railcosim.protocol.conformance import RULES, check_command, report, run_checks
+from railcosim.protocol.solver import Capabilities
+from railcosim.protocol.testing import spawn_server
 
 SERVER = [sys.executable, str(Path(__file__).with_name("proto_decay.py"))]
 

@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-
-from protocol.finite import DOT_LIMIT, all_finite
+from railcosim.protocol.finite import DOT_LIMIT, all_finite
 
 # +inf and -inf in one array, or finite values whose sum overflows, make numpy warn
 # (protocol/finite.py); hypothesis draws such arrays.

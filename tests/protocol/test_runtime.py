@@ -12,19 +12,18 @@ import msgpack
 import numpy as np
 import pytest
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver, exact_decay
-from scipy.integrate import solve_ivp
-
-from protocol.codec import Limits, decode_reply, encode_request
-from protocol.errors import (
+from railcosim.protocol.codec import Limits, decode_reply, encode_request
+from railcosim.protocol.errors import (
     ErrorCode,
     NonFinite,
     RemoteRunError,
     RemoteSetupError,
     SetupError,
 )
-from protocol.local import LocalEndpoint
-from protocol.runtime import SolverRuntime, State
-from protocol.signals import InputSignal
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.protocol.runtime import SolverRuntime, State
+from railcosim.protocol.signals import InputSignal
+from scipy.integrate import solve_ivp
 
 N = CONFORMANCE_MODEL["n_points"]
 H = 0.01
@@ -82,7 +81,8 @@ def _to_state(raw, state):
     assert raw.runtime.state is state
 
 
-# Written out by hand (not read from protocol.runtime.ALLOWED) so a wrong table fails here.
+# Written out by hand (not read from railcosim.protocol.runtime.ALLOWED) so a wrong table
+# fails here.
 EXPECTED_ALLOWED = {
     "hello": "NEW GREETED CONFIGURED RUNNING FINALIZED",
     "ping": "NEW GREETED CONFIGURED RUNNING FINALIZED",
@@ -232,7 +232,7 @@ def test_session_owner_busy_and_idle_drop(caplog):
     assert b("ping").result["state"] == "RUNNING" and rt.owner == b"A"
     assert b("hello", {"protocol": [1, 0]}).ok and rt.owner == b"A"
     # A real request from B: A's session is finalized and dropped, B's configure proceeds.
-    with caplog.at_level("WARNING", logger="protocol.runtime"):
+    with caplog.at_level("WARNING", logger="railcosim.protocol.runtime"):
         rep = b("configure", *OP_ARGS["configure"])
     assert rep.ok, rep.error
     assert rt.state is State.CONFIGURED
@@ -400,7 +400,7 @@ def test_saving_a_tag_again_hands_its_old_state_to_the_solver_and_a_failed_save_
     """The runtime passes the state a tag held to Solver.save(reuse=...) (rule 7: buffers
     reused, not reallocated); a save that fails leaves no state under the tag (PROTOCOL.md
     5.5), since a reused one may be half overwritten: restore then says UNKNOWN_TAG."""
-    from protocol.errors import SolverFailure
+    from railcosim.protocol.errors import SolverFailure
 
     class Recording(DecaySolver):
         def __init__(self):

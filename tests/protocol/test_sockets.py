@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 import zmq
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL
-
-from protocol.client import SolverClient, Timeouts, gather
-from protocol.codec import decode_reply, encode_request
-from protocol.errors import (
+from railcosim.protocol.client import SolverClient, Timeouts, gather
+from railcosim.protocol.codec import decode_reply, encode_request
+from railcosim.protocol.errors import (
     DeadlineExceeded,
     ErrorCode,
     RemoteRunError,
@@ -27,8 +26,8 @@ from protocol.errors import (
     ServerUnreachable,
     SetupError,
 )
-from protocol.testing import ServerStartError, spawn_server
-from protocol.transport import Heartbeat, make_dealer
+from railcosim.protocol.testing import ServerStartError, spawn_server
+from railcosim.protocol.transport import Heartbeat, make_dealer
 
 SERVER = [sys.executable, str(Path(__file__).with_name("proto_decay.py"))]
 N = CONFORMANCE_MODEL["n_points"]
@@ -348,7 +347,7 @@ def test_a_requested_shutdown_is_not_reported_as_a_lost_server(caplog):
         with spawn_server(SERVER) as (ep, proc):
             c = SolverClient(ep, "decay")
             c.hello()
-            with caplog.at_level("DEBUG", logger="protocol.client"):
+            with caplog.at_level("DEBUG", logger="railcosim.protocol.client"):
                 c.shutdown()
             assert proc.wait(timeout=5) == 0
     assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text

@@ -1,4 +1,5 @@
-"""Spin-then-block waiting (protocol.spin): the policy, the estimate, the loop, and a client.
+"""Spin-then-block waiting (railcosim.protocol.spin): the policy, the estimate, the loop,
+and a client.
 
 The speed it buys is measured by bench/bench_wakeup.py and
 bench/bench_master_overhead.py, not here; these tests pin down behaviour:
@@ -12,11 +13,10 @@ import time
 
 import numpy as np
 import pytest
-
-from protocol.client import SolverClient, Timeouts
-from protocol.errors import DeadlineExceeded
-from protocol.server import SolverServer
-from protocol.solver import (
+from railcosim.protocol.client import SolverClient, Timeouts
+from railcosim.protocol.errors import DeadlineExceeded
+from railcosim.protocol.server import SolverServer
+from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
@@ -24,7 +24,7 @@ from protocol.solver import (
     Solver,
     StepResult,
 )
-from protocol.spin import (
+from railcosim.protocol.spin import (
     DEFAULT_SPIN_BUDGET,
     MAX_SPIN_BUDGET,
     LatencyEstimate,
@@ -195,7 +195,7 @@ def _timed_step(client, n, seconds):
 
 
 def test_slow_server_is_blocked_on_then_spun_for_near_its_reply(variable_server, monkeypatch):
-    import protocol.client as client_module
+    import railcosim.protocol.client as client_module
 
     calls = []
     real_spin = client_module.spin
@@ -234,7 +234,7 @@ def test_slow_server_keeps_its_deadline_with_the_early_wake(variable_server):
 
 
 def test_gather_wakes_for_the_slowest_and_takes_every_reply(variable_server):
-    from protocol.client import gather
+    from railcosim.protocol.client import gather
 
     with SolverClient(variable_server, "slow") as slow, \
             SolverClient(variable_server, "fast") as fast:

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import zmq
-
-from protocol.transport import recv_frames, send_frames
+from railcosim.protocol.transport import recv_frames, send_frames
 
 
 @pytest.fixture

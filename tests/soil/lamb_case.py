@@ -12,12 +12,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from soil_server.analytic import hann_ramp
-from soil_server.explicit import ExplicitIntegrator
-from soil_server.hht import HHTIntegrator
-from soil_server.parameters import SoilParameters
-from soil_server.system import SoilSystem
+from railcosim.soil_server.analytic import hann_ramp
+from railcosim.soil_server.explicit import ExplicitIntegrator
+from railcosim.soil_server.hht import HHTIntegrator
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.system import SoilSystem
 
 E, NU, RHO = 155e6, 0.25, 1540.0
 MU = E / (2 * (1 + NU))

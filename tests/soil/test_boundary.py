@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-
-from soil_server.boundary import Faces, constrained_mask, dashpot_diagonal
-from soil_server.mesh import BoxMesh
-from soil_server.parameters import Material
+from railcosim.soil_server.boundary import Faces, constrained_mask, dashpot_diagonal
+from railcosim.soil_server.mesh import BoxMesh
+from railcosim.soil_server.parameters import Material
 
 MAT = Material()
 

@@ -12,13 +12,17 @@ import itertools
 
 import numpy as np
 import pytest
-
-from soil_server.assembly import assemble_stiffness, lumped_mass, stiffness_csr, type_tables
-from soil_server.boundary import Faces
-from soil_server.element import hex_stiffness
-from soil_server.kernels import stencil_apply
-from soil_server.mesh import BoxMesh
-from soil_server.parameters import Material
+from railcosim.soil_server.assembly import (
+    assemble_stiffness,
+    lumped_mass,
+    stiffness_csr,
+    type_tables,
+)
+from railcosim.soil_server.boundary import Faces
+from railcosim.soil_server.element import hex_stiffness
+from railcosim.soil_server.kernels import stencil_apply
+from railcosim.soil_server.mesh import BoxMesh
+from railcosim.soil_server.parameters import Material
 
 MAT = Material(E=155e6, nu=0.25, rho=1540.0)
 

@@ -23,16 +23,20 @@ import copy
 
 import numpy as np
 import pytest
-
-from protocol.errors import InvalidArgument
-from protocol.signals import InputSignal
-from protocol.solver import CouplingSpec
-from soil_server.assembly import assemble_stiffness, lumped_mass, mesh_tables, stiffness_csr
-from soil_server.boundary import Faces, dashpot_diagonal
-from soil_server.kernels import stencil_apply
-from soil_server.mesh import BoxMesh, build_mesh, graded_depths
-from soil_server.parameters import MeshParameters, SoilParameters
-from soil_server.solver import CONFORMANCE_MODEL, SoilSolver
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.soil_server.assembly import (
+    assemble_stiffness,
+    lumped_mass,
+    mesh_tables,
+    stiffness_csr,
+)
+from railcosim.soil_server.boundary import Faces, dashpot_diagonal
+from railcosim.soil_server.kernels import stencil_apply
+from railcosim.soil_server.mesh import BoxMesh, build_mesh, graded_depths
+from railcosim.soil_server.parameters import MeshParameters, SoilParameters
+from railcosim.soil_server.solver import CONFORMANCE_MODEL, SoilSolver
 
 MAT = SoilParameters.from_mapping({"material": "medium"}).material
 #: 6 x 4 nodes in x, y; 8 levels whose layers grow 0.3, 0.3, 0.36, 0.43, ... m.
@@ -122,7 +126,7 @@ def test_mass_and_dashpots_add_up_to_volume_and_face_areas():
     for c in range(3):
         assert m[c].sum() == pytest.approx(MAT.rho * lx * ly * lz, rel=1e-12)
     # The same through the kernels' tables (what the integrators use).
-    from soil_server.assembly import expand
+    from railcosim.soil_server.assembly import expand
     tables = mesh_tables(GRADED, MAT, Faces())
     assert expand(GRADED, tables.mass).sum() == pytest.approx(MAT.rho * lx * ly * lz, rel=1e-12)
     only_bottom = Faces(x_min="free", x_max="free", y_max="free", z_min="absorbing")
@@ -220,7 +224,7 @@ def test_hht_on_a_graded_box_matches_the_uniform_one():
 def test_a_scenario_grades_its_soil_through_soil_mesh_keys():
     from pathlib import Path
 
-    from master.scenario import ScenarioError, parse_scenario
+    from railcosim.railway.scenario import ScenarioError, parse_scenario
 
     ci = Path(__file__).resolve().parents[2] / "scenarios" / "ci.toml"
     text = ci.read_text()

@@ -2,7 +2,7 @@
 
 Quarter model, point load P ramped by a C^2 Hann ramp, free far faces placed
 so that no reflection reaches the receivers inside the window (lamb_case). The
-analytic Heaviside response is convolved with the same pulse (soil_server.analytic).
+analytic Heaviside response is convolved with the same pulse (railcosim.soil_server.analytic).
 Tolerances:
 * 3 % RMS of the peak over the window (the issue's figure): measured 1.7-1.8 %
   explicit, 1.9-2.3 % HHT, with 10 elements per c_s*T_pulse at 5 h and 10 h
@@ -20,8 +20,7 @@ import math
 
 import numpy as np
 import pytest
-
-from soil_server.analytic import GAMMA, boussinesq, pekeris_smooth
+from railcosim.soil_server.analytic import GAMMA, boussinesq, pekeris_smooth
 
 from .lamb_case import C_S, MU, NU, P, lamb_geometry, run_lamb
 

@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from protocol.signals import InputSignal
-from protocol.solver import CouplingSpec
-from soil_server.solver import SoilSolver
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.soil_server.solver import SoilSolver
 
 XT = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
 

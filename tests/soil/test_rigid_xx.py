@@ -15,13 +15,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.soil_server.system import SoilSystem
 from scipy.sparse.linalg import spsolve
-
-from protocol.signals import InputSignal
-from protocol.solver import CouplingSpec
-from soil_server.parameters import SoilParameters
-from soil_server.solver import SoilSolver
-from soil_server.system import SoilSystem
 
 MODEL = {
     "material": {"E": 155e6, "beta": 2e-3},

@@ -1,4 +1,4 @@
-"""The soil server as a subprocess (``python -m soil_server``) passes the conformance kit.
+"""The soil server as a subprocess (``python -m railcosim.soil_server``) passes the conformance kit.
 
 The kit configures the server with the small model the server advertises in
 ``capabilities.extra.conformance`` (3 sleepers, X-T) and checks every rule of
@@ -10,13 +10,12 @@ from __future__ import annotations
 import sys
 
 import pytest
+from railcosim.protocol.conformance import run_checks
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.protocol.testing import spawn_server
+from railcosim.soil_server.solver import CONFORMANCE_MODEL
 
-from protocol.conformance import run_checks
-from protocol.solver import CouplingSpec
-from protocol.testing import spawn_server
-from soil_server.solver import CONFORMANCE_MODEL
-
-SERVER = [sys.executable, "-m", "soil_server", "--log-level", "WARNING"]
+SERVER = [sys.executable, "-m", "railcosim.soil_server", "--log-level", "WARNING"]
 
 
 @pytest.mark.parametrize(

@@ -7,13 +7,12 @@ import time
 
 import numpy as np
 import pytest
-
-from protocol.errors import BadShape, Divergence, InvalidArgument, NonFinite
-from protocol.signals import InputSignal
-from protocol.solver import CouplingSpec
-from soil_server.parameters import SoilParameters
-from soil_server.solver import CONFORMANCE_MODEL, SoilSolver
-from soil_server.system import SoilSystem
+from railcosim.protocol.errors import BadShape, Divergence, InvalidArgument, NonFinite
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.solver import CONFORMANCE_MODEL, SoilSolver
+from railcosim.soil_server.system import SoilSystem
 
 XT = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
 XX = CouplingSpec("x-x", "lower", ("sleeper_motion",), ("ground_motion", "soil_ballast_force"))

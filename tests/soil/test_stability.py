@@ -15,12 +15,11 @@ import math
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from railcosim.protocol.errors import Divergence
+from railcosim.soil_server.explicit import ExplicitIntegrator
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.system import SoilSystem
 from scipy.sparse.linalg import eigsh
-
-from protocol.errors import Divergence
-from soil_server.explicit import ExplicitIntegrator
-from soil_server.parameters import SoilParameters
-from soil_server.system import SoilSystem
 
 
 def small_model(beta=0.0, E=155e6, boundary="absorbing"):

@@ -1,8 +1,8 @@
 """Runs of the CI-size scenario shared by the study tests (imported by name; no conftest).
 
-Each run goes through the production path — :func:`master.run_command.execute_run`
+Each run goes through the production path — :func:`railcosim.railway.runs.execute_run`
 (Cosimulation + ResultsWriter + the scenario's instability alarm) — with the real
-vehicle and soil solvers in-process (:class:`protocol.local.LocalEndpoint`: same
+vehicle and soil solvers in-process (:class:`railcosim.protocol.local.LocalEndpoint`: same
 dispatch and codec as a server, no sockets, no process start), and is read back
 from its results file. Results are cached for the whole pytest process, so the
 paper tests and the plot/ppv tests share them; files live in a temporary
@@ -17,13 +17,13 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from master.reference import monolithic_unavailable, write_monolithic
-from master.results_reader import Results, read_results
-from master.run_command import execute_run
-from master.scenario import Scenario, load_scenario, parse_scenario
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.reference import monolithic_unavailable, write_monolithic
+from railcosim.railway.results_reader import Results, read_results
+from railcosim.railway.runs import execute_run
+from railcosim.railway.scenario import Scenario, load_scenario, parse_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = ROOT / "scenarios"
@@ -61,7 +61,7 @@ def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
            order: int | None = None) -> Results:
     """One run of the CI scenario (cached), read back from its results file.
 
-    ``iteration``: an acceleration (implicit coupling, master.iteration) or None;
+    ``iteration``: an acceleration (implicit coupling, railcosim.master.iteration) or None;
     ``order``: the input order (default the scenario's).
     """
     sc = ci_scenario(integrator, run_out).with_overrides(coupling=coupling, scheme=scheme,

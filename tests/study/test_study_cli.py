@@ -30,14 +30,14 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from railcosim.railway.cli import main
+from railcosim.railway.ppv import KB_F0, KB_TAU, V_REF, read_bands_csv, read_ppv_csv
+from railcosim.railway.results_reader import read_results
 from scipy import signal as sps
 from study_cases import CI, ci_run
 
-from master.cli import main
-from master.ppv import KB_F0, KB_TAU, V_REF, read_bands_csv, read_ppv_csv
-from master.results_reader import read_results
-
-CLI = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+CLI = [sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING"]
 
 
 def _children(pid: int) -> set[int]:
@@ -115,7 +115,7 @@ def test_run_end_to_end(e2e):
     np.testing.assert_allclose(res.receivers.velocity, local.receivers.velocity, rtol=1e-12,
                                atol=1e-15)
     # The summary's wall split adds up (Gauss-Seidel: the solvers' times are sequential).
-    from master.run_report import WallSplit
+    from railcosim.railway.run_report import WallSplit
 
     w = WallSplit.of(res)
     assert w.setup + w.vehicle + w.soil + w.communication == pytest.approx(w.total, rel=1e-9)
@@ -180,7 +180,7 @@ def test_plot_draws_every_figure_from_one_file(e2e, tmp_path):
     _, path = e2e
     r = CliRunner().invoke(main, ["plot", str(path), "-d", str(tmp_path)])
     assert r.exit_code == 0, r.output
-    from master.figures import FIGURES
+    from railcosim.railway.figures import FIGURES
 
     for name in FIGURES:
         png, pdf = tmp_path / f"{name}.png", tmp_path / f"{name}.pdf"
@@ -227,14 +227,15 @@ def test_run_with_iterative_coupling_on_the_railway_model(tmp_path):
 
 
 def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
-    from protocol.client import SolverClient
-    from protocol.testing import spawn_server
+    from railcosim.protocol.client import SolverClient
+    from railcosim.protocol.testing import spawn_server
 
     short = _variant(tmp_path, "short", "t_end = 0.24", "t_end = 0.03")
     path = tmp_path / "remote.h5"
     serve = [sys.executable, "-m"]
-    with spawn_server([*serve, "vehicle_server", "--log-level", "WARNING"], 60) as (veh, pv), \
-            spawn_server([*serve, "soil_server", "--log-level", "WARNING"], 60) as (soil, ps):
+    quiet = ("--log-level", "WARNING")
+    with spawn_server([*serve, "railcosim.vehicle_server", *quiet], 60) as (veh, pv), \
+            spawn_server([*serve, "railcosim.soil_server", *quiet], 60) as (soil, ps):
         r = subprocess.run([*CLI, "run", str(short), "--vehicle", veh, "--soil", soil,
                             "--wait-for-servers", "30", "--scheme", "jacobi", "-o", str(path)],
                            capture_output=True, text=True, timeout=120)
@@ -255,12 +256,12 @@ def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
 @pytest.fixture
 def no_servers(monkeypatch):
     """Fail the test if anything tries to start or reach a server."""
-    import master.servers
+    import railcosim.master.servers
 
     def refuse(*a, **k):
         raise AssertionError("a server was started or contacted")
 
-    monkeypatch.setattr(master.servers, "solver_endpoints", refuse)
+    monkeypatch.setattr(railcosim.master.servers, "solver_endpoints", refuse)
 
 
 @pytest.mark.parametrize(
@@ -290,7 +291,7 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
     assert r.exit_code == 2 and "endpoints.heartbeat_timeout: must be > 0 s" in r.output
     r = CliRunner().invoke(main, ["run", str(CI), "--spin-wait", "inf"])
     assert r.exit_code == 2 and "endpoints.spin_wait: must be in 0..0.1 s" in r.output
-    from master.scenario import ScenarioError, load_scenario
+    from railcosim.railway.scenario import ScenarioError, load_scenario
 
     assert load_scenario(CI).with_overrides(heartbeat_timeout=9.0).endpoints.heartbeat_timeout \
         == 9.0
@@ -310,7 +311,7 @@ def test_bad_override_is_a_usage_error(tmp_path, no_servers):
 
 def test_soil_solver_flag_is_checked_before_any_process_starts(tmp_path, no_servers,
                                                               monkeypatch):
-    import master.run_command as rc
+    import railcosim.railway.runs as rc
 
     out = str(tmp_path / "x.h5")
     r = CliRunner().invoke(main, ["run", str(CI), "--soil-solver", "opensees", "--soil",
@@ -332,8 +333,8 @@ def test_soil_solver_flag_is_checked_before_any_process_starts(tmp_path, no_serv
 
 
 def test_study_passes_the_soil_solver_to_every_run_and_checks_it_first(tmp_path, no_servers):
-    from master.scenario import load_scenario
-    from master.study import _spec, plan_jobs
+    from railcosim.railway.scenario import load_scenario
+    from railcosim.railway.study import _spec, plan_jobs
 
     sc = load_scenario(CI)
     cases = _spec(sc, ("x-t",), ("gauss-seidel",), (1e-3,), ("soft",))
@@ -353,9 +354,9 @@ def test_study_passes_the_soil_solver_to_every_run_and_checks_it_first(tmp_path,
 
 def test_study_passes_the_iteration_to_every_run_and_resumes_only_matching_files(
         tmp_path, no_servers, monkeypatch):
-    from master import results_reader
-    from master.scenario import load_scenario
-    from master.study import _finished, _spec, plan_jobs
+    from railcosim.railway import results_reader
+    from railcosim.railway.scenario import load_scenario
+    from railcosim.railway.study import _finished, _spec, plan_jobs
 
     sc = load_scenario(CI)
     cases = _spec(sc, ("x-t",), ("jacobi",), (1e-3,), ("soft",))
@@ -454,7 +455,7 @@ def test_ctrl_c_stops_the_servers_and_leaves_a_readable_file(tmp_path):
 def test_study_runs_the_matrix_and_writes_the_table(tmp_path):
     short = _variant(tmp_path, "short", "t_end = 0.24", "t_end = 0.05")
     out = tmp_path / "study"
-    from master.reference import monolithic_unavailable
+    from railcosim.railway.reference import monolithic_unavailable
 
     mono = monolithic_unavailable() is None
     r = CliRunner().invoke(main, ["study", str(short), "--coupling", "x-t", "--scheme",

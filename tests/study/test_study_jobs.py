@@ -1,4 +1,4 @@
-"""master.jobs (the study's process pool) and the study's retry of a failed run.
+"""railcosim.railway.jobs (the study's process pool) and the study's retry of a failed run.
 
 Jobs are tiny Python processes that record when they start and end, so the
 tests check what the scheduler promises: never more than ``parallel`` at once,
@@ -14,9 +14,8 @@ import time
 from pathlib import Path
 
 import pytest
-
-from master.jobs import Job, run_jobs
-from master.study import _execute
+from railcosim.railway.jobs import Job, run_jobs
+from railcosim.railway.study import _execute
 
 PY = sys.executable
 

@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from master import cli
-from master.scenario import load_scenario
+from railcosim.railway import cli
+from railcosim.railway.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -46,13 +45,14 @@ def test_main_job_command_is_a_valid_run_of_the_quick_scenario():
 def test_quick_scenario_runs_and_plots(tmp_path):
     """The main job's two commands on the quick scenario (about two minutes on 2 cores)."""
     out = tmp_path / "quick.h5"
-    base = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+    base = [sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING"]
     r = subprocess.run([*base, "run", str(ROOT / main_job.SCENARIO), "-o", str(out),
                         "--no-progress"], capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "quick: completed (700/700 macro steps)" in r.stdout
-    from master.indicators import ppv_of
-    from master.results_reader import read_results
+    from railcosim.railway.indicators import ppv_of
+    from railcosim.railway.results_reader import read_results
 
     res = read_results(out)
     ppv = ppv_of(res).ppv_z

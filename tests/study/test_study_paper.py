@@ -26,10 +26,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from railcosim.railway.compare import run_errors
+from railcosim.railway.indicators import ppv_of
 from study_cases import ci_monolithic, ci_run
-
-from master.compare import run_errors
-from master.indicators import ppv_of
 
 # Half-width of the rigid sleeper footprint (m) in ci.toml (soil.footprint.width_y default
 # 1.3 m): receivers inside it move with the rigid surface, so PPV is flat there.
@@ -89,7 +88,7 @@ def test_jacobi_xt_soft_is_flagged_unstable():
 def test_iterated_jacobi_xt_is_stable_where_the_explicit_one_is_not():
     """Beyond the paper: the flagged configuration above (Jacobi X-T, H = 1e-3 s, soft
     soil, HHT soil, run-out), every macro step iterated to convergence (IQN-ILS, input
-    order 1; master.iteration). The coupling no longer creates energy: the run completes,
+    order 1; railcosim.master.iteration). The coupling no longer creates energy: the run completes,
     the alarm finds it stable and the ground velocity decays after the pass as in the
     Gauss-Seidel control (measured: 0.31 m/s at 0.17-0.19 s, 0.015 m/s after 0.40 s;
     the explicit run reaches 10.5 m/s at 0.46 s). About a minute: 7 passes per step."""

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from master.indicators import ppv_of
-from master.results_reader import read_results
+from railcosim.railway.indicators import ppv_of
+from railcosim.railway.results_reader import read_results
 
 PAPER = Path(__file__).resolve().parents[2] / "scenarios" / "paper.toml"
-CLI = [sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING"]
+CLI = [sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING"]
 
 
 @pytest.mark.slow

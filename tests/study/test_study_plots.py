@@ -1,4 +1,4 @@
-"""The paper's figures (master/plots.py) from synthetic data: layout (axes, lines,
+"""The paper's figures (railway/plots.py) from synthetic data: layout (axes, lines,
 titles, labels), the reference and unstable-run markings, PNG + PDF files."""
 
 from __future__ import annotations
@@ -7,10 +7,9 @@ import sys
 
 import numpy as np
 import pytest
-
-from master import plots
-from master.plots import Curve
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.railway import plots
+from railcosim.railway.plots import Curve
 
 T = np.linspace(0.0, 0.7, 141)
 SOILS = ("soft", "medium", "hard")

@@ -1,4 +1,4 @@
-"""Vibration indicators (master/ppv.py) against closed-form references.
+"""Vibration indicators (railway/ppv.py) against closed-form references.
 
 * PPV (paper Eq. 6a/6b) of sines of known amplitude;
 * the KB weighting's gain against |s/(s + w0)| = 1/sqrt(1 + (f0/f)^2);
@@ -15,9 +15,8 @@ import math
 
 import numpy as np
 import pytest
-
-from master import ppv
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.railway import ppv
 
 FS = 2000.0  # Hz: sampling of the synthetic records (the soil's receivers sample faster)
 

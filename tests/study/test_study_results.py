@@ -1,14 +1,14 @@
 """The run loop's instability hook and the results file's receivers, reader and statistics.
 
-* The alarm in :class:`master.cosimulation.Cosimulation`: on the two-mass
+* The alarm in :class:`railcosim.master.cosimulation.Cosimulation`: on the two-mass
   oscillator's Jacobi X-T run at H = 0.02 s (co-simulation map spectral radius
   1.147, tests/study/test_study_stability.py) the run stops early with status
   "unstable: ..." and the verdict in the summary, the file keeps every step up
   to there, both sessions are finalized; ``keep_going`` runs to the end.
 * ``/receivers``: the varying-length receiver samples of every step,
   concatenated, equal what the soil returned step by step.
-* :func:`master.results_reader.read_results` round trip and refusals;
-  :func:`master.results.write_reference` files read like runs.
+* :func:`railcosim.railway.results_reader.read_results` round trip and refusals;
+  :func:`railcosim.master.results.write_reference` files read like runs.
 """
 
 from __future__ import annotations
@@ -16,20 +16,19 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from railcosim.master.config import CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.results import ResultsWriter, add_statistics, write_reference
+from railcosim.master.stability import AlarmCriteria, InstabilityAlarm
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.local import LocalEndpoint
+from railcosim.railway.results_reader import read_results
+from railcosim.railway.runs import execute_run
+from railcosim.railway.scenario import parse_scenario
+from railcosim.soil_server.solver import SoilSolver
+from railcosim.vehicle_server.solver import VehicleSolver
 from study_cases import CI
-
-from master.config import CosimConfig
-from master.cosimulation import Cosimulation
-from master.results import ResultsWriter, add_statistics, write_reference
-from master.results_reader import read_results
-from master.run_command import execute_run
-from master.scenario import parse_scenario
-from master.stability import AlarmCriteria, InstabilityAlarm
-from oscillator_server.solver import OscillatorSolver
-from protocol.errors import InvalidArgument
-from protocol.local import LocalEndpoint
-from soil_server.solver import SoilSolver
-from vehicle_server.solver import VehicleSolver
 
 MODEL = {"kc": 1000.0, "d1": 5.0, "d2": 5.0}  # test_study_stability: Jacobi rho = 1.147
 
@@ -69,7 +68,7 @@ def test_a_solver_failing_on_the_step_after_the_verdict_still_ends_the_run_as_un
     """The verdict on step n comes while step n+1 is already out (the master books a step
     while the next one computes): if a solver then fails, diverging as unstable runs do,
     the run ends on the verdict, exactly as if step n+1 had not been sent."""
-    from protocol.errors import Divergence
+    from railcosim.protocol.errors import Divergence
 
     first, _, _ = _oscillator(tmp_path, keep_going=False)
     n_stop = first.record.n_done  # the steps 0 .. n_stop - 1 were recorded
@@ -186,7 +185,7 @@ def _synthetic(tmp_path, name: str, distances, scale: float = 1.0):
 
 
 def test_errors_against_a_reference(tmp_path):
-    from master.compare import run_errors
+    from railcosim.railway.compare import run_errors
 
     a = read_results(_synthetic(tmp_path, "a", [0.0, 1.2, 2.4]))
     b = read_results(_synthetic(tmp_path, "b", [0.0, 1.2, 2.4], scale=1.1))
@@ -203,8 +202,7 @@ def test_errors_against_a_reference(tmp_path):
 
 def test_ppv_and_plot_refuse_a_file_that_is_not_results(tmp_path):
     from click.testing import CliRunner
-
-    from master.cli import main
+    from railcosim.railway.cli import main
 
     bad = tmp_path / "bad.h5"
     bad.write_text("not hdf5")

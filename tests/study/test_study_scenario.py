@@ -1,4 +1,4 @@
-"""Scenario files (master/scenario.py): the shipped ones parse and hold the paper's
+"""Scenario files (railway/scenario.py): the shipped ones parse and hold the paper's
 values; every kind of bad input is refused with a ScenarioError naming the key
 and the line; the study matrix expands to the paper's runs."""
 
@@ -10,16 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from master.config import ConfigError, CosimConfig
-from master.scenario import (
+from railcosim.master.config import ConfigError, CosimConfig
+from railcosim.protocol.errors import SetupError
+from railcosim.railway.scenario import (
     LineIndex,
     Scenario,
     ScenarioError,
     load_scenario,
     parse_scenario,
 )
-from protocol.errors import SetupError
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 SHIPPED = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
@@ -38,8 +37,8 @@ def test_every_shipped_scenario_parses(name):
     assert cfg.n_steps == sc.run.n_steps >= 1
     assert cfg.models["lower"]["track"]["n_coupling"] == sc.vehicle.sleeper.n_coupling
     # Receivers sit exactly where the file says (on mesh nodes, not snapped elsewhere).
-    from soil_server.mesh import build_mesh
-    from soil_server.receivers import build_receivers
+    from railcosim.soil_server.mesh import build_mesh
+    from railcosim.soil_server.receivers import build_receivers
 
     mesh = build_mesh(sc.soil.material, sc.soil.mesh, sc.soil.track)
     rec = build_receivers(mesh, sc.soil.receivers, 0.0)
@@ -105,10 +104,10 @@ def test_study_adds_the_reference_when_not_in_the_matrix():
 def test_scenario_models_are_accepted_by_the_real_servers():
     """The wire form built here configures the bundled servers (X-X: the soil also takes
     its ballast copy from [vehicle.ballast])."""
-    from master.couplings import COUPLING_TYPES
-    from protocol.local import LocalEndpoint
-    from soil_server.solver import SoilSolver
-    from vehicle_server.solver import VehicleSolver
+    from railcosim.master.couplings import COUPLING_TYPES
+    from railcosim.protocol.local import LocalEndpoint
+    from railcosim.soil_server.solver import SoilSolver
+    from railcosim.vehicle_server.solver import VehicleSolver
 
     sc = load_scenario(SCENARIOS / "ci.toml")
     for coupling in ("x-x",):
@@ -344,7 +343,7 @@ def test_alarm_section_builds_criteria():
 
 
 def test_iteration_section_reaches_the_run_config():
-    from master.iteration import IterationConfig
+    from railcosim.master.iteration import IterationConfig
 
     assert parse_scenario(_base()).cosim_config().iteration is None  # absent: explicit
     sc = parse_scenario(_base() + '[iteration]\nacceleration = "aitken"\ntolerance = 1e-6\n')

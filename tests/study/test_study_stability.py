@@ -13,7 +13,7 @@ Synthetic signals with a known answer:
 A physical check with an independent reference: the two-mass oscillator
 (DESIGN §6, stiffened coupling kc = 1000 N/m, dampers d1 = d2 = 5 N s/m)
 co-simulated with X-T coupling and ZOH through the real master
-(master.cosimulation + protocol.local.LocalEndpoint + oscillator_server).
+(railcosim.master.cosimulation + railcosim.protocol.local.LocalEndpoint + oscillator_server).
 The reference is the discrete co-simulation map z_{n+1} = T z_n built here
 from the subsystems' exact propagators (expm of [[A, B], [0, 0]] H): it must
 reproduce the co-simulated trajectory, its spectral radius rho says which
@@ -30,14 +30,13 @@ import math
 
 import numpy as np
 import pytest
+from railcosim.master.config import ConfigError, CosimConfig
+from railcosim.master.cosimulation import Cosimulation
+from railcosim.master.stability import AlarmCriteria, InstabilityAlarm, coupling_series, fit_growth
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.solver import OscillatorSolver
+from railcosim.protocol.local import LocalEndpoint
 from scipy.linalg import expm
-
-from master.config import ConfigError, CosimConfig
-from master.cosimulation import Cosimulation
-from master.stability import AlarmCriteria, InstabilityAlarm, coupling_series, fit_growth
-from oscillator_server.params import OscillatorParams
-from oscillator_server.solver import OscillatorSolver
-from protocol.local import LocalEndpoint
 
 H = 1e-3  # macro step of the synthetic runs (the paper's); default window 0.2 s, blocks 20 ms
 

@@ -21,11 +21,10 @@ Energy E = v.M.v/2 + q.K.q/2 (+ (2/5) k_Hz delta^(5/2) for the Hertz spring).
 from __future__ import annotations
 
 import numpy as np
+from railcosim.vehicle_server.integrator import S_LOST, S_MICRO, Newmark, Status
+from railcosim.vehicle_server.model import VehicleModel
+from railcosim.vehicle_server.statics import static_equilibrium
 from vehicle_helpers import SHORT, merged
-
-from vehicle_server.integrator import S_LOST, S_MICRO, Newmark, Status
-from vehicle_server.model import VehicleModel
-from vehicle_server.statics import static_equilibrium
 
 FREE = merged(SHORT, {"railpad": {"d": 0.0}, "ballast": {"d": 0.0}, "gravity": 0.0,
                       "wheelset": {"speed": 1e-6, "x0": 0.0}})

@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from vehicle_helpers import SHORT, make_solver, merged, run, step
-
-from vehicle_server.integrator import (
+from railcosim.vehicle_server.integrator import (
     F_TOL,
     I_ADAPT,
     I_MINH,
@@ -27,8 +25,9 @@ from vehicle_server.integrator import (
     Newmark,
     Status,
 )
-from vehicle_server.model import VehicleModel
-from vehicle_server.statics import static_equilibrium
+from railcosim.vehicle_server.model import VehicleModel
+from railcosim.vehicle_server.statics import static_equilibrium
+from vehicle_helpers import SHORT, make_solver, merged, run, step
 
 X = np.linspace(-3.0, 3.0, 11)  # the short track's coupling sleepers
 

@@ -8,12 +8,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from railcosim.protocol.errors import InvalidArgument, Unsupported
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.vehicle_server.parameters import VehicleParams
+from railcosim.vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
 from vehicle_helpers import SHORT, make_solver
-
-from protocol.errors import InvalidArgument, Unsupported
-from protocol.solver import CouplingSpec
-from vehicle_server.parameters import VehicleParams
-from vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
 
 
 def test_defaults_are_the_paper_values():

@@ -2,7 +2,7 @@
 
 Reference: scipy's DOP853 (explicit Runge-Kutta of order 8, rtol 1e-11) on
 the first-order form of M q'' + C q' + K q = f_g - g(t) f_Hz(g.q) built
-only from :class:`vehicle_server.model.VehicleModel`'s documented matrices,
+only from :class:`railcosim.vehicle_server.model.VehicleModel`'s documented matrices,
 contact vector and Hertz law (the API a monolithic reference uses), started
 from the same static state, on the short track at 300 km/h with rigid
 ground. The solver runs at tolerance 1e-10 m; asserted: the wheel

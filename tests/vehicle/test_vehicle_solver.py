@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import railcosim.vehicle_server as vehicle_server
+from railcosim.protocol.errors import BadShape, InvalidArgument, NonFinite, SolverFailure
+from railcosim.protocol.signals import InputSignal
+from railcosim.vehicle_server.solver import COUPLING_OUTPUTS, MONITORED
 from vehicle_helpers import SHORT, make_solver, merged, run, step
-
-import vehicle_server
-from protocol.errors import BadShape, InvalidArgument, NonFinite, SolverFailure
-from protocol.signals import InputSignal
-from vehicle_server.solver import COUPLING_OUTPUTS, MONITORED
 
 START = merged(SHORT, {"wheelset": {"x0": -4.5}})
 XS = np.linspace(-3.0, 3.0, 11)
@@ -217,8 +216,9 @@ def test_the_physics_does_not_import_zmq():
     """
     package = Path(vehicle_server.__file__).parent
     serving = {"cli.py", "__main__.py"}
-    networked = ("zmq", "protocol.server", "protocol.client", "protocol.transport",
-                 "protocol.serve_cli", "protocol.testing")
+    networked = ("zmq", "railcosim.protocol.server", "railcosim.protocol.client",
+                 "railcosim.protocol.transport",
+                 "railcosim.protocol.serve_cli", "railcosim.protocol.testing")
     for path in sorted(package.glob("*.py")):
         if path.name in serving:
             continue

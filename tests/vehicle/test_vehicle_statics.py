@@ -24,14 +24,13 @@ import math
 import numpy as np
 import pytest
 import scipy.optimize as so
+from railcosim.vehicle_server.contact import compression_root, hertz_static_compression
+from railcosim.vehicle_server.model import VehicleModel
+from railcosim.vehicle_server.parameters import ProfileParams
+from railcosim.vehicle_server.profile import profile_table, profile_value
+from railcosim.vehicle_server.statics import static_equilibrium
 from scipy.interpolate import CubicSpline
 from scipy.sparse.linalg import spsolve
-
-from vehicle_server.contact import compression_root, hertz_static_compression
-from vehicle_server.model import VehicleModel
-from vehicle_server.parameters import ProfileParams
-from vehicle_server.profile import profile_table, profile_value
-from vehicle_server.statics import static_equilibrium
 
 
 def _weights_only(m: VehicleModel) -> np.ndarray:

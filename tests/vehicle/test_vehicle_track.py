@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 import scipy.sparse as sp
-from vehicle_helpers import SHORT
-
-from vehicle_server.banded import (
+from railcosim.vehicle_server.banded import (
     KD,
     band_cholesky,
     band_matvec,
@@ -24,10 +22,11 @@ from vehicle_server.banded import (
     bandwidth,
     to_rows,
 )
-from vehicle_server.contact import contact_vector, hermite
-from vehicle_server.model import VehicleModel
-from vehicle_server.parameters import VehicleParams
-from vehicle_server.track import assemble, beam_element
+from railcosim.vehicle_server.contact import contact_vector, hermite
+from railcosim.vehicle_server.model import VehicleModel
+from railcosim.vehicle_server.parameters import VehicleParams
+from railcosim.vehicle_server.track import assemble, beam_element
+from vehicle_helpers import SHORT
 
 
 def _random_spd_band(n: int, rng) -> sp.csr_matrix:

@@ -6,10 +6,9 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
-
-from protocol.signals import InputSignal, sample_nodes
-from protocol.solver import CouplingSpec
-from vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
+from railcosim.protocol.signals import InputSignal, sample_nodes
+from railcosim.protocol.solver import CouplingSpec
+from railcosim.vehicle_server.solver import COUPLING_OUTPUTS, VehicleSolver
 
 #: A short track for fast tests: 3 + 11 + 3 sleepers (rail from x = -4.8 to 4.8 m).
 SHORT = {"sleeper": {"n_start": 3, "n_coupling": 11, "n_end": 3}}

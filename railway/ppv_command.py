@@ -1,6 +1,6 @@
 """``railcosim ppv RESULTS``: ground-vibration indicators from a results file's receivers.
 
-Prints, and writes as CSV (:mod:`master.ppv` formats), per receiver distance
+Prints, and writes as CSV (:mod:`railcosim.railway.ppv` formats), per receiver distance
 from the track centre line:
 
 * PPV = max|v_z| (paper Eq. 6b) and PPV_tot = max||v|| (Eq. 6a);
@@ -19,8 +19,7 @@ from pathlib import Path
 
 import click
 import numpy as np
-
-from protocol.errors import CosimError, InvalidArgument
+from railcosim.protocol.errors import CosimError, InvalidArgument
 
 __all__ = ["ppv_command"]
 

@@ -49,9 +49,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from railcosim.protocol.errors import InvalidArgument
 from scipy.signal import lfilter
-
-from protocol.errors import InvalidArgument
 
 __all__ = [
     "KB_F0",

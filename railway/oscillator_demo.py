@@ -10,7 +10,7 @@ With ``--upper ENDPOINT --lower ENDPOINT`` it drives two oscillator servers
 already running elsewhere (``railcosim serve oscillator`` on other hosts)
 instead, and leaves them running; ``--curve-secret-key`` and
 ``--curve-server-key [upper=|lower=]FILE`` turn CurveZMQ on for those links
-(:mod:`protocol.security`).
+(:mod:`railcosim.protocol.security`).
 """
 
 from __future__ import annotations
@@ -24,21 +24,19 @@ from pathlib import Path
 
 import click
 import numpy as np
-
-from oscillator_server.params import OscillatorParams
-from oscillator_server.reference import exact_solution
-from protocol.endpoint import Endpoint
-from protocol.errors import CosimError
-from protocol.security import client_security, client_security_options
-from protocol.transport import SocketSecurity
-
-from .config import ConfigError, CosimConfig
-from .cosimulation import Cosimulation, RunResult
-from .couplings import COUPLING_TYPES
-from .extrapolation import EXTRAPOLATIONS
-from .results import ResultsWriter
-from .schemes import SCHEMES
-from .servers import ServerSpec, solver_endpoints
+from railcosim.master.config import ConfigError, CosimConfig
+from railcosim.master.cosimulation import Cosimulation, RunResult
+from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.master.extrapolation import EXTRAPOLATIONS
+from railcosim.master.results import ResultsWriter
+from railcosim.master.schemes import SCHEMES
+from railcosim.master.servers import ServerSpec, solver_endpoints
+from railcosim.oscillator_server.params import OscillatorParams
+from railcosim.oscillator_server.reference import exact_solution
+from railcosim.protocol.endpoint import Endpoint
+from railcosim.protocol.errors import CosimError
+from railcosim.protocol.security import client_security, client_security_options
+from railcosim.protocol.transport import SocketSecurity
 
 __all__ = [
     "OscillatorErrors",
@@ -54,7 +52,7 @@ log = logging.getLogger(__name__)
 SERVER_ARGV = [
     sys.executable,
     "-m",
-    "oscillator_server",
+    "railcosim.oscillator_server",
     "--log-level",
     "WARNING",
     "--exit-with-parent",
@@ -107,7 +105,7 @@ _NAMES = {"upper": "mass1", "lower": "mass2"}
 def spawn_oscillators(step_timeout: float = 10.0) -> Iterator[dict[str, Endpoint]]:
     """Two oscillator servers on ephemeral ports; yields role -> connected endpoint.
 
-    Both processes start at the same time (:mod:`master.servers`): shut down
+    Both processes start at the same time (:mod:`railcosim.master.servers`): shut down
     politely when the block ends normally, killed and reaped whatever happened.
     """
     specs = {r: ServerSpec(n, tuple(SERVER_ARGV)) for r, n in _NAMES.items()}
@@ -239,7 +237,7 @@ def oscillator_command(
     curve_secret_key,
     curve_server_keys,
 ):
-    """Co-simulate the two-mass oscillator (DESIGN §6) over local sockets or remote servers."""
+    """Co-simulate the two-mass oscillator over local sockets or remote servers."""
     if (upper is None) != (lower is None):
         raise click.UsageError("--upper and --lower go together")
     security = client_security(curve_secret_key, curve_server_keys, ["upper", "lower"])
@@ -265,7 +263,7 @@ def oscillator_command(
     scenario = {
         "name": "two-mass oscillator",
         "params": model,
-        "reference": "oscillator_server.reference.exact_solution (matrix exponential)",
+        "reference": "railcosim.oscillator_server.reference.exact_solution (matrix exponential)",
     }
     try:
         servers = (

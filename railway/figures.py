@@ -1,8 +1,8 @@
 """The paper's figures from results files: which runs go in which panel (Figs. 7-11).
 
-:func:`build_figures` takes any set of :class:`~master.results_reader.Results`
+:func:`build_figures` takes any set of :class:`~railcosim.railway.results_reader.Results`
 (one file, a study's directory, a monolithic reference among them) and
-returns ``name -> figure`` via :mod:`master.plots`:
+returns ``name -> figure`` via :mod:`railcosim.railway.plots`:
 
 * ``fig7_soil_velocity``: q_g,mid-dot(t) under the mid-track sleeper, rows =
   soils, columns = couplings; every run of that soil and coupling, plus in

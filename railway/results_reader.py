@@ -1,11 +1,11 @@
-"""Read a results file (:mod:`master.results` layout) back into arrays.
+"""Read a results file (:mod:`railcosim.master.results` layout) back into arrays.
 
 ``read_results(path)`` loads the whole file into a frozen :class:`Results`:
 metadata (status, kind, config, scenario, summary, versions), the macro grid
 and every output, input, step statistic and monitor, the receiver histories,
 the instability verdict and the derived statistics. The figures
-(:mod:`master.figures`), PPV (``railcosim ppv``) and study table
-(:mod:`master.study_table`) are all computed from it, so they work the same on
+(:mod:`railcosim.railway.figures`), PPV (``railcosim ppv``) and study table
+(:mod:`railcosim.railway.study_table`) are all computed from it, so they work the same on
 a completed, an interrupted, an unstable or a monolithic (reference) file.
 """
 
@@ -19,11 +19,9 @@ from typing import Any
 
 import h5py
 import numpy as np
-
-from protocol.errors import InvalidArgument
-
-from .results import FORMAT
-from .stability import Verdict
+from railcosim.master.results import FORMAT
+from railcosim.master.stability import Verdict
+from railcosim.protocol.errors import InvalidArgument
 
 __all__ = ["Receivers", "Results", "read_results", "verdict_from_mapping"]
 
@@ -216,9 +214,9 @@ class Results:
 
 
 def _receivers(f: h5py.File) -> Receivers | None:
-    """``/receivers`` (:mod:`master.results`), or the flat sample stream
+    """``/receivers`` (:mod:`railcosim.master.results`), or the flat sample stream
     ``/samples/lower/receiver_*`` with names and positions as JSON attributes of the
-    velocity (the layout of ``monolithic.results``)."""
+    velocity (the layout of ``railcosim.monolithic.results``)."""
     if "receivers/velocity" in f and "receivers/time" in f:
         g = f["receivers"]
         vel, t = g["velocity"], g["time"]

@@ -9,7 +9,7 @@
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
         [--keep-going] [--reference FILE ...] [--monolithic]
 
-1. The scenario is parsed once (:func:`master.scenario.load_scenario`) and the
+1. The scenario is parsed once (:func:`railcosim.railway.scenario.load_scenario`) and the
    flags applied (:meth:`Scenario.with_overrides`); a malformed scenario or
    flag is a usage error naming the key and the file line, before any
    process starts.
@@ -17,15 +17,15 @@
    driven and left running; without one the server is spawned here on a free
    loopback port (the soil: this project's, or ``--soil-solver opensees``) and
    stopped afterwards, also on Ctrl-C or a failure
-   (:mod:`master.servers`); spawned servers' logs go beside the results file
+   (:mod:`railcosim.master.servers`); spawned servers' logs go beside the results file
    (``<results>.vehicle.log``, ``.soil.log``). ``[endpoints]``
    ``connect_timeout`` bounds the handshake (an unreachable endpoint fails
    within it, naming it), ``step_timeout`` every call.
-3. The run (:class:`master.cosimulation.Cosimulation`) with the instability
+3. The run (:class:`railcosim.master.cosimulation.Cosimulation`) with the instability
    alarm of ``[alarm]`` (progress bar with ETA and the live verdict); an
    unstable run stops early unless ``--keep-going`` (or ``alarm.keep_going``).
-4. One HDF5 file (:mod:`master.results`), then the summary
-   (:mod:`master.run_report`) printed and written into ``/statistics``, the
+4. One HDF5 file (:mod:`railcosim.master.results`), then the summary
+   (:mod:`railcosim.railway.run_report`) printed and written into ``/statistics``, the
    PPV CSV of ``outputs.ppv_csv`` if set, and the errors against any
    ``--reference`` results file or the monolithic reference (``--monolithic``).
 
@@ -40,19 +40,18 @@ from pathlib import Path
 from typing import Any
 
 import click
+from railcosim.master.acceleration import ACCELERATIONS
+from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
+from railcosim.protocol.security import client_security, client_security_options
 
-from protocol.errors import CosimError, InvalidArgument
-from protocol.security import client_security, client_security_options
-
-from .acceleration import ACCELERATIONS
+from .runs import SOIL_SOLVERS, execute_run, report
+from .runs import check_soil_solver as _check_soil_solver
 from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
 
 __all__ = [
     "EXIT_INTERRUPTED",
     "EXIT_UNSTABLE",
-    "SOIL_SOLVERS",
     "check_soil_solver",
-    "execute_run",
     "load",
     "run_command",
 ]
@@ -61,58 +60,19 @@ log = logging.getLogger(__name__)
 
 EXIT_UNSTABLE = 3
 
-#: soil_server's integrators (soil_server.parameters: model.integrator.kind).
+#: soil_server's integrators (railcosim.soil_server.parameters: model.integrator.kind).
 SOIL_INTEGRATORS = ("explicit", "hht")
 #: ``--iteration`` of run and study: an acceleration, or "none" for explicit coupling.
 ITERATION_CHOICES = ("none", *sorted(ACCELERATIONS))
 EXIT_INTERRUPTED = 130
 
-#: The solver package served for each role when spawned locally.
-SERVER_MODULES = {"upper": ("vehicle", "vehicle_server"), "lower": ("soil", "soil_server")}
-
-#: Soil solvers ``--soil-solver`` can spawn: name -> (module, what it needs, how to get it).
-#: ``opensees`` is the third-party example (examples/opensees_soil, OpenSeesPy), served
-#: from this checkout: it is not part of the installed distribution.
-SOIL_SOLVERS: dict[str, tuple[str, str | None, str]] = {
-    "builtin": ("soil_server", None, ""),
-    "opensees": ("examples.opensees_soil", "openseespy",
-                 "pip install -e '.[opensees]' in a checkout (Debian also needs libblas3 "
-                 "liblapack3)"),
-}
-
-#: The checkout this master runs from (the parent of master/): examples/ lives there.
-CHECKOUT = Path(__file__).resolve().parent.parent
-
-
-def _from_checkout(module: str) -> bool:
-    """True for a module served from the checkout (examples/), not installed."""
-    return module.split(".")[0] == "examples"
-
-
-def soil_solver_unavailable(name: str) -> str | None:
-    """Why ``--soil-solver name`` cannot be spawned here, or None when it can."""
-    import importlib.util
-
-    module, needs, how = SOIL_SOLVERS[name]
-    if _from_checkout(module) and not (CHECKOUT / Path(*module.split("."))).is_dir():
-        return (f"{module} is not in {CHECKOUT} (it is served from a checkout of the "
-                "repository, not from an installed package)")
-    if needs is not None and importlib.util.find_spec(needs) is None:
-        return f"the {name} soil server needs the Python package {needs!r}: {how}"
-    return None
-
 
 def check_soil_solver(name: str, sc: Scenario) -> None:
     """A :class:`click.UsageError` when ``--soil-solver name`` cannot serve ``sc`` here."""
-    if name == "builtin":
-        return
-    if sc.endpoints.soil is not None:
-        raise click.UsageError(
-            f"--soil-solver {name} spawns a soil server, but the soil is the running "
-            f"server at {sc.endpoints.soil} (--soil or [endpoints] soil): drop one")
-    reason = soil_solver_unavailable(name)
-    if reason is not None:
-        raise click.UsageError(f"--soil-solver {name}: {reason}")
+    try:
+        _check_soil_solver(name, sc)
+    except SetupError as exc:
+        raise click.UsageError(f"--soil-solver: {exc}") from None
 
 
 def load(path: Path, **overrides: Any) -> Scenario:
@@ -124,114 +84,6 @@ def load(path: Path, **overrides: Any) -> Scenario:
             **{k: v for k, v in overrides.items() if v is not None})
     except ScenarioError as exc:
         raise click.UsageError(str(exc)) from None
-
-
-def _specs(sc: Scenario, path: Path, security: dict[str, Any],
-           soil_solver: str = "builtin") -> dict[str, Any]:
-    import os
-
-    from .servers import ServerSpec, server_argv
-
-    specs = {}
-    for role, (name, module) in SERVER_MODULES.items():
-        address = getattr(sc.endpoints, name)
-        env: dict[str, str] = {}
-        if role == "lower":
-            module = SOIL_SOLVERS[soil_solver][0]
-            if _from_checkout(module):
-                env["PYTHONPATH"] = os.pathsep.join(
-                    p for p in (str(CHECKOUT), os.environ.get("PYTHONPATH")) if p)
-        specs[role] = ServerSpec(
-            name=name,
-            argv=tuple(server_argv(module)),
-            address=address,
-            env=env,
-            log_file=None if address else path.with_name(f"{path.name}.{name}.log"),
-            security=security.get(name),
-        )
-    return specs
-
-
-def execute_run(
-    sc: Scenario,
-    path: Path,
-    *,
-    keep_going: bool = False,
-    wait: float | None = None,
-    progress: bool | None = None,
-    security: dict[str, Any] | None = None,
-    endpoints: dict[str, Any] | None = None,
-    soil_solver: str = "builtin",
-) -> Any:
-    """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
-
-    ``endpoints``: role -> :class:`protocol.endpoint.Endpoint` to drive instead of
-    the scenario's servers (e.g. :class:`protocol.local.LocalEndpoint` in tests).
-    ``soil_solver``: which soil server to spawn when the scenario names no soil
-    endpoint (:data:`SOIL_SOLVERS`).
-
-    Raises :class:`protocol.errors.CosimError` (solver or connection failure),
-    :class:`protocol.testing.ServerStartError` (a local server did not start)
-    and KeyboardInterrupt; in every case the spawned servers are gone and the
-    results file is closed with its status.
-    """
-    from .cosimulation import Cosimulation
-    from .results import ResultsWriter
-    from .servers import solver_endpoints
-    from .stability import InstabilityAlarm
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-
-    def run(eps: dict[str, Any]) -> Any:
-        alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
-        sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path),
-                           scenario=sc.to_mapping(), progress=progress, alarm=alarm,
-                           keep_going=keep_going or sc.alarm.keep_going)
-        return sim.run()
-
-    if endpoints is not None:
-        return run(endpoints)
-    ep = sc.endpoints
-    with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
-                          connect_timeout=ep.connect_timeout,
-                          step_timeout=ep.step_timeout, wait=wait,
-                          heartbeat_timeout=ep.heartbeat_timeout,
-                          spin_wait=ep.spin_wait) as eps:
-        return run(eps)
-
-
-def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
-           monolithic: bool = False) -> Any:
-    """Read the results back, compute the summary (and errors), store the statistics."""
-    from .compare import run_errors
-    from .ppv import write_ppv_csv
-    from .results import add_statistics
-    from .results_reader import read_results
-    from .run_report import RunReport
-
-    res = read_results(path)
-    try:
-        refs = [read_results(p) for p in references]
-    except InvalidArgument as exc:
-        raise click.UsageError(f"--reference: {exc}") from None
-    if monolithic:
-        from .reference import write_monolithic
-
-        mono = path.with_name(f"{path.stem}-monolithic.h5")
-        refs.append(read_results(write_monolithic(sc, mono)))
-    errors = []
-    for ref in refs:
-        try:
-            errors.append(run_errors(res, ref))
-        except InvalidArgument as exc:  # another scenario's receivers or coupling points
-            raise click.UsageError(f"cannot compare with {ref.path}: {exc}") from None
-    rep = RunReport.of(res, tuple(errors))
-    add_statistics(path, *rep.statistics())
-    ppv_path = sc.path(sc.outputs.ppv_csv)
-    if ppv_path is not None and rep.ppv is not None:
-        ppv_path.parent.mkdir(parents=True, exist_ok=True)
-        write_ppv_csv(ppv_path, rep.ppv)
-    return rep
 
 
 def _with_security_options(f: Any) -> Any:
@@ -304,7 +156,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
-    from protocol.testing import ServerStartError
+    from railcosim.protocol.testing import ServerStartError
 
     sc = load(scenario, coupling=coupling, scheme=scheme, macro_step=macro_step,
               order=None if order is None else int(order), soil=soil_preset,
@@ -329,7 +181,10 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
         ctx.exit(EXIT_INTERRUPTED)
     except (CosimError, ServerStartError) as exc:
         raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
-    rep = report(sc, path, references, monolithic)
+    try:
+        rep = report(sc, path, references, monolithic)
+    except InvalidArgument as exc:  # a reference that is no results file, or not comparable
+        raise click.UsageError(f"--reference: {exc}") from None
     click.echo(rep.format())
     click.echo(f"  results: {path}")
     if result.verdict is not None and not result.verdict.stable:

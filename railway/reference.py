@@ -1,14 +1,14 @@
-"""The monolithic reference of a scenario as a results file (hook to :mod:`monolithic`).
+"""The monolithic reference of a scenario as a results file (hook to :mod:`railcosim.monolithic`).
 
-The ``monolithic`` package (DESIGN §6: the same vehicle/track and soil
-discretisations integrated together in one process, interface solved every
-microstep) provides ``monolithic.run(scenario) -> MonolithicResult`` on the
+The monolithic package (the same vehicle/track and soil discretisations
+integrated together in one process, interface solved every microstep)
+provides ``railcosim.monolithic.run(scenario) -> MonolithicResult`` on the
 scenario's macro grid. ``railcosim monolithic`` is that package's own command
-(``monolithic.cli``); the study uses this module instead, because it needs the
+(``railcosim.railway.monolithic_command``); the study uses this module instead, because it needs the
 reference on the study's finest macro grid (``-H``).
 
 :func:`write_monolithic` runs it and stores the result in the results layout
-(:func:`master.results.write_reference`, ``kind = "monolithic"``), so ``plot``,
+(:func:`railcosim.master.results.write_reference`, ``kind = "monolithic"``), so ``plot``,
 ``ppv`` and the study table read it like any run.
 :func:`monolithic_unavailable` says why it cannot be used (package missing or
 broken), None when it can.
@@ -16,13 +16,12 @@ broken), None when it can.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import time
 from pathlib import Path
 from typing import Any
 
-from .results import write_reference
+from railcosim.master.results import write_reference
 
 __all__ = ["monolithic_unavailable", "write_monolithic"]
 
@@ -30,11 +29,14 @@ log = logging.getLogger(__name__)
 
 
 def _run_function() -> Any:
-    return importlib.import_module("monolithic").run  # lazy export of monolithic.reference
+    # Imported on use: the reference costs its imports only to the runs that ask for it.
+    from railcosim.monolithic.reference import run
+
+    return run
 
 
 def monolithic_unavailable() -> str | None:
-    """None when ``monolithic.run`` can be imported, else the reason."""
+    """None when ``railcosim.monolithic.run`` can be imported, else the reason."""
     try:
         fn = _run_function()
     except Exception as exc:  # missing or broken optional package
@@ -45,16 +47,14 @@ def monolithic_unavailable() -> str | None:
 
 
 def _units() -> dict[str, str]:
-    """Units of the vehicle's monitored outputs (vehicle_server.solver.MONITORED)."""
-    try:
-        monitored = importlib.import_module("vehicle_server.solver").MONITORED
-    except Exception:  # the units are metadata only
-        return {}
-    return {name: unit for name, (unit, _) in monitored.items()}
+    """Units of the vehicle's monitored outputs (railcosim.vehicle_server.solver.MONITORED)."""
+    from railcosim.vehicle_server.solver import MONITORED
+
+    return {name: unit for name, (unit, _) in MONITORED.items()}
 
 
 def write_monolithic(scenario: Any, path: str | Path, **options: Any) -> Path:
-    """Run the monolithic reference of ``scenario`` (a :class:`master.scenario.Scenario`)
+    """Run the monolithic reference of ``scenario`` (a :class:`railcosim.railway.scenario.Scenario`)
     and write it to ``path``; ``options`` go to ``monolithic.run``."""
     reason = monolithic_unavailable()
     if reason is not None:
@@ -82,15 +82,15 @@ def write_monolithic(scenario: Any, path: str | Path, **options: Any) -> Path:
 
 
 def _main() -> None:
-    """``python -m master.reference SCENARIO [--soil-preset S] [-H H] -o FILE``: the study's
+    """``python -m railcosim.railway.reference SCENARIO [--soil-preset S] [-H H] -o FILE``:
+    the study's
     worker for one monolithic reference (a process of its own, like every study run)."""
     import logging as _logging
     import sys
 
     import click
 
-    from .run_command import load
-    from .scenario import SOIL_PRESETS
+    from .scenario import SOIL_PRESETS, ScenarioError, load_scenario
 
     @click.command()
     @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
@@ -101,7 +101,10 @@ def _main() -> None:
              out: Path) -> None:
         _logging.basicConfig(level=_logging.INFO, stream=sys.stderr,
                              format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-        sc = load(scenario, soil=soil_preset, macro_step=macro_step)
+        try:
+            sc = load_scenario(scenario).with_overrides(soil=soil_preset, macro_step=macro_step)
+        except ScenarioError as exc:
+            raise click.UsageError(str(exc)) from None
         try:
             write_monolithic(sc, out)
         except RuntimeError as exc:

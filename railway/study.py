@@ -21,7 +21,7 @@ cores/JOBS threads; the longest (finest H, monolithic) start first.
 
 Output in ``OUT_DIR`` (default: the directory of the scenario's results
 path): one results file and one log per run (``<name>.h5``, ``<name>.log``),
-``<soil>-monolithic.h5``, ``study.csv`` (:mod:`master.study_table`), also
+``<soil>-monolithic.h5``, ``study.csv`` (:mod:`railcosim.railway.study_table`), also
 printed, and the paper's figures in ``figures/`` (``railcosim plot``).
 ``--resume`` keeps the runs whose results file is already there and finished
 ("completed" or "unstable: ...", same coupling, scheme, H, soil and
@@ -53,17 +53,18 @@ from pathlib import Path
 from typing import Any
 
 import click
+from railcosim.protocol.errors import InvalidArgument
 
-from protocol.errors import InvalidArgument
-
-from .run_command import ITERATION_CHOICES, SOIL_INTEGRATORS, SOIL_SOLVERS, check_soil_solver
+from .run_command import ITERATION_CHOICES, SOIL_INTEGRATORS, check_soil_solver
+from .runs import SOIL_SOLVERS
 from .scenario import COUPLINGS, SCHEMES, SOIL_PRESETS, RunCase, Scenario, ScenarioError
 
 __all__ = ["plan_jobs", "study_command"]
 
 log = logging.getLogger(__name__)
 
-_RUN = (sys.executable, "-c", "from master.cli import main; main()", "--log-level", "WARNING",
+_RUN = (sys.executable, "-c",
+        "from railcosim.railway.cli import main; main()", "--log-level", "WARNING",
         "run")
 
 
@@ -87,7 +88,7 @@ def plan_jobs(
     soil_solver: str = "builtin",
     iteration: str | None = None,
 ) -> list[Any]:
-    """The study's jobs (:class:`master.jobs.Job`), longest first. ``iteration``: an
+    """The study's jobs (:class:`railcosim.railway.jobs.Job`), longest first. ``iteration``: an
     acceleration or "none" passed to every co-simulation run (None: the scenario's)."""
     from .jobs import Job
 
@@ -108,7 +109,7 @@ def plan_jobs(
         jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env)))
     for soil in monolithic_soils:
         name = f"{soil}-monolithic"
-        argv = [sys.executable, "-m", "master.reference", str(scenario_path),
+        argv = [sys.executable, "-m", "railcosim.railway.reference", str(scenario_path),
                 "--soil-preset", soil, "-o", str(out_dir / f"{name}.h5")]
         if monolithic_H is not None:
             argv += ["-H", repr(monolithic_H)]

@@ -2,7 +2,7 @@
 
 RESULTS are results files or directories (every ``*.h5`` in them, e.g. a
 study's output directory). Which run goes in which panel:
-:mod:`master.figures`; drawing: :mod:`master.plots`. Each figure is written
+:mod:`railcosim.railway.figures`; drawing: :mod:`railcosim.railway.plots`. Each figure is written
 as PNG and PDF into ``--out-dir`` (default: ``figures/`` beside the first
 file).
 """
@@ -12,8 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-
-from protocol.errors import CosimError, InvalidArgument
+from railcosim.protocol.errors import CosimError, InvalidArgument
 
 __all__ = ["collect_results", "plot_command"]
 

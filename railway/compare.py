@@ -20,8 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .indicators import ppv_of
 from .results_reader import Results

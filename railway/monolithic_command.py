@@ -1,8 +1,8 @@
 """``railcosim monolithic SCENARIO [--out FILE]``: the monolithic reference of a scenario.
 
-The lead wires :data:`monolithic_command` into master.cli.COMMANDS as
-``"monolithic": "monolithic.cli:monolithic_command"``; ``railcosim study``
-calls :func:`monolithic.run` (or this command) once per soil.
+The command of :mod:`railcosim.monolithic` in ``railcosim``'s command line
+(:data:`railcosim.railway.cli.COMMANDS`); ``railcosim study`` computes the same reference
+through :mod:`railcosim.railway.reference`, once per soil.
 """
 
 from __future__ import annotations
@@ -11,8 +11,7 @@ import logging
 from pathlib import Path
 
 import click
-
-from protocol.errors import SetupError, SolverError
+from railcosim.protocol.errors import SetupError, SolverError
 
 __all__ = ["default_path", "monolithic_command"]
 
@@ -44,10 +43,10 @@ def default_path(scenario) -> Path:
 def monolithic_command(scenario: str, out: str | None, soil: str | None,
                        microstep: float | None, soil_solver: str) -> None:
     """Integrate SCENARIO's vehicle/track and soil together (interface solved exactly)."""
-    from master.scenario import load_scenario
+    from railcosim.monolithic.reference import DEFAULT_MICROSTEP, run
+    from railcosim.monolithic.results import write_results
 
-    from .reference import DEFAULT_MICROSTEP, run
-    from .results import write_results
+    from .scenario import load_scenario
 
     try:
         sc = load_scenario(scenario)

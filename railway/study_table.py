@@ -3,7 +3,7 @@
 For each run of the matrix (its results file) and each soil's references —
 the paper's (Gauss-Seidel, X-T, H = 1e-4 s, the study's reference case)
 and the monolithic solution of the same discretisation, when there is one —
-the row holds (:mod:`master.compare` for the definitions, relative errors)::
+the row holds (:mod:`railcosim.railway.compare` for the definitions, relative errors)::
 
     name, soil, coupling, scheme, macro_step_s, order, status, stable,
     growth_rate_per_s, t_detected_s,
@@ -25,8 +25,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .compare import RunErrors, run_errors
 from .indicators import ppv_of
@@ -118,7 +117,7 @@ def write_table(path: str | Path, rows: Sequence[StudyRow]) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     with p.open("w", newline="", encoding="utf-8") as fh:
         fh.write("# railcosim study table; errors relative (1 = 100 %), see "
-                 "master/study_table.py; SI units\n")
+                 "railway/study_table.py; SI units\n")
         w = csv.writer(fh)
         w.writerow([f.name for f in fields(StudyRow)])
         for r in rows:

@@ -4,7 +4,7 @@
 * peak wheel/rail contact force (total, compression +) and its minimum (0 = loss of
   contact), peak dynamic ballast force over the coupling sleepers — in X-X both the
   vehicle's and the soil's copy;
-* the interface energy residual R (final and max |R|, J; :mod:`master.energy`);
+* the interface energy residual R (final and max |R|, J; :mod:`railcosim.master.energy`);
 * wall time split (s): set-up (hello/configure/initialize/finalize, including the
   soil's assembly), vehicle solver, soil solver, and communication + master — the
   macro-step loop's wall time minus the solvers' critical path (Gauss-Seidel: the
@@ -21,14 +21,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.master.stability import Verdict
+from railcosim.protocol.errors import InvalidArgument
 
 from .compare import RunErrors
 from .indicators import ppv_of
 from .ppv import PPVTable
 from .results_reader import Results
-from .stability import Verdict
 
 __all__ = ["RunReport", "WallSplit"]
 
@@ -113,7 +112,7 @@ class RunReport:
         )
 
     def statistics(self) -> tuple[dict[str, Any], dict[str, str]]:
-        """(values, units) for :func:`master.results.add_statistics`."""
+        """(values, units) for :func:`railcosim.master.results.add_statistics`."""
         v: dict[str, Any] = {
             "contact_force_max": self.contact_force_max,
             "contact_force_min": self.contact_force_min,

@@ -3,15 +3,15 @@
 ::
 
     railcosim serve oscillator|vehicle|soil [--bind tcp://*:5601 ...]
-    railcosim check ENDPOINT          conformance kit (protocol.conformance)
+    railcosim check ENDPOINT          conformance kit (railcosim.protocol.conformance)
     railcosim oscillator [...]        the two-mass oscillator demo
-    railcosim keys generate NAME      a CurveZMQ key pair (protocol.security)
-    railcosim wait ENDPOINT...        block until servers answer hello (protocol.wait)
-    railcosim run SCENARIO [...]      one co-simulation of a scenario (master.run_command)
-    railcosim study SCENARIO [...]    the paper's matrix of runs + study table (master.study)
-    railcosim plot RESULTS...         the paper's Figs. 7-11 (master.plot_command)
+    railcosim keys generate NAME      a CurveZMQ key pair (railcosim.protocol.security)
+    railcosim wait ENDPOINT...        block until servers answer hello (railcosim.protocol.wait)
+    railcosim run SCENARIO [...]      one co-simulation of a scenario (.run_command)
+    railcosim study SCENARIO [...]    the paper's matrix of runs + study table (.study)
+    railcosim plot RESULTS...         the paper's Figs. 7-11 (railcosim.railway.plot_command)
     railcosim ppv RESULTS             PPV vs distance, KB_Fmax, 1/3-octave levels
-    railcosim monolithic SCENARIO     the monolithic reference (monolithic.cli)
+    railcosim monolithic SCENARIO     the monolithic reference (.monolithic_command)
 
 Subcommands are named here as "module:attribute" and imported only when
 used, so a solver package that is missing or broken does not break the
@@ -31,22 +31,22 @@ __all__ = ["COMMANDS", "SERVE_COMMANDS", "main"]
 
 #: ``railcosim serve <name>``: the solver packages' serve commands.
 SERVE_COMMANDS: dict[str, str] = {
-    "oscillator": "oscillator_server.cli:serve_command",
-    "vehicle": "vehicle_server.cli:serve_command",
-    "soil": "soil_server.cli:serve_command",
+    "oscillator": "railcosim.oscillator_server.cli:serve_command",
+    "vehicle": "railcosim.vehicle_server.cli:serve_command",
+    "soil": "railcosim.soil_server.cli:serve_command",
 }
 
 #: ``railcosim <name>``: everything else.
 COMMANDS: dict[str, str] = {
-    "check": "protocol.conformance:check_command",
-    "oscillator": "master.oscillator_demo:oscillator_command",
-    "keys": "protocol.security:keys_command",
-    "wait": "protocol.wait:wait_command",
-    "run": "master.run_command:run_command",
-    "study": "master.study:study_command",
-    "plot": "master.plot_command:plot_command",
-    "ppv": "master.ppv_command:ppv_command",
-    "monolithic": "monolithic.cli:monolithic_command",
+    "check": "railcosim.protocol.conformance:check_command",
+    "oscillator": "railcosim.railway.oscillator_demo:oscillator_command",
+    "keys": "railcosim.protocol.security:keys_command",
+    "wait": "railcosim.protocol.wait:wait_command",
+    "run": "railcosim.railway.run_command:run_command",
+    "study": "railcosim.railway.study:study_command",
+    "plot": "railcosim.railway.plot_command:plot_command",
+    "ppv": "railcosim.railway.ppv_command:ppv_command",
+    "monolithic": "railcosim.railway.monolithic_command:monolithic_command",
 }
 
 

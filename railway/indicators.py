@@ -1,7 +1,7 @@
-"""Ground-vibration indicators of one results file (:mod:`master.ppv` on its receivers).
+"""Ground-vibration indicators of one results file (:mod:`railcosim.railway.ppv` on its receivers).
 
 The receiver line (distances from the track centre line) and its velocity
-histories come from ``/receivers`` (:class:`master.results_reader.Receivers`);
+histories come from ``/receivers`` (:class:`railcosim.railway.results_reader.Receivers`);
 the point under the mid-track sleeper is not on the line and is left out.
 """
 
@@ -10,8 +10,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-
-from protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument
 
 from .ppv import BandLevels, PPVTable, band_levels, ppv_table
 from .results_reader import Receivers, Results

@@ -1,4 +1,4 @@
-"""Scenario files: TOML parsed once, at the edge, into frozen dataclasses (STYLE rule 8).
+"""Scenario files: TOML parsed once, at the edge, into frozen dataclasses.
 
 A scenario names everything one run (or one study) needs; SI units throughout
 (s, m, kg, N, Pa), stated again in the shipped files' comments::
@@ -7,29 +7,29 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  order 0..2 (input extrapolation; 0 = the paper's ZOH),
                  macro_step H (s), t_end (s), t0 (s, default 0),
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
-                 "auto" | "iterate" | "reduced" (order-2 start, master.cosimulation)
+                 "auto" | "iterate" | "reduced" (order-2 start, railcosim.master.cosimulation)
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
                  locally), connect_timeout, step_timeout, heartbeat_timeout (s),
                  spin_wait (s the master may busy-wait for a fast solver's
                  reply before blocking, or for a slow one's around when it
-                 is due; 0 = never; protocol.spin)
+                 is due; 0 = never; railcosim.protocol.spin)
     [vehicle]    the vehicle server's configure ``model`` map, sections as in
-                 vehicle_server.parameters: wheelset, contact, rail, railpad,
+                 railcosim.vehicle_server.parameters: wheelset, contact, rail, railpad,
                  sleeper, ballast, integrator (+ gravity, profile); paper
                  Tables 1-2 defaults
     [soil]       material: a preset "soft" | "medium" | "hard" (Table 3) or a
                  table {E, nu, rho, beta}; mesh; footprint; integrator
                  {kind "explicit" | "hht", ...}; snapshots
-                 (soil_server.parameters)
+                 (railcosim.soil_server.parameters)
     [outputs]    results (HDF5 path template), receiver_distances (m),
                  receiver_x (m), receiver_sample_every (soil microsteps),
                  ppv_csv, bands_csv, figures (optional paths)
     [iteration]  optional: iterate every macro step to convergence (implicit
-                 coupling, master.iteration.IterationConfig fields: acceleration
+                 coupling, railcosim.master.iteration.IterationConfig fields: acceleration
                  "constant" | "aitken" | "iqn-ils", max_iterations, tolerance,
                  absolute_tolerance, omega, require_convergence, reuse); absent = the
                  paper's explicit coupling
-    [alarm]      optional: the instability alarm (master.stability.AlarmCriteria
+    [alarm]      optional: the instability alarm (railcosim.master.stability.AlarmCriteria
                  fields, plus enabled and keep_going)
     [study]      optional: the matrix of ``railcosim study`` (StudySpec)
 
@@ -38,8 +38,8 @@ sleepers (count, spacing) and its X-X ballast copy come from
 ``[vehicle.sleeper]`` and ``[vehicle.ballast]``, its receivers from
 ``[outputs]``; writing them under ``[soil]`` is refused with a pointer.
 
-Every error is a :class:`ScenarioError` (a :class:`master.config.ConfigError`,
-hence a :class:`protocol.errors.SetupError`) that names the key in the
+Every error is a :class:`ScenarioError` (a :class:`railcosim.master.config.ConfigError`,
+hence a :class:`railcosim.protocol.errors.SetupError`) that names the key in the
 file's dotted form and, where the key or its table appears in the file, the
 line: ``paper.toml:12: run.macro_step: must be > 0 s, got -0.001``.
 tomllib gives no positions, so lines come from a scan of the source for
@@ -54,7 +54,6 @@ any process starts.
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import itertools
 import math
 import re
@@ -66,11 +65,15 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, ClassVar
 
-from protocol.errors import InvalidArgument
-from protocol.spin import DEFAULT_SPIN_BUDGET, MAX_SPIN_BUDGET
-from protocol.transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT
-
-from .config import ConfigError, CosimConfig
+from railcosim.master.config import ConfigError, CosimConfig
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.spin import DEFAULT_SPIN_BUDGET, MAX_SPIN_BUDGET
+from railcosim.protocol.transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT
+from railcosim.soil_server.mesh import build_mesh
+from railcosim.soil_server.parameters import SoilParameters
+from railcosim.soil_server.receivers import build_receivers
+from railcosim.soil_server.rigid_surface import build_rigid_surfaces
+from railcosim.vehicle_server.parameters import VehicleParams
 
 __all__ = [
     "AlarmSection",
@@ -90,7 +93,7 @@ SCHEMES = ("jacobi", "gauss-seidel")
 ORDERS = (0, 1, 2)
 FIRST = {"vehicle": "upper", "soil": "lower"}
 STARTUP = ("auto", "iterate", "reduced")
-SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; soil_server.parameters.PRESETS
+SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; railcosim.soil_server.parameters.PRESETS
 
 # Placeholders allowed in output path templates.
 PATH_FIELDS = ("scenario", "name", "coupling", "scheme", "macro_step", "soil", "order")
@@ -439,7 +442,8 @@ class OutputsSection:
 
 @dataclass(frozen=True)
 class IterationSection:
-    """[iteration]: iterative coupling; the fields of :class:`master.iteration.IterationConfig`."""
+    """[iteration]: iterative coupling; the fields of
+    :class:`railcosim.master.iteration.IterationConfig`."""
 
     acceleration: str = "iqn-ils"
     max_iterations: int = 20
@@ -457,16 +461,16 @@ class IterationSection:
             raise _fail(key, msg) from None
 
     def config(self) -> Any:
-        """The :class:`master.iteration.IterationConfig` of this section."""
-        from .iteration import IterationConfig
+        """The :class:`railcosim.master.iteration.IterationConfig` of this section."""
+        from railcosim.master.iteration import IterationConfig
 
         return IterationConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
 @dataclass(frozen=True)
 class AlarmSection:
-    """[alarm]: the instability alarm (master.stability); keys beyond ``enabled`` and
-    ``keep_going`` are :class:`master.stability.AlarmCriteria` fields."""
+    """[alarm]: the instability alarm (railcosim.master.stability); keys beyond ``enabled`` and
+    ``keep_going`` are :class:`railcosim.master.stability.AlarmCriteria` fields."""
 
     UNITS: ClassVar[dict[str, str]] = {"window": "s", "min_rate": "1/s"}
 
@@ -494,8 +498,8 @@ class AlarmSection:
             raise _fail(key, msg) from None
 
     def criteria(self) -> Any:
-        """The :class:`master.stability.AlarmCriteria` of this section."""
-        from .stability import AlarmCriteria
+        """The :class:`railcosim.master.stability.AlarmCriteria` of this section."""
+        from railcosim.master.stability import AlarmCriteria
 
         kw = {f.name: getattr(self, f.name) for f in fields(AlarmCriteria)}
         return AlarmCriteria(**kw)
@@ -677,7 +681,7 @@ class Scenario:
         return p
 
     def cosim_config(self) -> CosimConfig:
-        """The run loop's configuration (master.config.CosimConfig)."""
+        """The run loop's configuration (railcosim.master.config.CosimConfig)."""
         r = self.run
         return CosimConfig(
             t_end=r.t_end, H=r.macro_step, t0=r.t0, coupling=r.coupling, scheme=r.scheme,
@@ -863,14 +867,6 @@ def _assemble(
     iteration: IterationSection | None = None,
 ) -> Scenario:
     """Validate the solver sections with the servers' parsers and build the Scenario."""
-    # Imported by name: the master's import graph (and its type check) stays free of
-    # the bundled servers' packages; these checks are theirs, run early.
-    VehicleParams = importlib.import_module("vehicle_server.parameters").VehicleParams
-    SoilParameters = importlib.import_module("soil_server.parameters").SoilParameters
-    build_mesh = importlib.import_module("soil_server.mesh").build_mesh
-    build_receivers = importlib.import_module("soil_server.receivers").build_receivers
-    build_rigid_surfaces = importlib.import_module("soil_server.rigid_surface").build_rigid_surfaces
-
     try:
         vp = VehicleParams.from_mapping(vehicle)
     except InvalidArgument as exc:

@@ -1,0 +1,255 @@
+"""One run of a scenario, end to end: servers, the co-simulation, the results file and its
+report. The ``railcosim run`` command (:mod:`.run_command`) and the Python API
+(:func:`run`, exported as ``railcosim.run``) both go through here.
+
+::
+
+    import railcosim
+
+    res = railcosim.run("scenarios/ci.toml", macro_step=5e-4, out="results/ci-H5e-4.h5")
+    res.statistics["ppv_z"]          # the same file `railcosim run` writes, /statistics in
+    res.output("lower", "ground_motion")
+
+1. The scenario (a path or a :class:`~.scenario.Scenario`) with its overrides applied
+   (:meth:`Scenario.with_overrides`): a bad value is a :class:`ScenarioError` naming
+   the key and the file line, before any process starts.
+2. Solvers: an endpoint (override or ``[endpoints]``) is a remote server, driven and
+   left running; without one the server is spawned on a free loopback port
+   (:data:`SERVER_MODULES`; the soil: :data:`SOIL_SOLVERS`) and stopped afterwards,
+   also on Ctrl-C or a failure (:mod:`railcosim.master.servers`); spawned servers'
+   logs go beside the results file (``<results>.vehicle.log``, ``.soil.log``).
+3. The run (:class:`railcosim.master.cosimulation.Cosimulation`) with the instability
+   alarm of ``[alarm]``; an unstable run stops early unless ``keep_going``.
+4. One HDF5 file (:mod:`railcosim.master.results`), then the summary
+   (:mod:`.run_report`) written into ``/statistics``, the PPV CSV of
+   ``outputs.ppv_csv`` if set, and the errors against any reference results file or
+   the monolithic reference.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from pathlib import Path
+from typing import Any
+
+from railcosim.protocol.errors import InvalidArgument, SetupError
+
+from .scenario import Scenario, load_scenario
+
+__all__ = [
+    "SERVER_MODULES",
+    "SOIL_SOLVERS",
+    "check_soil_solver",
+    "execute_run",
+    "report",
+    "run",
+    "soil_solver_unavailable",
+]
+
+log = logging.getLogger(__name__)
+
+
+#: The solver package served for each role when spawned locally.
+SERVER_MODULES = {"upper": ("vehicle", "railcosim.vehicle_server"),
+                  "lower": ("soil", "railcosim.soil_server")}
+
+#: Soil solvers ``--soil-solver`` can spawn: name -> (module, what it needs, how to get it).
+#: ``opensees`` is the third-party example (examples/opensees_soil, OpenSeesPy), served
+#: from this checkout: it is not part of the installed distribution.
+SOIL_SOLVERS: dict[str, tuple[str, str | None, str]] = {
+    "builtin": ("railcosim.soil_server", None, ""),
+    "opensees": ("examples.opensees_soil", "openseespy",
+                 "pip install -e '.[opensees]' in a checkout (Debian also needs libblas3 "
+                 "liblapack3)"),
+}
+
+#: The checkout this command runs from (the parent of railway/): examples/ lives there.
+CHECKOUT = Path(__file__).resolve().parent.parent
+
+
+def _from_checkout(module: str) -> bool:
+    """True for a module served from the checkout (examples/), not installed."""
+    return module.split(".")[0] == "examples"
+
+
+def soil_solver_unavailable(name: str) -> str | None:
+    """Why ``--soil-solver name`` cannot be spawned here, or None when it can."""
+    import importlib.util
+
+    module, needs, how = SOIL_SOLVERS[name]
+    if _from_checkout(module) and not (CHECKOUT / Path(*module.split("."))).is_dir():
+        return (f"{module} is not in {CHECKOUT} (it is served from a checkout of the "
+                "repository, not from an installed package)")
+    if needs is not None and importlib.util.find_spec(needs) is None:
+        return f"the {name} soil server needs the Python package {needs!r}: {how}"
+    return None
+
+
+def check_soil_solver(name: str, sc: Scenario) -> None:
+    """A :class:`SetupError` when the soil solver ``name`` cannot serve ``sc`` here."""
+    if name not in SOIL_SOLVERS:
+        raise SetupError(f"soil solver {name!r}: must be one of {sorted(SOIL_SOLVERS)}")
+    if name == "builtin":
+        return
+    if sc.endpoints.soil is not None:
+        raise SetupError(
+            f"soil solver {name} spawns a soil server, but the soil is the running "
+            f"server at {sc.endpoints.soil} (--soil or [endpoints] soil): drop one")
+    reason = soil_solver_unavailable(name)
+    if reason is not None:
+        raise SetupError(f"soil solver {name}: {reason}")
+
+
+def _specs(sc: Scenario, path: Path, security: dict[str, Any],
+           soil_solver: str = "builtin") -> dict[str, Any]:
+    import os
+
+    from railcosim.master.servers import ServerSpec, server_argv
+
+    specs = {}
+    for role, (name, module) in SERVER_MODULES.items():
+        address = getattr(sc.endpoints, name)
+        env: dict[str, str] = {}
+        if role == "lower":
+            module = SOIL_SOLVERS[soil_solver][0]
+            if _from_checkout(module):
+                env["PYTHONPATH"] = os.pathsep.join(
+                    p for p in (str(CHECKOUT), os.environ.get("PYTHONPATH")) if p)
+        specs[role] = ServerSpec(
+            name=name,
+            argv=tuple(server_argv(module)),
+            address=address,
+            env=env,
+            log_file=None if address else path.with_name(f"{path.name}.{name}.log"),
+            security=security.get(name),
+        )
+    return specs
+
+
+def execute_run(
+    sc: Scenario,
+    path: Path,
+    *,
+    keep_going: bool = False,
+    wait: float | None = None,
+    progress: bool | None = None,
+    security: dict[str, Any] | None = None,
+    endpoints: dict[str, Any] | None = None,
+    soil_solver: str = "builtin",
+) -> Any:
+    """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
+
+    ``endpoints``: role -> :class:`railcosim.protocol.endpoint.Endpoint` to drive instead of
+    the scenario's servers (e.g. :class:`railcosim.protocol.local.LocalEndpoint` in tests).
+    ``soil_solver``: which soil server to spawn when the scenario names no soil
+    endpoint (:data:`SOIL_SOLVERS`).
+
+    Raises :class:`railcosim.protocol.errors.CosimError` (solver or connection failure),
+    :class:`railcosim.protocol.testing.ServerStartError` (a local server did not start)
+    and KeyboardInterrupt; in every case the spawned servers are gone and the
+    results file is closed with its status.
+    """
+    from railcosim.master.cosimulation import Cosimulation
+    from railcosim.master.results import ResultsWriter
+    from railcosim.master.servers import solver_endpoints
+    from railcosim.master.stability import InstabilityAlarm
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def run(eps: dict[str, Any]) -> Any:
+        alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
+        sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path),
+                           scenario=sc.to_mapping(), progress=progress, alarm=alarm,
+                           keep_going=keep_going or sc.alarm.keep_going)
+        return sim.run()
+
+    if endpoints is not None:
+        return run(endpoints)
+    ep = sc.endpoints
+    with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
+                          connect_timeout=ep.connect_timeout,
+                          step_timeout=ep.step_timeout, wait=wait,
+                          heartbeat_timeout=ep.heartbeat_timeout,
+                          spin_wait=ep.spin_wait) as eps:
+        return run(eps)
+
+
+def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
+           monolithic: bool = False) -> Any:
+    """Read the results back, compute the summary (and errors), store the statistics."""
+    from railcosim.master.results import add_statistics
+
+    from .compare import run_errors
+    from .ppv import write_ppv_csv
+    from .results_reader import read_results
+    from .run_report import RunReport
+
+    res = read_results(path)
+    refs = [read_results(p) for p in references]
+    if monolithic:
+        from .reference import write_monolithic
+
+        mono = path.with_name(f"{path.stem}-monolithic.h5")
+        refs.append(read_results(write_monolithic(sc, mono)))
+    errors = []
+    for ref in refs:
+        try:
+            errors.append(run_errors(res, ref))
+        except InvalidArgument as exc:  # another scenario's receivers or coupling points
+            raise InvalidArgument(f"cannot compare with {ref.path}: {exc}") from None
+    rep = RunReport.of(res, tuple(errors))
+    add_statistics(path, *rep.statistics())
+    ppv_path = sc.path(sc.outputs.ppv_csv)
+    if ppv_path is not None and rep.ppv is not None:
+        ppv_path.parent.mkdir(parents=True, exist_ok=True)
+        write_ppv_csv(ppv_path, rep.ppv)
+    return rep
+
+
+#: Keyword arguments of :func:`run` that are scenario overrides.
+OVERRIDES = tuple(p for p in inspect.signature(Scenario.with_overrides).parameters
+                  if p != "self")
+
+
+def run(
+    scenario: str | Path | Scenario,
+    *,
+    out: str | Path | None = None,
+    keep_going: bool = False,
+    progress: bool | None = False,
+    references: tuple[str | Path, ...] = (),
+    monolithic: bool = False,
+    soil_solver: str = "builtin",
+    **overrides: Any,
+) -> Any:
+    """Run ``scenario`` (a scenario file or a parsed :class:`Scenario`) once and return its
+    :class:`~.results_reader.Results`, read back from the results file with the
+    statistics the command line stores (PPV, peak forces, energy residual, errors
+    against ``references`` and, with ``monolithic``, the monolithic reference).
+
+    ``overrides`` are those of :meth:`Scenario.with_overrides` (:data:`OVERRIDES`:
+    ``coupling``, ``scheme``, ``macro_step``, ``order``, ``soil``, ``soil_integrator``,
+    ``vehicle_endpoint``, ``soil_endpoint``, ``heartbeat_timeout``, ``spin_wait``,
+    ``iteration``); ``out`` is the results file (default: the scenario's
+    ``outputs.results``). A bad value raises :class:`ScenarioError` (a
+    :class:`~railcosim.protocol.errors.SetupError`) before anything starts; a failing
+    solver or connection a :class:`~railcosim.protocol.errors.CosimError`, the results
+    file closed with every completed step.
+    """
+    from .results_reader import read_results
+
+    unknown = sorted(set(overrides) - set(OVERRIDES))
+    if unknown:
+        raise TypeError(f"run() got unknown override(s) {unknown}; known: {list(OVERRIDES)}")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if out is not None:
+        given["results"] = str(out)
+    if given:
+        sc = sc.with_overrides(**given)
+    check_soil_solver(soil_solver, sc)
+    path = sc.results_path
+    execute_run(sc, path, keep_going=keep_going, progress=progress, soil_solver=soil_solver)
+    report(sc, path, tuple(Path(p) for p in references), monolithic)
+    return read_results(path)
