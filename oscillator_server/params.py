@@ -2,6 +2,11 @@
 
 Defaults are the classic co-simulation benchmark: m1 = m2 = 1 kg, k1 = 10, kc = 100,
 k2 = 1000 N/m, no damping, x0 = (0, 0) m, v0 = (100, -100) m/s.
+
+:data:`MODEL_SCHEMA` is the JSON Schema the solver publishes in hello
+(``capabilities.model_schema``): it says exactly what :meth:`OscillatorParams.from_mapping`
+accepts and refuses, which the conformance kit checks by sending it every
+counterexample the schema implies.
 """
 
 from __future__ import annotations
@@ -11,9 +16,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
+from railcosim.protocol import schema
 from railcosim.protocol.errors import InvalidArgument
 
-__all__ = ["OscillatorParams"]
+__all__ = ["MODEL_SCHEMA", "OscillatorParams"]
 
 _NON_NEGATIVE = ("k1", "kc", "k2", "d1", "dc", "d2")
 _POSITIVE = ("m1", "m2")
@@ -85,3 +91,34 @@ def _pair(value: Any, field: str) -> tuple[float, float]:
     if not isinstance(value, list | tuple) or len(value) != 2:
         raise InvalidArgument(field, f"must be a list of 2 numbers [mass 1, mass 2], got {value!r}")
     return (_number(value[0], f"{field}[0]"), _number(value[1], f"{field}[1]"))
+
+
+_DEFAULTS = OscillatorParams().to_mapping()
+_MASSES = {"m1": "mass 1 (the upper side)", "m2": "mass 2 (the lower side)"}
+_ELEMENTS = {
+    "k1": ("spring from mass 1 to the fixed frame", "N/m"),
+    "kc": ("coupling spring between the masses", "N/m"),
+    "k2": ("spring from mass 2 to the fixed frame", "N/m"),
+    "d1": ("damper from mass 1 to the fixed frame", "N s/m"),
+    "dc": ("coupling damper between the masses", "N s/m"),
+    "d2": ("damper from mass 2 to the fixed frame", "N s/m"),
+}
+
+
+def _pair_schema(description: str, unit: str, default: list[float]) -> dict[str, Any]:
+    return schema.array(schema.number(unit=unit), description, unit=unit, min_items=2,
+                        max_items=2, default=default)
+
+
+#: The configure ``model`` map (every key optional, defaults as above; x positive upward).
+MODEL_SCHEMA = schema.obj(
+    {
+        **{k: schema.number(d, unit="kg", exclusive_minimum=0.0, default=_DEFAULTS[k])
+           for k, d in _MASSES.items()},
+        **{k: schema.number(d, unit=u, minimum=0.0, default=_DEFAULTS[k])
+           for k, (d, u) in _ELEMENTS.items()},
+        "x0": _pair_schema("initial displacements [mass 1, mass 2]", "m", _DEFAULTS["x0"]),
+        "v0": _pair_schema("initial velocities [mass 1, mass 2]", "m/s", _DEFAULTS["v0"]),
+    },
+    "two-mass oscillator: masses, springs and dampers (SI), initial state",
+)

@@ -25,6 +25,12 @@ u_m(0) = m! c_m. Appending those chains to q = [x, v] gives an autonomous
 linear system z' = M z, so z(H) = expm(M H) z(0) holds to rounding; the
 matrix exponential is computed once per (H, k). A co-simulation of two such
 solvers therefore carries the coupling error only.
+
+As upper the solver declares its one coupling point (PROTOCOL.md §5.2): the mass,
+at the origin, coupled through kc/dc; as lower it takes such an interface and
+refuses one of more points. ``validate`` checks everything configure checks and
+answers the same, leaving the solver as it was; the model's schema is
+:data:`~railcosim.oscillator_server.params.MODEL_SCHEMA`.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
+    Interface,
     OutputInfo,
     Solver,
     StepResult,
@@ -49,7 +56,7 @@ from railcosim.protocol.solver import (
 from railcosim.protocol.variables import VARIABLES
 from scipy.linalg import expm
 
-from .params import OscillatorParams
+from .params import MODEL_SCHEMA, OscillatorParams
 
 __all__ = ["ROLES", "OscillatorSolver", "example_configure"]
 
@@ -84,6 +91,60 @@ def example_configure(coupling: str = "x-t", role: str = "upper", order: int = 1
     return {"model": OscillatorParams().to_mapping(), "coupling": spec.to_wire()}
 
 
+def _check_role(coupling: CouplingSpec) -> None:
+    """The coupling's variables and interface for this solver (type/role: Solver checks)."""
+    role = ROLES[(coupling.type, coupling.role)]
+    if tuple(coupling.inputs) != role.inputs:
+        raise InvalidArgument(
+            "coupling.inputs",
+            f"role {coupling.role!r} in {coupling.type!r} takes inputs {list(role.inputs)}, "
+            f"got {list(coupling.inputs)}",
+        )
+    extra = [n for n in coupling.outputs if n not in role.outputs]
+    if extra:
+        raise Unsupported(
+            "coupling.outputs",
+            f"role {coupling.role!r} in {coupling.type!r} provides {list(role.outputs)}, "
+            f"not {extra}",
+        )
+    iface = coupling.interface
+    if iface is not None and iface.n_points != 1:
+        raise InvalidArgument(
+            "coupling.interface.coordinates",
+            f"the oscillator has one coupling point (its mass); the interface declares "
+            f"{iface.n_points}",
+        )
+
+
+_INTEGRATOR = "exact: expm of the input-augmented linear system"
+
+
+def _result(p: OscillatorParams, coupling: CouplingSpec | None) -> ConfigureResult:
+    """What configure answers; without a coupling (validate of the model alone) the role,
+    hence the outputs and the interface, is not known yet."""
+    if coupling is None:
+        return ConfigureResult(n_points=1, outputs={}, point_positions=np.zeros(1),
+                               info={"integrator": _INTEGRATOR, "params": p.to_mapping()})
+    upper = coupling.role == "upper"
+    outputs = {
+        name: OutputInfo(
+            (1, *VARIABLES[name].per_point), VARIABLES[name].unit, VARIABLES[name].description
+        )
+        for name in ROLES[(coupling.type, coupling.role)].outputs
+    }
+    # The upper mass is the one coupling point, at the origin, held by the coupling
+    # spring-damper (the element a lower side that owns its copy, X-X, uses).
+    interface = Interface(np.zeros((1, 3)), "mass", None,
+                          {"stiffness": p.kc, "damping": p.dc}) if upper else None
+    return ConfigureResult(
+        n_points=1,
+        outputs=outputs,
+        point_positions=np.zeros(1),
+        info={"mass": 1 if upper else 2, "integrator": _INTEGRATOR, "params": p.to_mapping()},
+        interface=interface,
+    )
+
+
 class OscillatorSolver(Solver):
     """One mass of the two-mass oscillator, integrated exactly (see module doc)."""
 
@@ -94,6 +155,7 @@ class OscillatorSolver(Solver):
         input_orders=(0, 1, 2),
         rollback=True,
         description="one mass of the two-mass oscillator, exact expm integration",
+        model_schema=MODEL_SCHEMA,
         extra={"conformance": example_configure("x-t", "upper", 1)},
     )
 
@@ -110,22 +172,18 @@ class OscillatorSolver(Solver):
 
     # ---- hooks -------------------------------------------------------------------
 
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        p = OscillatorParams.from_mapping(model)
+        if coupling is not None:
+            _check_role(coupling)
+        return _result(p, coupling)
+
     def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
         p = OscillatorParams.from_mapping(model)
-        role = ROLES[(coupling.type, coupling.role)]  # type/role checked by Solver.configure
-        if tuple(coupling.inputs) != role.inputs:
-            raise InvalidArgument(
-                "coupling.inputs",
-                f"role {coupling.role!r} in {coupling.type!r} takes inputs {list(role.inputs)}, "
-                f"got {list(coupling.inputs)}",
-            )
-        extra = [n for n in coupling.outputs if n not in role.outputs]
-        if extra:
-            raise Unsupported(
-                "coupling.outputs",
-                f"role {coupling.role!r} in {coupling.type!r} provides {list(role.outputs)}, "
-                f"not {extra}",
-            )
+        _check_role(coupling)
+        result = _result(p, coupling)
         self.params = p
         self._role = coupling.role
         if coupling.role == "upper":
@@ -141,22 +199,7 @@ class OscillatorSolver(Solver):
             self._B = np.array([[0.0, 0.0], [p.kc / p.m2, p.dc / p.m2]])
             self._channels = (("sleeper_motion", 0), ("sleeper_motion", 1))
         self._phi = {}
-        outputs = {
-            name: OutputInfo(
-                (1, *VARIABLES[name].per_point), VARIABLES[name].unit, VARIABLES[name].description
-            )
-            for name in role.outputs
-        }
-        return ConfigureResult(
-            n_points=1,
-            outputs=outputs,
-            point_positions=np.zeros(1),
-            info={
-                "mass": 1 if coupling.role == "upper" else 2,
-                "integrator": "exact: expm of the input-augmented linear system",
-                "params": p.to_mapping(),
-            },
-        )
+        return result
 
     def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]:
         p = self._p

@@ -29,6 +29,7 @@ _EXPORTS = {
     "Capabilities": "solver",
     "ConfigureResult": "solver",
     "CouplingSpec": "solver",
+    "Interface": "solver",
     "OutputInfo": "solver",
     "Solver": "solver",
     "StepResult": "solver",

@@ -75,14 +75,16 @@ class Timeouts:
     """Deadlines in seconds: ``connect`` for hello, ``step``, ``per_op`` overrides, ``default``.
 
     Defaults: configure and initialize may assemble and factorise an FE model,
-    so they get two minutes; a step one minute.
+    so they get two minutes, and so does validate, which checks the same model
+    (a solver may have to mesh it to count its coupling points); a step one minute.
     """
 
     connect: float = 10.0
     step: float = 60.0
     default: float = 10.0
     per_op: Mapping[str, float] = field(
-        default_factory=lambda: {"configure": 120.0, "initialize": 120.0, "finalize": 60.0}
+        default_factory=lambda: {"validate": 120.0, "configure": 120.0, "initialize": 120.0,
+                                 "finalize": 60.0}
     )
 
     def __post_init__(self) -> None:

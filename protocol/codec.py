@@ -87,11 +87,16 @@ _F8 = np.dtype(np.float64) if np.dtype(np.float64) == DTYPES["float64"] else Non
 _BOOL = DTYPES["bool"]
 
 #: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
-PROTOCOL_VERSION: tuple[int, int] = (1, 1)
+PROTOCOL_VERSION: tuple[int, int] = (1, 2)
 
 #: The first minor version with packed arrays (PROTOCOL.md §4.1): a peer may be sent packed
 #: messages only if it speaks at least (1, PACKED_MINOR).
 PACKED_MINOR = 1
+
+#: The first minor version with the ``validate`` op and the coupling interface (PROTOCOL.md
+#: §5.2, §5.10): a client sends ``validate`` or ``coupling.interface`` only to a server that
+#: negotiated at least (1, VALIDATE_MINOR); an older one answers UNKNOWN_OP to the op.
+VALIDATE_MINOR = 2
 
 #: Largest array payload the encoder packs into one frame. Packing copies the arrays (the
 #: copy of 64 KiB: 1.7 us, hot) and saves the receiver a frame per array (about 3 us each,

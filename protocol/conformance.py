@@ -20,10 +20,20 @@ need a configured session are reported as skipped.
 The kit expects a fresh server (state NEW) and leaves it FINALIZED. It
 sends an oversize message of ``max_message_bytes`` bytes; for servers that
 advertise more than 256 MiB that rule is skipped.
+
+Protocol 1.2 servers are also held to their ``validate`` op and their
+``capabilities.model_schema``: validate must answer what configure answers and
+change nothing, for any peer; and every counterexample the schema implies
+(:func:`railcosim.protocol.schema.counterexamples`, at most
+:data:`MAX_COUNTEREXAMPLES`) must be refused naming exactly its dotted path, so
+a schema that says more or less than the solver checks fails. Those rules are
+skipped for older servers and for solvers without validate (UNSUPPORTED) or
+without a schema.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -35,13 +45,21 @@ import msgpack
 import numpy as np
 import zmq
 
-from .codec import PACKED_MINOR, PROTOCOL_VERSION, WireReply, decode_reply, encode_request
-from .errors import ErrorCode
-from .solver import COUPLING_ROLES, CouplingSpec
+from . import schema
+from .codec import (
+    PACKED_MINOR,
+    PROTOCOL_VERSION,
+    VALIDATE_MINOR,
+    WireReply,
+    decode_reply,
+    encode_request,
+)
+from .errors import ErrorCode, InvalidArgument
+from .solver import COUPLING_ROLES, CouplingSpec, Interface
 from .transport import Heartbeat, make_dealer
 from .variables import VARIABLES, variable_shape
 
-__all__ = ["RULES", "RuleResult", "check_command", "report", "run_checks"]
+__all__ = ["MAX_COUNTEREXAMPLES", "RULES", "RuleResult", "check_command", "report", "run_checks"]
 
 InputsFactory = Callable[[CouplingSpec, int, int], Mapping[str, np.ndarray]]
 
@@ -59,6 +77,10 @@ RULES: dict[str, str] = {
     "D6": "a message over max_message_bytes gets TOO_LARGE",
     "K1": "packed arrays (1.1) are decoded, and a bad packed layout gets BAD_ARRAYS",
     "S2": "ops that need a configured session are refused in GREETED",
+    "Q1": "validate (1.2) of the example answers n_points and outputs, changing nothing",
+    "Q2": "validate refuses an unknown model key, naming model.no_such_key",
+    "M1": "the example conforms to model_schema; validate refuses each counterexample, "
+          "naming its path",
     "N1": "configure returns n_points and every coupling output",
     "S3": "ops that need initialize are refused in CONFIGURED",
     "N2": "initialize returns every coupling output at t0",
@@ -72,6 +94,8 @@ RULES: dict[str, str] = {
     "I2": "an older request id gets STALE_ID",
     "R1": "save -> step -> restore -> step is bit-identical, also after the tag is saved "
           "again; unknown tag gets UNKNOWN_TAG",
+    "Q3": "validate by the owner and by a second peer answers as configure did and leaves "
+          "the running session as it was",
     "P1": "pipelined requests (step, outputs, ping sent at once) are answered in order",
     "B1": "another peer is refused with BUSY while the session is owned",
     "F1": "finalize returns a summary and moves to FINALIZED",
@@ -80,6 +104,9 @@ RULES: dict[str, str] = {
 }
 
 _OVERSIZE_CAP = 256 * 2**20
+
+#: At most this many schema counterexamples are sent (rule M1), in their fixed order.
+MAX_COUNTEREXAMPLES = 200
 
 
 @dataclass(frozen=True)
@@ -194,6 +221,49 @@ def _describe(rep: WireReply) -> str:
     return f"error {e.get('code')} {e.get('name', '')}: {e.get('message', '')}"[:200]
 
 
+def _field(rep: WireReply) -> Any:
+    details = rep.error.get("details") if not rep.ok else None
+    return details.get("field") if isinstance(details, dict) else None
+
+
+def _has_inf(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isinf(value)
+    if isinstance(value, dict):
+        return any(_has_inf(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return any(_has_inf(v) for v in value)
+    return False
+
+
+def _bytes(arrays: Mapping[str, np.ndarray]) -> dict[str, bytes]:
+    return {n: a.tobytes() for n, a in arrays.items()}
+
+
+def _bitwise_differences(want: Mapping[str, bytes], got: Mapping[str, np.ndarray]) -> list[str]:
+    """Names of the arrays of ``want`` that ``got`` lacks or holds other bytes for."""
+    return sorted(n for n, b in want.items() if n not in got or got[n].tobytes() != b)
+
+
+def _answer_differences(a: WireReply, b: WireReply) -> list[str]:
+    """How two configure/validate replies differ in what the master relies on."""
+    out = []
+    if a.result.get("n_points") != b.result.get("n_points"):
+        out.append(f"n_points {a.result.get('n_points')!r} vs {b.result.get('n_points')!r}")
+    outs_a, outs_b = a.result.get("outputs"), b.result.get("outputs")
+    keys_a = sorted(outs_a) if isinstance(outs_a, dict) else outs_a
+    keys_b = sorted(outs_b) if isinstance(outs_b, dict) else outs_b
+    if keys_a != keys_b:
+        out.append(f"outputs {keys_a} vs {keys_b}")
+    if a.result.get("interface") != b.result.get("interface"):
+        out.append("interface differs")
+    pa, pb = a.arrays.get("point_positions"), b.arrays.get("point_positions")
+    if (pa is None) != (pb is None) or (
+            pa is not None and pb is not None and pa.tobytes() != pb.tobytes()):
+        out.append("point_positions differ")
+    return out
+
+
 def _name(code: int) -> str:
     try:
         return f"{ErrorCode(code).name} ({code})"
@@ -237,6 +307,10 @@ class _Kit:
         self.running = False
         self.finalized = False
         self.last_step: tuple[WireReply, list[Any]] | None = None
+        self.configure_reply: WireReply | None = None
+        self.validate_reply: WireReply | None = None  # Q1's, to hold against configure's
+        self.no_validate = ""  # why validate cannot be checked, once known
+        self.restore_exact = False  # R1 passed: a restore puts the state back bit for bit
 
     # ---- helpers ----------------------------------------------------------------------
 
@@ -323,6 +397,63 @@ class _Kit:
             expect(a.shape == want, f"{what}: {name} has shape {a.shape}, expected {want}")
             expect(a.dtype == np.float64, f"{what}: {name} has dtype {a.dtype}, not float64")
             expect(bool(np.isfinite(a).all()), f"{what}: {name} is not finite")
+
+    def check_interface(self, rep: WireReply, what: str) -> None:
+        """A declared ``interface`` parses (PROTOCOL.md §5.2) and has n_points points."""
+        wire = rep.result.get("interface")
+        if wire is None:
+            return
+        try:
+            iface = Interface.from_wire(wire, "interface")
+        except InvalidArgument as exc:
+            raise RuleFailedError(f"{what}: result.{exc.field}: {exc.message}") from None
+        n = rep.result.get("n_points")
+        expect(iface.n_points == n,
+               f"{what}: interface declares {iface.n_points} point(s), n_points is {n!r}")
+
+    def need_validate(self, done: str = "") -> None:
+        """Skip a validate rule when it cannot be checked: protocol < 1.2, no payload, or a
+        solver without validate. ``done``: what the rule checked before it needed one."""
+        prefix = f"{done}; " if done else ""
+        minor = self.negotiated_minor()
+        if minor < VALIDATE_MINOR:
+            raise RuleSkippedError(f"{prefix}hello negotiated protocol 1.{minor}: no validate")
+        if self.model is None or self.coupling is None:
+            raise RuleSkippedError(f"{prefix}no configure payload to validate")
+        if self.no_validate:
+            raise RuleSkippedError(prefix + self.no_validate)
+
+    def validate(self, model: Mapping[str, Any], peer: _Peer | None = None) -> WireReply:
+        """``validate`` of ``model`` with the payload's coupling; skips the rule when the
+        solver implements none (UNSUPPORTED naming ``validate``)."""
+        args = {"model": dict(model), "coupling": self.coupling.to_wire() if self.coupling else {}}
+        rep = (peer or self.peer).call("validate", args)
+        if _code(rep) == ErrorCode.UNSUPPORTED and _field(rep) == "validate":
+            self.no_validate = "the solver implements no validate (UNSUPPORTED)"
+            raise RuleSkippedError(self.no_validate)
+        return rep
+
+    def check_validate_result(self, rep: WireReply, what: str) -> int:
+        """The typed result a configure would give (PROTOCOL.md §5.2); its n_points."""
+        expect(rep.ok, f"{what} of the example payload refused: {_describe(rep)}")
+        n = rep.result.get("n_points")
+        if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+            raise RuleFailedError(f"{what}: result.n_points must be an int >= 1, got {n!r}")
+        outs = rep.result.get("outputs")
+        if not isinstance(outs, dict):
+            raise RuleFailedError(f"{what}: result.outputs must be a map")
+        for name in self.coupling.outputs if self.coupling else ():
+            info = outs.get(name)
+            expect(isinstance(info, dict) and isinstance(info.get("unit"), str)
+                   and isinstance(info.get("shape"), list),
+                   f"{what}: result.outputs[{name!r}] must be {{shape: list, unit: str}}, "
+                   f"got {info!r}")
+        expect(isinstance(rep.result.get("info", {}), dict), f"{what}: result.info must be a map")
+        pp = rep.arrays.get("point_positions")
+        expect(pp is None or (pp.shape == (n,) and pp.dtype == np.float64),
+               f"{what}: point_positions must be float64 ({n},)")
+        self.check_interface(rep, what)
+        return n
 
     # ---- rules ---------------------------------------------------------------------
 
@@ -545,6 +676,72 @@ class _Kit:
         )
         return ""
 
+    def rule_q1(self) -> str:
+        self.need_validate()
+        before = self.ping()
+        rep = self.validate(self.model or {})
+        n = self.check_validate_result(rep, "validate")
+        after = self.ping()
+        expect(after == before, f"validate changed the server: ping answered {before} before, "
+               f"{after} after")
+        self.validate_reply = rep
+        return f"{n} coupling point(s)" + (", interface declared" if "interface" in rep.result
+                                           else "")
+
+    def rule_q2(self) -> str:
+        self.need_validate()
+        before = self.ping()
+        key = f"model.{schema.UNKNOWN_KEY}"
+        rep = self.validate({**(self.model or {}), schema.UNKNOWN_KEY: 1.0})
+        self.expect_error(rep, ErrorCode.INVALID_ARGUMENT, f"validate with {key}")
+        expect(_field(rep) == key, f"validate with {key}: details.field is {_field(rep)!r}")
+        after = self.ping()
+        expect(after == before, f"a refused validate changed the server: {before} -> {after}")
+        return ""
+
+    def rule_m1(self) -> str:
+        caps = self.hello.get("capabilities")
+        sch = caps.get("model_schema") if isinstance(caps, dict) else None
+        if sch is None:
+            raise RuleSkippedError("the server publishes no capabilities.model_schema")
+        expect(isinstance(sch, dict), "capabilities.model_schema must be a map")
+        if self.model is None:
+            raise RuleSkippedError("no configure payload to hold against the schema")
+        bad = schema.violations(self.model, sch)
+        expect(not bad, "the example model does not conform to model_schema: "
+               + "; ".join(f"{p}: {m}" for p, m in bad[:3]))
+        self.need_validate("the example conforms")
+        before = self.ping()
+        cases = list(itertools.islice(
+            schema.counterexamples(self.model, sch), MAX_COUNTEREXAMPLES + 1))
+        more = len(cases) > MAX_COUNTEREXAMPLES
+        cases = cases[:MAX_COUNTEREXAMPLES]
+        problems = []
+        for path, model, why in cases:
+            problem = self._refusal_problem(self.validate(model), path, model)
+            if problem:
+                problems.append(f"{path} ({why}): {problem}")
+        after = self.ping()
+        expect(after == before, f"refused validates changed the server: {before} -> {after}")
+        expect(not problems, f"{len(problems)} of {len(cases)} counterexamples not refused as "
+               "model_schema says: " + "; ".join(problems[:3]))
+        return f"{len(cases)} counterexamples refused" + (
+            f" (the first {MAX_COUNTEREXAMPLES}; the schema implies more)" if more else "")
+
+    @staticmethod
+    def _refusal_problem(rep: WireReply, path: str, model: Any) -> str:
+        """What is wrong with ``rep`` as the refusal of a counterexample at ``path``."""
+        if rep.ok:
+            return "accepted"
+        codes = {int(ErrorCode.INVALID_ARGUMENT)}
+        if _has_inf(model):  # an infinite number may be NON_FINITE (PROTOCOL.md §7)
+            codes.add(int(ErrorCode.NON_FINITE))
+        if _code(rep) not in codes:
+            return f"answered {_describe(rep)}"
+        if _field(rep) != path:
+            return f"details.field is {_field(rep)!r}"
+        return ""
+
     def rule_n1(self) -> str:
         if self.model is None or self.coupling is None:
             raise RuleSkippedError(
@@ -578,8 +775,10 @@ class _Kit:
                 pp.shape == (self.n_points,) and pp.dtype == np.float64,
                 f"point_positions must be float64 ({self.n_points},), got {pp.dtype}{pp.shape}",
             )
+        self.check_interface(rep, "configure")
         state = self.ping().get("state")
         expect(state == "CONFIGURED", f"state after configure is {state!r}")
+        self.configure_reply = rep
         self.configured = True
         return f"{self.n_points} coupling point(s)"
 
@@ -773,7 +972,63 @@ class _Kit:
                "(the second save kept the first one's state?)")
         rep = self.peer.call("restore", {"tag": "kit-never-saved"})
         self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
+        self.restore_exact = True
         return ""
+
+    def rule_q3(self) -> str:
+        self.need(self.running and self.configure_reply is not None, "a running session (N2)")
+        self.need_validate()
+        configured = self.configure_reply
+        assert configured is not None
+        if self.validate_reply is not None:
+            diff = _answer_differences(self.validate_reply, configured)
+            expect(not diff, "validate (Q1) and the configure that followed answered "
+                   "differently: " + "; ".join(diff))
+        before = self.ping()
+        reference = self._reference_step()
+        outs_before = self.peer.call("outputs")
+        expect(outs_before.ok, f"outputs refused: {_describe(outs_before)}")
+        other = _Peer(self.endpoint, self.timeout, self.context)
+        try:
+            for who, peer in (("a second peer", other), ("the owner", self.peer)):
+                rep = self.validate(self.model or {}, peer)
+                expect(_code(rep) != ErrorCode.BUSY,
+                       f"validate from {who} answered BUSY while a session is owned")
+                self.check_validate_result(rep, f"validate from {who}")
+                diff = _answer_differences(rep, configured)
+                expect(not diff, f"validate from {who} and configure answered differently: "
+                       + "; ".join(diff))
+        finally:
+            other.close()
+        after = self.ping()
+        expect(after == before, f"validate changed the session: ping answered {before} before, "
+               f"{after} after")
+        outs_after = self.peer.call("outputs")
+        expect(outs_after.ok, f"outputs after validate refused: {_describe(outs_after)}")
+        diff = _bitwise_differences(_bytes(outs_before.arrays), outs_after.arrays)
+        expect(not diff, f"the outputs op answers differently after validate in {diff}")
+        step, _ = self._step()
+        expect(step.ok, f"the owner's step after validate refused: {_describe(step)}")
+        self.t = float(step.result["t"])  # the session moved on, whatever the verdict
+        self.step_index += 1
+        if reference is not None:
+            diff = _bitwise_differences(reference, step.arrays)
+            expect(not diff, f"the step after validate differs bitwise in {diff} from the same "
+                   "step before it (validate changed the solver's state)")
+        return "" if reference is not None else "state and outputs compared (no exact rollback)"
+
+    def _reference_step(self) -> dict[str, bytes] | None:
+        """With exact rollback (R1 passed): the next step's outputs, the state then put back,
+        so that the same step after a validate can be compared bit for bit; else None."""
+        if not self.restore_exact:
+            return None
+        rep = self.peer.call("save", {"tag": "kit-q3"})
+        expect(rep.ok, f"save refused: {_describe(rep)}")
+        step, _ = self._step()
+        expect(step.ok, f"step refused: {_describe(step)}")
+        back = self.peer.call("restore", {"tag": "kit-q3"})
+        expect(back.ok and back.result.get("t") == self.t, f"restore: {_describe(back)}")
+        return _bytes(step.arrays)
 
     def _step_and_restore(self, tag: str, times: int, when: str) -> list[dict[str, bytes]]:
         """Step and restore ``tag`` ``times`` times; the output bytes of each step."""

@@ -11,8 +11,8 @@ else. Two implementations exist:
   monolithic comparisons, no sockets).
 
 Every method either returns a :class:`Reply` or raises a
-:class:`~railcosim.protocol.errors.CosimError` (``SetupError`` for hello/configure/
-initialize, ``RunError`` afterwards) naming the server, endpoint, op and the
+:class:`~railcosim.protocol.errors.CosimError` (``SetupError`` for hello/validate/
+configure/initialize, ``RunError`` afterwards) naming the server, endpoint, op and the
 current :attr:`Endpoint.macro_step`.
 
 ``step`` and every other op are also available split in two (``send`` then
@@ -90,6 +90,10 @@ class Endpoint(Protocol):
     macro_step: int | None
 
     def hello(self) -> Reply: ...
+
+    def validate(self, model: Mapping[str, Any], coupling: CouplingSpec | None = None) -> Reply:
+        """What configure would answer, changing nothing (protocol 1.2; PROTOCOL.md §5.10)."""
+        ...
 
     def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> Reply: ...
 

@@ -217,7 +217,7 @@ class CosimError(Exception):
 
 
 class SetupError(CosimError):
-    """Failure before the macro-step loop: handshake, configure, initialize."""
+    """Failure before the macro-step loop: handshake, validate, configure, initialize."""
 
 
 class RunError(CosimError):
@@ -252,7 +252,7 @@ class ServerUnreachable(SetupError):  # noqa: N818 (public contract name)
     """No reply to the handshake: down, wrong address, or CURVE authentication failed."""
 
 
-SETUP_OPS = frozenset({"hello", "configure", "initialize"})
+SETUP_OPS = frozenset({"hello", "validate", "configure", "initialize"})
 
 
 def remote_error(

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from .codec import PACKED_MINOR, PROTOCOL_VERSION
+from .codec import PACKED_MINOR, PROTOCOL_VERSION, VALIDATE_MINOR
 from .endpoint import Reply
-from .errors import SETUP_OPS, CosimError, RunError, SetupError
+from .errors import SETUP_OPS, CosimError, ErrorCode, RunError, SetupError
 from .signals import MAX_ORDER
 from .solver import CouplingSpec
 
@@ -52,6 +52,8 @@ class EndpointMethods:
     server_hello: Mapping[str, Any] | None = None
     #: Whether requests may carry packed arrays: set by :meth:`hello` (the server's minor).
     pack_arrays: bool = False
+    #: Whether the server takes ``validate``: set by :meth:`hello` (negotiated minor >= 2).
+    validates: bool = False
     client_name = "railcosim-master"
 
     # Provided by the transport class.
@@ -92,7 +94,35 @@ class EndpointMethods:
         self.server_hello = dict(reply.result)
         # Packed arrays (1.1) only to a server that negotiated them (PROTOCOL.md §4.1).
         self.pack_arrays = theirs[1] >= PACKED_MINOR
+        self.validates = theirs[1] >= VALIDATE_MINOR
         return reply
+
+    def validate(self, model: Mapping[str, Any], coupling: CouplingSpec | None = None) -> Reply:
+        """What ``configure(model, coupling)`` would answer, without configuring (PROTOCOL.md
+        §5.10): a scenario's model is checked before any session starts, also on a server
+        another master is using.
+
+        Sent only to a server whose hello negotiated 1.2 or later: to an older one (or before
+        hello) nothing is sent and a :class:`SetupError` is raised with ``code`` UNKNOWN_OP,
+        what such a server would have answered, so a caller handles "no pre-check available"
+        once: ``code`` UNKNOWN_OP, or UNSUPPORTED with ``details.field == "validate"`` from a
+        solver that implements no validation.
+        """
+        if not self.validates:
+            proto = (self.server_hello or {}).get("protocol")
+            why = "before hello" if proto is None else f"to a server that negotiated {proto}"
+            raise SetupError(
+                f"validate not sent {why}: it needs protocol "
+                f"{PROTOCOL_VERSION[0]}.{VALIDATE_MINOR} or later",
+                server=self.name,
+                endpoint=self.address,
+                op="validate",
+                code=ErrorCode.UNKNOWN_OP,
+            )
+        args: dict[str, Any] = {"model": dict(model)}
+        if coupling is not None:
+            args["coupling"] = coupling.to_wire()
+        return self.call("validate", args)
 
     def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> Reply:
         return self.call("configure", {"model": dict(model), "coupling": coupling.to_wire()})

@@ -5,10 +5,12 @@ reply, around a :class:`~railcosim.protocol.solver.Solver`. It owns everything t
 protocol promises independently of the transport (PROTOCOL.md §7-10):
 
 * decoding and validation through :mod:`railcosim.protocol.codec` (typed 1xx errors);
-* version check (200), unknown op (104), non-finite input arrays (402);
+* version check (200), unknown op (104: also an op newer than the request's
+  minor version, :data:`OP_MINOR`), non-finite input arrays (402);
 * session ownership: the peer that configured owns the session; another
   peer gets BUSY (302) unless the owner has been idle past ``idle_timeout``,
-  in which case the session is logged, finalized and dropped;
+  in which case the session is logged, finalized and dropped; hello, ping and
+  validate are answered to anyone (they change nothing);
 * request ids: a repeated id gets the cached reply (the solver is not called
   again), an older id gets STALE_ID (105);
 * the state machine (:data:`ALLOWED`), enforced here and not by each solver,
@@ -39,6 +41,7 @@ import numpy as np
 from .codec import (
     PACKED_MINOR,
     PROTOCOL_VERSION,
+    VALIDATE_MINOR,
     DecodeError,
     Frame,
     Limits,
@@ -61,11 +64,12 @@ from .errors import (
     Unsupported,
 )
 from .signals import MAX_ORDER, InputSignal
-from .solver import CouplingSpec, Solver
+from .solver import ConfigureResult, CouplingSpec, Solver
 
 __all__ = [
     "ALLOWED",
     "OPS",
+    "OP_MINOR",
     "BusyError",
     "InternalError",
     "Outcome",
@@ -88,12 +92,14 @@ class State(StrEnum):
 
 
 _ANY = frozenset(State)
+_AFTER_HELLO = _ANY - {State.NEW}
 
 #: op -> states in which it is allowed; anything else is WRONG_STATE (300).
 ALLOWED: dict[str, frozenset[State]] = {
     "hello": _ANY,
     "ping": _ANY,
     "shutdown": _ANY,
+    "validate": _AFTER_HELLO,
     "configure": frozenset({State.GREETED, State.CONFIGURED, State.FINALIZED}),
     "initialize": frozenset({State.CONFIGURED}),
     "step": frozenset({State.RUNNING}),
@@ -106,7 +112,11 @@ ALLOWED: dict[str, frozenset[State]] = {
 OPS: tuple[str, ...] = tuple(ALLOWED)
 
 #: Ops a peer that does not own the session may still send (they change nothing).
-_READ_ONLY_OPS = frozenset({"hello", "ping"})
+_READ_ONLY_OPS = frozenset({"hello", "ping", "validate"})
+
+#: Ops a later minor version added -> that minor: a request whose ``v`` is older gets
+#: UNKNOWN_OP, as from a server of its own version (PROTOCOL.md §12).
+OP_MINOR: dict[str, int] = {"validate": VALIDATE_MINOR}
 
 
 class VersionError(SolverError):
@@ -180,6 +190,21 @@ def _map_arg(args: Mapping[str, Any], name: str) -> dict[str, Any]:
     return v
 
 
+def _configure_reply(res: ConfigureResult) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Result and arrays of a configure (or validate) reply (PROTOCOL.md §5.2)."""
+    arrays = {}
+    if res.point_positions is not None:
+        arrays["point_positions"] = np.asarray(res.point_positions, dtype=np.float64)
+    result: dict[str, Any] = {
+        "n_points": int(res.n_points),
+        "outputs": {k: v.to_wire() for k, v in res.outputs.items()},
+        "info": dict(res.info),
+    }
+    if res.interface is not None:
+        result["interface"] = res.interface.to_wire()
+    return result, arrays
+
+
 class SolverRuntime:
     """Dispatch of requests to one :class:`Solver`, with the protocol's rules.
 
@@ -215,6 +240,7 @@ class SolverRuntime:
             str, Callable[[Request, bytes], tuple[dict[str, Any], Mapping[str, np.ndarray]]]
         ] = {
             "hello": self._op_hello,
+            "validate": self._op_validate,
             "configure": self._op_configure,
             "initialize": self._op_initialize,
             "step": self._op_step,
@@ -285,6 +311,11 @@ class SolverRuntime:
             )
         if req.op not in self._handlers:
             raise UnknownOpError(f"unknown op {req.op!r}; known: {sorted(self._handlers)}")
+        if req.version[1] < OP_MINOR.get(req.op, 0):
+            raise UnknownOpError(
+                f"op {req.op!r} is protocol {PROTOCOL_VERSION[0]}.{OP_MINOR[req.op]}; the "
+                f"request speaks {req.version[0]}.{req.version[1]}"
+            )
         check_finite(req.arrays)
         self._check_owner(req.op, peer)
 
@@ -448,15 +479,16 @@ class SolverRuntime:
         res = self.solver.configure(model, coupling)
         self.state = State.CONFIGURED
         self._session = _Session(owner=peer, last_seen=self._clock())
-        arrays = {}
-        if res.point_positions is not None:
-            arrays["point_positions"] = np.asarray(res.point_positions, dtype=np.float64)
-        result = {
-            "n_points": int(res.n_points),
-            "outputs": {k: v.to_wire() for k, v in res.outputs.items()},
-            "info": dict(res.info),
-        }
-        return result, arrays
+        return _configure_reply(res)
+
+    def _op_validate(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        # Neither the state, nor the session, nor its saved states are touched: any peer
+        # may check a model at any time after hello, also while another peer's session runs.
+        model = _map_arg(req.args, "model")
+        coupling = None
+        if req.args.get("coupling") is not None:
+            coupling = CouplingSpec.from_wire(_map_arg(req.args, "coupling"))
+        return _configure_reply(self.solver.validate(model, coupling))
 
     def _op_initialize(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
         t0 = _float_arg(req.args, "t0")

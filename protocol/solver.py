@@ -36,6 +36,7 @@ __all__ = [
     "Capabilities",
     "ConfigureResult",
     "CouplingSpec",
+    "Interface",
     "OutputInfo",
     "Solver",
     "StepResult",
@@ -51,6 +52,8 @@ class Capabilities:
     ``coupling`` maps a coupling type ("x-t", "x-x") to the roles the solver
     can play in it ("upper" = owns the sleepers/vehicle side, "lower" = owns
     the ground). ``rollback`` is True when save/restore is exact.
+    ``model_schema``: the JSON Schema of the configure ``model`` map
+    (:mod:`railcosim.protocol.schema`), None when the solver publishes none.
     """
 
     name: str
@@ -60,9 +63,10 @@ class Capabilities:
     rollback: bool = True
     description: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
+    model_schema: Mapping[str, Any] | None = None
 
     def to_wire(self) -> dict[str, Any]:
-        return {
+        out = {
             "name": self.name,
             "version": self.version,
             "coupling": {k: list(v) for k, v in self.coupling.items()},
@@ -71,6 +75,88 @@ class Capabilities:
             "description": self.description,
             "extra": dict(self.extra),
         }
+        if self.model_schema is not None:
+            out["model_schema"] = dict(self.model_schema)
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Interface:
+    """The coupling points as the upper solver declares them and the lower one receives
+    them (PROTOCOL.md §5.2): what the two sides must agree on, said once.
+
+    ``coordinates`` (n_points, 3), m: x along the track (0 at the middle point), y from
+    the track centre line, z up (0 at the ground surface). ``kind``: what each point is
+    ("sleeper"). ``spacing`` (m): the pitch along x when the points are equally spaced,
+    else None. ``element``: the coupling element at every point (``stiffness`` N/m,
+    ``damping`` N s/m), which a lower solver that owns its own copy of it (X-X) uses.
+    """
+
+    coordinates: np.ndarray
+    kind: str = "point"
+    spacing: float | None = None
+    element: Mapping[str, float] = field(default_factory=dict)
+
+    def __eq__(self, other: object) -> bool:  # the coordinates are an array
+        return (isinstance(other, Interface) and self.kind == other.kind
+                and self.spacing == other.spacing and dict(self.element) == dict(other.element)
+                and np.array_equal(self.coordinates, other.coordinates))
+
+    __hash__ = None  # type: ignore[assignment]  # mutable array inside: not hashable
+
+    @property
+    def n_points(self) -> int:
+        return int(self.coordinates.shape[0])
+
+    @property
+    def positions(self) -> np.ndarray:
+        """x of every point (m)."""
+        return self.coordinates[:, 0]
+
+    def to_wire(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "kind": self.kind,
+            "coordinates": [[float(c) for c in row] for row in self.coordinates],
+            "element": {k: float(v) for k, v in self.element.items()},
+        }
+        if self.spacing is not None:
+            out["spacing"] = float(self.spacing)
+        return out
+
+    @classmethod
+    def from_wire(cls, d: Any, path: str = "coupling.interface") -> Interface:
+        if not isinstance(d, Mapping):
+            raise InvalidArgument(path, f"must be a map, got {type(d).__name__}")
+        unknown = sorted(set(d) - {"kind", "coordinates", "spacing", "element"})
+        if unknown:
+            raise InvalidArgument(f"{path}.{unknown[0]}",
+                                  "unknown key; known: ['coordinates', 'element', 'kind', "
+                                  "'spacing']")
+        rows = d.get("coordinates")
+        if not (isinstance(rows, list) and rows and all(
+                isinstance(r, list) and len(r) == 3 and all(
+                    isinstance(c, int | float) and not isinstance(c, bool) for c in r)
+                for r in rows)):
+            raise InvalidArgument(f"{path}.coordinates",
+                                  "must be a non-empty list of [x, y, z] numbers (m)")
+        coords = np.array(rows, dtype=np.float64)
+        if not all_finite(coords):
+            raise NonFinite(f"{path}.coordinates", "contains NaN or infinity")
+        kind = d.get("kind", "point")
+        if not isinstance(kind, str):
+            raise InvalidArgument(f"{path}.kind", f"must be a string, got {kind!r}")
+        spacing = d.get("spacing")
+        if spacing is not None and (isinstance(spacing, bool) or not isinstance(
+                spacing, int | float) or not (math.isfinite(spacing) and spacing > 0)):
+            raise InvalidArgument(f"{path}.spacing", f"must be a number > 0 m, got {spacing!r}")
+        element = d.get("element", {})
+        if not isinstance(element, Mapping):
+            raise InvalidArgument(f"{path}.element", f"must be a map, got {element!r}")
+        for k, v in element.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise InvalidArgument(f"{path}.element.{k}", f"must be a finite number, got {v!r}")
+        return cls(coords, kind, None if spacing is None else float(spacing),
+                   {str(k): float(v) for k, v in element.items()})
 
 
 @dataclass(frozen=True)
@@ -81,6 +167,8 @@ class CouplingSpec:
     it must return every step (initialize and step replies); ``input_order``:
     the polynomial order of the inputs (0 = ZOH). ``n_points`` is None when the
     solver derives the number of coupling points from its own model.
+    ``interface``: the coupling points the other side declared (the lower solver
+    receives the upper's), None when there are none to pass on.
     """
 
     type: str
@@ -89,9 +177,10 @@ class CouplingSpec:
     outputs: tuple[str, ...]
     input_order: int = 0
     n_points: int | None = None
+    interface: Interface | None = None
 
     def to_wire(self) -> dict[str, Any]:
-        return {
+        out = {
             "type": self.type,
             "role": self.role,
             "inputs": list(self.inputs),
@@ -99,6 +188,9 @@ class CouplingSpec:
             "input_order": self.input_order,
             "n_points": self.n_points,
         }
+        if self.interface is not None:
+            out["interface"] = self.interface.to_wire()
+        return out
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> CouplingSpec:
@@ -131,6 +223,8 @@ class CouplingSpec:
                 outputs=tuple(str(x) for x in d["outputs"]),
                 input_order=int(d.get("input_order", 0)),
                 n_points=None if d.get("n_points") is None else int(d["n_points"]),
+                interface=(None if d.get("interface") is None
+                           else Interface.from_wire(d["interface"])),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise InvalidArgument("coupling", f"malformed coupling description: {exc!r}") from exc
@@ -156,13 +250,16 @@ class ConfigureResult:
     abscissa along the track (m), so the master can check both sides agree;
     ``outputs``: every output array the solver will return (coupling variables
     and monitored ones); ``info``: free-form facts for the results metadata
-    (DOF count, static-equilibrium statement, microstep, ...).
+    (DOF count, static-equilibrium statement, microstep, ...); ``interface``:
+    the coupling points this solver declares (an upper solver does, so the lower
+    one can build its side of the interface from them), or None.
     """
 
     n_points: int
     outputs: Mapping[str, OutputInfo]
     point_positions: np.ndarray | None = None
     info: Mapping[str, Any] = field(default_factory=dict)
+    interface: Interface | None = None
 
 
 @dataclass
@@ -227,6 +324,15 @@ class Solver(ABC):
        still be sending it).
     9. ``_finalize_impl()`` returns a small summary mapping (counters, totals)
        and releases large buffers.
+    10. ``_validate_impl(model, coupling)`` checks a model (and, when not None,
+       the coupling) exactly as ``_configure_impl`` does — the same errors with
+       the same dotted fields — and returns what configure would (points,
+       outputs, interface, info), without building the model's heavy parts and
+       without changing the solver: a master checks a scenario with it before
+       any session starts, even while another peer's session runs. Publish the
+       model's JSON Schema as ``Capabilities.model_schema``
+       (:mod:`railcosim.protocol.schema`); the conformance kit holds the two
+       against each other. Optional: without it ``validate`` is UNSUPPORTED.
     """
 
     #: Set by subclasses, or override the property.
@@ -250,6 +356,31 @@ class Solver(ABC):
     # ---- public bookkeeping methods (called by the runtime) -------------------
 
     def configure(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        self._check_coupling(coupling)
+        result = self._configure_impl(model, coupling)
+        self._check_result(result, coupling)
+        self.coupling = coupling
+        self.config = result
+        # What every step's inputs must look like, computed once (the per-step check compares).
+        self._input_shapes = {v: variable_shape(v, result.n_points) for v in coupling.inputs}
+        self.time = None
+        self.last_outputs = {}
+        self._reset_counters()
+        return result
+
+    def validate(self, model: Mapping[str, Any],
+                 coupling: CouplingSpec | None = None) -> ConfigureResult:
+        """Check ``model`` (and ``coupling`` when given) as :meth:`configure` would and say
+        what configure would answer, changing nothing (rule 10)."""
+        if coupling is not None:
+            self._check_coupling(coupling)
+        result = self._validate_impl(model, coupling)
+        if coupling is not None:
+            self._check_result(result, coupling)
+        return result
+
+    def _check_coupling(self, coupling: CouplingSpec) -> None:
+        """The coupling against the declared capabilities and the variable catalogue."""
         caps = self.capabilities
         roles = caps.coupling.get(coupling.type)
         if roles is None:
@@ -274,7 +405,8 @@ class Solver(ABC):
                 raise InvalidArgument(
                     "coupling", f"unknown coupling variable {name!r}; known: {sorted(VARIABLES)}"
                 )
-        result = self._configure_impl(model, coupling)
+
+    def _check_result(self, result: ConfigureResult, coupling: CouplingSpec) -> None:
         missing = [n for n in coupling.outputs if n not in result.outputs]
         if missing:
             raise SolverFailure(f"solver does not provide required outputs {missing}")
@@ -283,14 +415,6 @@ class Solver(ABC):
                 "coupling.n_points",
                 f"master expects {coupling.n_points} coupling points, model has {result.n_points}",
             )
-        self.coupling = coupling
-        self.config = result
-        # What every step's inputs must look like, computed once (the per-step check compares).
-        self._input_shapes = {v: variable_shape(v, result.n_points) for v in coupling.inputs}
-        self.time = None
-        self.last_outputs = {}
-        self._reset_counters()
-        return result
 
     def initialize(self, t0: float) -> dict[str, np.ndarray]:
         self._require_configured("initialize")
@@ -366,6 +490,11 @@ class Solver(ABC):
     def _configure_impl(
         self, model: Mapping[str, Any], coupling: CouplingSpec
     ) -> ConfigureResult: ...
+
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        raise Unsupported("validate", f"{type(self).__name__} does not implement validate")
 
     @abstractmethod
     def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]: ...

@@ -7,17 +7,20 @@ failure the kit reports can only come from that rule.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import msgpack
-from proto_decay import DecaySolver
+from proto_decay import DECAY_SCHEMA, DecayModel, DecaySolver
+from railcosim.protocol import schema
 from railcosim.protocol.codec import Limits, Request
-from railcosim.protocol.runtime import Outcome, SolverRuntime
+from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.runtime import Outcome, SolverRuntime, State, _Session
 from railcosim.protocol.server import SolverServer
-from railcosim.protocol.solver import Solver
+from railcosim.protocol.solver import ConfigureResult, CouplingSpec, Solver
 
 
 class NoStateCheckRuntime(SolverRuntime):
@@ -72,6 +75,98 @@ class OneZeroRuntime(SolverRuntime):
     def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
         result, arrays = super()._op_hello(req, peer)
         return {**result, "protocol": [1, 0]}, arrays
+
+
+class ValidateConfiguresRuntime(SolverRuntime):
+    """Takes a validate in GREETED for a configure: the server moves to CONFIGURED and the
+    validating peer owns a session it never asked for."""
+
+    def _op_validate(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        out = super()._op_validate(req, peer)
+        if self.state is State.GREETED:
+            self.state = State.CONFIGURED
+            self._session = _Session(owner=peer, last_seen=self._clock())
+        return out
+
+
+class BusyValidateRuntime(SolverRuntime):
+    """Guards validate like configure: a second peer gets BUSY while a session is owned."""
+
+    def _check_owner(self, op: str, peer: bytes) -> None:
+        super()._check_owner("configure" if op == "validate" else op, peer)
+
+
+class ValidateResetsSolver(DecaySolver):
+    """Validates by building the model in place: a running session's points go back to x0."""
+
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        return self._configure_impl(model, coupling) if coupling else super()._validate_impl(
+            model, coupling)
+
+
+class ZeroRateSolver(DecaySolver):
+    """Its schema says rate > 0 (exclusiveMinimum 0), its checks take rate = 0."""
+
+    @staticmethod
+    def _rate_ok(a: float) -> bool:
+        return 0.0 <= a < 1e6
+
+
+class ParentFieldSolver(DecaySolver):
+    """Refuses a bad rate naming the model (``model``), not the parameter (``model.rate``)."""
+
+    def _parse(self, model: Mapping[str, Any]) -> DecayModel:
+        try:
+            return super()._parse(model)
+        except InvalidArgument as exc:
+            if exc.field == "model.rate":
+                raise InvalidArgument("model", exc.message) from None
+            raise
+
+
+class UnknownKeyFieldSolver(DecaySolver):
+    """Refuses an unknown model key naming ``model``, not the key."""
+
+    def _parse(self, model: Mapping[str, Any]) -> DecayModel:
+        unknown = sorted(set(model) - set(DECAY_SCHEMA["properties"]))
+        if unknown:
+            raise InvalidArgument("model", f"unknown key {unknown[0]!r}")
+        return super()._parse(model)
+
+
+class SchemaRefusesExampleSolver(DecaySolver):
+    """Publishes a schema whose rate bound (<= 1/s) the advertised example (2/s) breaks."""
+
+    CAPABILITIES = dataclasses.replace(
+        DecaySolver.CAPABILITIES,
+        model_schema={**DECAY_SCHEMA, "properties": {
+            **DECAY_SCHEMA["properties"], "rate": schema.number(unit="1/s", maximum=1.0)}},
+    )
+
+
+class NoValidateSolver(DecaySolver):
+    """Not broken: implements no validate (UNSUPPORTED) and publishes no schema."""
+
+    CAPABILITIES = dataclasses.replace(DecaySolver.CAPABILITIES, model_schema=None)
+
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        return Solver._validate_impl(self, model, coupling)
+
+
+class OneOneRuntime(SolverRuntime):
+    """Not broken: a server of protocol 1.1 (negotiates at most 1.1, knows no validate)."""
+
+    def __init__(self, *args: Any, **kw: Any):
+        super().__init__(*args, **kw)
+        del self._handlers["validate"]
+
+    def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        result, arrays = super()._op_hello(req, peer)
+        return {**result, "protocol": [1, min(1, result["protocol"][1])]}, arrays
 
 
 class InexactRestoreSolver(DecaySolver):

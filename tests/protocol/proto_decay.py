@@ -12,7 +12,10 @@ u(t+s) = c0 + c1 s + c2 s^2 on one macro step the exact solution is
 (P is the polynomial particular solution: P' = -a P + u). Output
 ``ground_motion`` = [x, dx/dt] per point. Test hooks in the model:
 ``step_sleep`` (s) sleeps inside each step (deadlines, Jacobi overlap),
-``fail_at_step`` raises SolverFailure on that step (0-based).
+``fail_at_step`` raises SolverFailure on that step (0-based). The model's JSON
+Schema (:data:`DECAY_SCHEMA`) is published in hello and ``validate`` checks
+exactly what configure checks, so the conformance kit's validate and schema
+rules pass here and each broken variant (proto_broken.py) breaks one of them.
 
 Run as a server: ``python proto_decay.py [--bind ...] [--ready-file ...]``.
 """
@@ -22,9 +25,11 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from railcosim.protocol import schema
 from railcosim.protocol.errors import InvalidArgument, SolverFailure
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import (
@@ -45,7 +50,47 @@ CONFORMANCE_COUPLING = CouplingSpec(
     input_order=2,
 )
 
-_MODEL_KEYS = {"n_points", "rate", "x0", "step_sleep", "fail_at_step"}
+DECAY_SCHEMA = schema.obj(
+    {
+        "n_points": schema.integer("coupling points", minimum=1, maximum=10**6, default=1),
+        "rate": schema.number("decay rate a", unit="1/s", exclusive_minimum=0.0,
+                              exclusive_maximum=1e6, default=1.0),
+        "x0": schema.number("initial x of every point", unit="m", default=0.0),
+        "step_sleep": schema.number("sleep inside every step (test hook)", unit="s",
+                                    minimum=0.0, default=0.0),
+        "fail_at_step": schema.integer("0-based step that fails (test hook)", minimum=0),
+    },
+    "dx/dt = -a x + u per point",
+)
+_MODEL_KEYS = set(DECAY_SCHEMA["properties"])
+
+
+@dataclass(frozen=True)
+class DecayModel:
+    """The parsed model (every field checked as :data:`DECAY_SCHEMA` says)."""
+
+    n: int
+    a: float
+    x0: float
+    step_sleep: float
+    fail_at_step: int | None
+
+
+def _number(model: Mapping[str, Any], key: str, default: float) -> float:
+    v = model.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise InvalidArgument(f"model.{key}", f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _integer(model: Mapping[str, Any], key: str, lo: int, hi: float) -> int | None:
+    v = model.get(key)
+    if v is None and key not in model:
+        return None
+    if not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            and float(v).is_integer() and lo <= v <= hi):
+        raise InvalidArgument(f"model.{key}", f"must be an integer in {lo}..{hi:g}, got {v!r}")
+    return int(v)
 
 
 def exact_decay(x0: np.ndarray, a: float, coeffs: np.ndarray, s: float) -> np.ndarray:
@@ -66,6 +111,7 @@ class DecaySolver(Solver):
         input_orders=(0, 1, 2),
         rollback=True,
         description="dx/dt = -a x + u per point, exact (protocol test solver)",
+        model_schema=DECAY_SCHEMA,
         extra={
             "conformance": {
                 "model": CONFORMANCE_MODEL,
@@ -75,25 +121,36 @@ class DecaySolver(Solver):
         },
     )
 
-    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+    def _parse(self, model: Mapping[str, Any]) -> DecayModel:
+        """Every model check (configure and validate share it), each naming its field."""
         unknown = set(model) - _MODEL_KEYS
         if unknown:
             raise InvalidArgument(
                 f"model.{sorted(unknown)[0]}", f"unknown key; known {sorted(_MODEL_KEYS)}"
             )
-        n = model.get("n_points", 1)
-        if not isinstance(n, int) or not 1 <= n <= 10**6:
-            raise InvalidArgument("model.n_points", f"must be an integer in 1..1e6, got {n!r}")
-        a = model.get("rate", 1.0)
-        if not isinstance(a, int | float) or not 0.0 < a < 1e6:
+        n = _integer(model, "n_points", 1, 10**6)
+        a = _number(model, "rate", 1.0)
+        if not self._rate_ok(a):
             raise InvalidArgument("model.rate", f"must be in (0, 1e6) 1/s, got {a!r}")
-        self.n = n
-        self.a = float(a)
-        self.x0 = float(model.get("x0", 0.0))
-        self.step_sleep = float(model.get("step_sleep", 0.0))
-        self.fail_at_step = model.get("fail_at_step")
-        self.x = np.full(n, self.x0)
-        self.steps_taken = 0
+        sleep = _number(model, "step_sleep", 0.0)
+        if sleep < 0.0:
+            raise InvalidArgument("model.step_sleep", f"must be >= 0 s, got {sleep!r}")
+        return DecayModel(1 if n is None else n, a, _number(model, "x0", 0.0), sleep,
+                          _integer(model, "fail_at_step", 0, math.inf))
+
+    @staticmethod
+    def _rate_ok(a: float) -> bool:
+        return 0.0 < a < 1e6
+
+    def _result(self, m: DecayModel, coupling: CouplingSpec | None) -> ConfigureResult:
+        # A lower solver builds its side from the upper's points: here, one x per point.
+        iface = coupling.interface if coupling is not None else None
+        if iface is not None and iface.n_points != m.n:
+            raise InvalidArgument(
+                "coupling.interface.coordinates",
+                f"{iface.n_points} coupling points declared, the model has {m.n}",
+            )
+        n = m.n
         return ConfigureResult(
             n_points=n,
             outputs={
@@ -101,8 +158,25 @@ class DecaySolver(Solver):
                 "input_echo": OutputInfo((n,), "N", "the input u at t + H, echoed"),
             },
             point_positions=0.6 * np.arange(n),
-            info={"rate": self.a},
+            info={"rate": m.a},
         )
+
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        return self._result(self._parse(model), coupling)
+
+    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        m = self._parse(model)
+        result = self._result(m, coupling)
+        self.n = m.n
+        self.a = m.a
+        self.x0 = m.x0
+        self.step_sleep = m.step_sleep
+        self.fail_at_step = m.fail_at_step
+        self.x = np.full(m.n, self.x0)
+        self.steps_taken = 0
+        return result
 
     def _u(self, inputs: Mapping[str, InputSignal]) -> np.ndarray:
         sig = next(iter(inputs.values()))

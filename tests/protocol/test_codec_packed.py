@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from proto_broken import OneZeroRuntime
+from proto_broken import OneOneRuntime, OneZeroRuntime
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
 from railcosim.protocol.codec import (
     DTYPES,
@@ -173,7 +173,7 @@ class _Recording:
         return super().handle(frames, peer)  # type: ignore[misc]
 
 
-class _Recording11(_Recording, SolverRuntime):
+class _Recording11(_Recording, OneOneRuntime):
     pass
 
 

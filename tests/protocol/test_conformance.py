@@ -10,17 +10,27 @@ import pytest
 from click.testing import CliRunner
 from proto_broken import (
     AlwaysPacksRuntime,
+    BusyValidateRuntime,
     InexactRestoreSolver,
     NoOwnershipRuntime,
     NoReplyCacheRuntime,
     NoStateCheckRuntime,
+    NoValidateSolver,
+    OneOneRuntime,
     OneZeroRuntime,
     PackedUnawareRuntime,
+    ParentFieldSolver,
     ReorderingServer,
+    SchemaRefusesExampleSolver,
     StaleResaveSolver,
+    UnknownKeyFieldSolver,
+    ValidateConfiguresRuntime,
+    ValidateResetsSolver,
+    ZeroRateSolver,
     threaded_server,
 )
-from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver
+from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DECAY_SCHEMA, DecaySolver
+from railcosim.protocol import conformance
 from railcosim.protocol.conformance import RULES, check_command, report, run_checks
 from railcosim.protocol.solver import Capabilities
 from railcosim.protocol.testing import spawn_server
@@ -113,7 +123,8 @@ def test_inexact_restore_reason_names_the_output():
 class _Silent(DecaySolver):
     """Advertises no conformance payload."""
 
-    CAPABILITIES = Capabilities(name="silent", version="0", coupling={"x-t": ("lower",)})
+    CAPABILITIES = Capabilities(name="silent", version="0", coupling={"x-t": ("lower",)},
+                                model_schema=DECAY_SCHEMA)
 
 
 def test_payload_from_arguments_or_rules_skipped():
@@ -151,3 +162,72 @@ def test_unreachable_endpoint_fails_every_rule_quickly():
     results = run_checks("tcp://127.0.0.1:9", timeout=0.3)
     assert len(results) == len(RULES) and not any(r.passed for r in results)
     assert "no reply" in results[0].reason and "not run" in results[1].reason
+
+
+VALIDATE_RULES = ("Q1", "Q2", "M1", "Q3")
+
+
+@pytest.mark.parametrize(
+    ("solver", "runtime", "must_fail", "because"),
+    [
+        (DecaySolver, ValidateConfiguresRuntime, {"Q1"}, "validate changed the server"),
+        (DecaySolver, BusyValidateRuntime, {"Q3"}, "answered BUSY"),
+        (ValidateResetsSolver, None, {"Q3"}, "validate changed the solver's state"),
+        (ZeroRateSolver, None, {"M1"}, "model.rate (exclusiveMinimum 0.0): accepted"),
+        (ParentFieldSolver, None, {"M1"}, "details.field is 'model'"),
+        (UnknownKeyFieldSolver, None, {"Q2", "M1"}, "details.field is 'model'"),
+        (SchemaRefusesExampleSolver, None, {"M1"}, "does not conform to model_schema"),
+    ],
+    ids=["validate-configures", "validate-busy", "validate-resets-solver", "schema-too-strict",
+         "parent-field", "unknown-key-field", "schema-refuses-example"],
+)
+def test_kit_fails_a_broken_validate_or_schema_on_exactly_that_rule(
+        solver, runtime, must_fail, because):
+    kw = {} if runtime is None else {"runtime": runtime}
+    with threaded_server(solver(), **kw) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    failed = {rid for rid, r in results.items() if not r.passed}
+    assert failed == must_fail, [results[rid].line() for rid in failed | must_fail]
+    for rid in must_fail:
+        assert because in results[rid].reason, results[rid].line()
+    assert not any(r.skipped for r in results.values())
+
+
+def test_a_solver_without_validate_or_schema_passes_with_those_rules_skipped():
+    with threaded_server(NoValidateSolver()) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert all(r.passed for r in results.values()), [r.line() for r in results.values()]
+    skipped = {rid for rid, r in results.items() if r.skipped}
+    assert skipped == set(VALIDATE_RULES)
+    assert "UNSUPPORTED" in results["Q1"].reason and "UNSUPPORTED" in results["Q3"].reason
+    assert "no capabilities.model_schema" in results["M1"].reason
+
+
+def test_a_schema_without_validate_is_still_held_against_the_example():
+    class SchemaOnly(NoValidateSolver):
+        CAPABILITIES = DecaySolver.CAPABILITIES
+
+    with threaded_server(SchemaOnly()) as ep:
+        m1 = _by_id(run_checks(ep, timeout=2))["M1"]
+    assert m1.passed and m1.skipped and m1.reason.startswith("the example conforms; ")
+
+
+@pytest.mark.parametrize("runtime", [OneOneRuntime, OneZeroRuntime], ids=["1.1", "1.0"])
+def test_older_servers_pass_with_the_validate_rules_skipped(runtime):
+    with threaded_server(DecaySolver(), runtime=runtime) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert all(r.passed for r in results.values()), [r.line() for r in results.values()]
+    for rid in VALIDATE_RULES:
+        if rid != "M1":  # M1 first checks the example against the schema, needing no validate
+            assert results[rid].skipped and "no validate" in results[rid].reason, rid
+    assert results["M1"].skipped and "example conforms" in results["M1"].reason
+
+
+def test_counterexamples_are_capped_and_counted(monkeypatch):
+    with threaded_server(DecaySolver()) as ep:
+        full = _by_id(run_checks(ep, timeout=2))["M1"]
+    assert full.reason == "17 counterexamples refused"
+    monkeypatch.setattr(conformance, "MAX_COUNTEREXAMPLES", 5)
+    with threaded_server(ZeroRateSolver()) as ep:  # its flaw lies past the first 5
+        capped = _by_id(run_checks(ep, timeout=2))["M1"]
+    assert capped.passed and "5 counterexamples refused (the first 5;" in capped.reason

@@ -6,13 +6,15 @@ LocalEndpoint, so every rule is checked once, fast, in-process.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgpack
 import numpy as np
 import pytest
+from proto_broken import NoValidateSolver, OneOneRuntime
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DecaySolver, exact_decay
-from railcosim.protocol.codec import Limits, decode_reply, encode_request
+from railcosim.protocol.codec import PROTOCOL_VERSION, Limits, decode_reply, encode_request
 from railcosim.protocol.errors import (
     ErrorCode,
     NonFinite,
@@ -23,6 +25,7 @@ from railcosim.protocol.errors import (
 from railcosim.protocol.local import LocalEndpoint
 from railcosim.protocol.runtime import SolverRuntime, State
 from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import CouplingSpec, Interface
 from scipy.integrate import solve_ivp
 
 N = CONFORMANCE_MODEL["n_points"]
@@ -87,6 +90,7 @@ EXPECTED_ALLOWED = {
     "hello": "NEW GREETED CONFIGURED RUNNING FINALIZED",
     "ping": "NEW GREETED CONFIGURED RUNNING FINALIZED",
     "configure": "GREETED CONFIGURED FINALIZED",
+    "validate": "GREETED CONFIGURED RUNNING FINALIZED",
     "initialize": "CONFIGURED",
     "step": "RUNNING",
     "save": "RUNNING",
@@ -98,6 +102,7 @@ OP_ARGS = {
     "hello": ({"protocol": [1, 0]}, None),
     "ping": ({}, None),
     "configure": (_configure_args(), None),
+    "validate": (_configure_args(), None),
     "initialize": ({"t0": 0.0}, None),
     "step": ({"t": 0.0, "H": H, "order": 2}, _inputs()),
     "save": ({"tag": "a"}, None),
@@ -114,7 +119,7 @@ def test_state_machine_every_op_in_every_state(state, op):
     _to_state(raw, state)
     steps_before = raw.runtime.solver.counters["steps"]
     args, arrays = OP_ARGS[op]
-    rep = raw(op, args, arrays)
+    rep = raw(op, args, arrays, version=(1, 2))
     if state.value in EXPECTED_ALLOWED[op].split():
         # restore "a" in RUNNING has no saved tag: the only allowed op with a non-state error.
         if op == "restore":
@@ -247,12 +252,12 @@ def test_session_owner_busy_and_idle_drop(caplog):
 def test_version_rules():
     raw = Raw(SolverRuntime(DecaySolver()))
     rep = raw("hello", {"protocol": [2, 0]})
-    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 1]
+    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 2]
     rep = raw("ping", version=(2, 0))
     assert rep.error["code"] == ErrorCode.VERSION
     assert raw.runtime.state is State.NEW
     rep = raw("hello", {"protocol": [1, 7]}, version=(1, 7))  # newer minor: negotiated down
-    assert rep.ok and rep.result["protocol"] == [1, 1]
+    assert rep.ok and rep.result["protocol"] == [1, 2]
     rep = raw("hello", {"protocol": [1, 0]}, version=(1, 0))  # an older minor: it is theirs
     assert rep.ok and rep.result["protocol"] == [1, 0]
     caps = rep.result["capabilities"]
@@ -492,3 +497,180 @@ def test_inputs_are_checked_for_non_finite_values_once_by_the_runtime_and_by_han
     with pytest.raises(NonFinite, match=r"inputs\.ballast_force"):
         solver.step(H, H, {"ballast_force": hand})
     assert solver.time == pytest.approx(H) and len(seen) == 1  # nothing stepped
+
+
+# ---- validate (protocol 1.2) ------------------------------------------------------------
+
+V12 = (1, 2)
+COUPLING = CONFORMANCE_COUPLING.to_wire()
+
+
+def _validate(raw, model=None, coupling=COUPLING, **kw):
+    args = {"model": dict(CONFORMANCE_MODEL if model is None else model)}
+    if coupling is not None:
+        args["coupling"] = coupling
+    return raw("validate", args, version=V12, **kw)
+
+
+def _same_answer(a, b):
+    assert a.result == b.result
+    assert a.arrays.keys() == b.arrays.keys()
+    for name, arr in a.arrays.items():
+        assert arr.tobytes() == b.arrays[name].tobytes(), name
+
+
+def test_validate_answers_what_configure_answers_and_changes_nothing():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    checked = _validate(raw)
+    assert checked.ok, checked.error
+    assert checked.result["n_points"] == N and "ground_motion" in checked.result["outputs"]
+    assert raw.runtime.state is State.GREETED and raw.runtime.owner is None
+    assert raw.runtime.solver.config is None  # the solver was not configured
+    configured = raw("configure", _configure_args())
+    _same_answer(checked, configured)
+    # Without a coupling the model alone is checked: the same points here.
+    alone = _validate(raw, coupling=None)
+    assert alone.ok and alone.result["n_points"] == N
+
+
+def test_validate_in_a_running_session_leaves_it_bit_for_bit_as_it_was():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.RUNNING)
+    assert raw("step", {"t": 0.0, "H": H, "order": 2}, _inputs()).ok
+    assert raw("save", {"tag": "s"}).ok
+    reference = raw("step", {"t": H, "H": H, "order": 2}, _inputs(scale=0.3))
+    assert raw("restore", {"tag": "s"}).ok
+    counters = dict(raw.runtime.solver.counters)
+    for model in ({**CONFORMANCE_MODEL, "x0": 7.0, "n_points": 5}, {"rate": -1.0}):
+        _validate(raw, model)  # another model, valid or not: the session is untouched
+    assert raw.runtime.solver.counters == counters
+    assert raw("ping").result == {"state": "RUNNING", "t": pytest.approx(H)}
+    assert sorted(raw.runtime._session.saved) == ["s"]
+    again = raw("step", {"t": H, "H": H, "order": 2}, _inputs(scale=0.3))
+    assert again.arrays["ground_motion"].tobytes() == reference.arrays["ground_motion"].tobytes()
+
+
+def test_validate_is_answered_to_any_peer_and_never_takes_a_session_over():
+    now = [0.0]
+    rt = SolverRuntime(DecaySolver(), idle_timeout=10.0, clock=lambda: now[0])
+    a, b = Raw(rt, b"A"), Raw(rt, b"B")
+    _to_state(a, State.RUNNING)
+    assert b("configure", *OP_ARGS["configure"]).error["code"] == ErrorCode.BUSY
+    rep = _validate(b)
+    assert rep.ok, rep.error
+    now[0] = 100.0  # the owner idle past idle_timeout: validating still takes nothing over
+    assert _validate(b).ok and rt.owner == b"A" and rt.state is State.RUNNING
+    assert a("step", *OP_ARGS["step"]).ok
+
+
+@pytest.mark.parametrize(
+    ("model", "coupling", "code", "field"),
+    [
+        ({"rate": 0.0}, {}, ErrorCode.INVALID_ARGUMENT, "model.rate"),
+        ({"no_such_key": 1.0}, {}, ErrorCode.INVALID_ARGUMENT, "model.no_such_key"),
+        ({"n_points": True}, {}, ErrorCode.INVALID_ARGUMENT, "model.n_points"),
+        ({}, {"type": "y-y"}, ErrorCode.UNSUPPORTED, "coupling.type"),
+        ({}, {"role": "upper"}, ErrorCode.UNSUPPORTED, "coupling.role"),
+        ({}, {"n_points": 4}, ErrorCode.INVALID_ARGUMENT, "coupling.n_points"),
+        ({}, {"outputs": []}, ErrorCode.INVALID_ARGUMENT, "coupling.outputs"),
+        ({}, {"interface": {"coordinates": [[0.0, 0.0, 0.0]] * 2}},
+         ErrorCode.INVALID_ARGUMENT, "coupling.interface.coordinates"),
+        ({}, {"interface": {"coordinates": [[0.0, 0.0, 0.0]] * 3, "spacing": -1.0}},
+         ErrorCode.INVALID_ARGUMENT, "coupling.interface.spacing"),
+    ],
+)
+def test_validate_refuses_as_configure_does_and_a_refusal_changes_nothing(
+        model, coupling, code, field):
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.CONFIGURED)
+    args = ({**CONFORMANCE_MODEL, **model}, {**CONFORMANCE_COUPLING.to_wire(), **coupling})
+    rep = _validate(raw, *args)
+    assert rep.error["code"] == code and rep.error["details"]["field"] == field, rep.error
+    assert raw.runtime.state is State.CONFIGURED  # a failed configure would leave GREETED
+    configure = raw("configure", {"model": args[0], "coupling": args[1]})
+    assert configure.error["code"] == code and configure.error["details"]["field"] == field
+
+
+def test_validate_arguments_and_a_solver_without_validation():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    rep = raw("validate", {"coupling": CONFORMANCE_COUPLING.to_wire()}, version=V12)
+    assert rep.error["details"]["field"] == "args.model"
+    rep = raw("validate", {"model": {}, "coupling": "x-t"}, version=V12)
+    assert rep.error["details"]["field"] == "args.coupling"
+    raw = Raw(SolverRuntime(NoValidateSolver()))
+    _to_state(raw, State.GREETED)
+    rep = _validate(raw)
+    assert rep.error["code"] == ErrorCode.UNSUPPORTED
+    assert rep.error["details"]["field"] == "validate"
+    assert raw("configure", _configure_args()).ok  # configure still checks the model
+
+
+def test_validate_is_an_op_of_protocol_1_2_and_recorded_like_every_op():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    for version in ((1, 0), (1, 1)):  # as a server of that version would answer
+        rep = raw("validate", _configure_args(), version=version, rid=50)
+        assert rep.error["code"] == ErrorCode.UNKNOWN_OP and "1.2" in rep.error["message"]
+    frames = raw.frames("validate", _configure_args(), rid=50, version=V12)  # id 50 unused
+    first, out1 = raw.send_frames(frames)
+    second, out2 = raw.send_frames(frames)
+    assert first.ok and second.ok and out2.replayed and not out1.replayed
+    assert raw("ping", rid=49).error["code"] == ErrorCode.STALE_ID
+
+
+def test_endpoint_validate_negotiates_and_raises_the_setup_family():
+    assert PROTOCOL_VERSION == (1, 2)
+    ep = LocalEndpoint(DecaySolver(), "decay-1")
+    with pytest.raises(SetupError, match="before hello") as info:
+        ep.validate(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    assert info.value.code == ErrorCode.UNKNOWN_OP and not isinstance(info.value, RemoteSetupError)
+    ep.hello()
+    assert ep.validates
+    rep = ep.validate(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    assert rep.op == "validate" and rep.result["n_points"] == N
+    assert ep.validate(CONFORMANCE_MODEL).result["n_points"] == N
+    with pytest.raises(RemoteSetupError) as info:
+        ep.validate({"rate": -1.0}, CONFORMANCE_COUPLING)
+    e = info.value
+    assert e.op == "validate" and e.server == "decay-1" and e.details["field"] == "model.rate"
+    assert ep.runtime.state is State.GREETED
+
+
+def test_endpoint_validate_is_not_sent_to_a_1_1_server():
+    ep = LocalEndpoint(DecaySolver())
+    ep.runtime = OneOneRuntime(DecaySolver(), idle_timeout=math.inf)
+    assert ep.hello().result["protocol"] == [1, 1]
+    assert ep.pack_arrays and not ep.validates
+    answered = ep.runtime._peers[b"local"].last_id
+    with pytest.raises(SetupError, match=r"negotiated \[1, 1\]") as info:
+        ep.validate(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    assert info.value.code == ErrorCode.UNKNOWN_OP  # what that server answers, below
+    assert ep.runtime._peers[b"local"].last_id == answered  # nothing was sent
+    rep = Raw(ep.runtime, b"raw")("validate", _configure_args(), version=V12)
+    assert rep.error["code"] == ErrorCode.UNKNOWN_OP
+
+
+def test_configure_and_validate_replies_carry_the_declared_interface():
+    declared = Interface(np.array([[-0.6, 0.0, 0.2], [0.0, 0.0, 0.2], [0.6, 0.0, 0.2]]),
+                         "sleeper", 0.6, {"stiffness": 1e8, "damping": 1e5})
+
+    class Declares(DecaySolver):
+        def _result(self, m, coupling):
+            return dataclasses.replace(super()._result(m, coupling), interface=declared)
+
+    raw = Raw(SolverRuntime(Declares()))
+    _to_state(raw, State.GREETED)
+    checked = _validate(raw)
+    configured = raw("configure", _configure_args())
+    assert checked.result["interface"] == configured.result["interface"] == declared.to_wire()
+    assert configured.result["interface"]["spacing"] == 0.6
+    # A lower solver gets it back as coupling.interface, unchanged.
+    spec = CouplingSpec.from_wire(
+        {**CONFORMANCE_COUPLING.to_wire(), "interface": configured.result["interface"]})
+    assert np.array_equal(spec.interface.coordinates, declared.coordinates)
+    assert spec.interface.element == declared.element and spec.interface.kind == "sleeper"
+    plain = Raw(SolverRuntime(DecaySolver()))
+    _to_state(plain, State.GREETED)
+    assert "interface" not in plain("configure", _configure_args()).result
