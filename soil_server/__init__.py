@@ -3,7 +3,9 @@
 One concept a file:
 
 =================  ===========================================================
-parameters.py      configure ``model`` mapping -> frozen dataclasses (presets)
+parameters.py      configure ``model`` mapping -> frozen dataclasses (presets),
+                   the sleepers and ballast from the upper's coupling interface
+schema.py          the ``model`` map's JSON Schema (``capabilities.model_schema``)
 mesh.py            structured box of 8-node hexahedra (element-size rule)
 element.py         trilinear hexahedron stiffness (sum-factorised) and mass
 assembly.py        element-by-element K (reference), per-node-type tables, CSR
@@ -11,7 +13,8 @@ kernels.py         numba kernels: matrix-free K*w, explicit update, CSR build
 boundary.py        symmetry planes, Lysmer-Kuhlemeyer dashpots
 rigid_surface.py   sleeper footprints tied to one vertical DOF each
 receivers.py       surface receivers (PPV line + mid-sleeper point)
-system.py          SoilSystem: the semi-discrete model, assembled M, C, K
+system.py          SoilGeometry (what validate builds), SoilSystem: the
+                   semi-discrete model, assembled M, C, K
 integrator.py      the integrators' common interface (Forcing, StepRecord)
 explicit.py        central differences, lumped mass, matrix-free (default)
 hht.py             HHT-alpha, factorised once

@@ -5,7 +5,8 @@ The configure ``model`` mapping of the soil server (SI units)::
     {"material":   {"E", "nu", "rho", "beta"} or a preset name ("soft", "medium", "hard"),
      "mesh":       {"element_size", "f_max", "elements_per_wavelength", "margin_x",
                     "half_width", "depth", "x_symmetry", "boundary", "memory_limit"},
-     "track":      {"n_coupling", "spacing", "footprint": {"length_x", "width_y"}},
+     "footprint":  {"length_x", "width_y"},
+     "track":      {"n_coupling", "spacing"}   (without a coupling interface only),
      "ballast":    {"k", "d"},
      "receivers":  {"distances", "x", "sample_every"},
      "integrator": {"kind": "explicit" | "hht", "safety", "alpha", "dt",
@@ -14,17 +15,32 @@ The configure ``model`` mapping of the soil server (SI units)::
 
 Every key is optional (defaults beside each class: the paper's Table 2/3 values
 and a mesh that lets PPV be read out to 20 m from the track); unknown keys are
-refused by name. Material presets are the paper's Table 3 soils.
+refused by name, and a value of the wrong type or out of range at its own dotted
+path (``model.receivers.distances[2]``), as :mod:`.schema` states. Material presets
+are the paper's Table 3 soils.
+
+The coupling-zone sleepers and the X-X ballast copy are shared with the upper solver.
+An upper that declares its coupling points (``coupling.interface``) says them once:
+:meth:`SoilParameters.from_mapping` then takes ``track.n_coupling`` and
+``track.spacing`` from the interface's points and ``ballast`` from its element, and
+refuses the model keys that would repeat them; without an interface (a master that
+does not pass one) the model keys say them, as before.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any
+from numbers import Real
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 from railcosim.protocol.errors import InvalidArgument
+
+if TYPE_CHECKING:
+    from railcosim.protocol.solver import Interface
 
 __all__ = [
     "PRESETS",
@@ -150,13 +166,15 @@ class MeshParameters:
     def __post_init__(self) -> None:
         h = self.element_size
         if h is not None:
-            hs = (h, h, h) if isinstance(h, int | float) else tuple(h)
-            if len(hs) != 3 or not all(
-                isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in hs
-            ):
+            hs = (h, h, h) if _is_number(h) else tuple(h) if isinstance(h, tuple | list) else ()
+            if len(hs) != 3 or (_is_number(h) and not (math.isfinite(h) and h > 0)):
                 raise InvalidArgument(
                     "model.mesh.element_size", f"must be > 0 m (one number or three), got {h!r}"
                 )
+            for i, v in enumerate(hs):
+                if not (_is_number(v) and math.isfinite(v) and v > 0):
+                    raise InvalidArgument(
+                        f"model.mesh.element_size[{i}]", f"must be a number > 0 m, got {v!r}")
             object.__setattr__(self, "element_size", tuple(float(v) for v in hs))
         _positive("model.mesh.f_max", self.f_max, allow_none=True)
         _positive("model.mesh.elements_per_wavelength", self.elements_per_wavelength)
@@ -198,8 +216,8 @@ class Footprint:
     width_y: float = 1.3
 
     def __post_init__(self) -> None:
-        _positive("model.track.footprint.length_x", self.length_x)
-        _positive("model.track.footprint.width_y", self.width_y)
+        _positive("model.footprint.length_x", self.length_x)
+        _positive("model.footprint.width_y", self.width_y)
 
 
 @dataclass(frozen=True)
@@ -214,7 +232,8 @@ class TrackParameters:
     footprint: Footprint = field(default_factory=Footprint)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.n_coupling, int) and self.n_coupling >= 1):
+        if isinstance(self.n_coupling, bool) or not (
+                isinstance(self.n_coupling, int) and self.n_coupling >= 1):
             raise InvalidArgument(
                 "model.track.n_coupling", f"must be an integer >= 1, got {self.n_coupling!r}"
             )
@@ -239,27 +258,38 @@ class BallastParameters:
             raise InvalidArgument("model.ballast.d", f"must be >= 0 Ns/m, got {self.d!r}")
 
 
+#: Default receiver line: every 1.2 m out to 19.2 m, on the nodes of the default mesh
+#: (h = 0.3 m) and of the paper's (hy = 0.6 m); a receiver must sit on a surface node.
+DEFAULT_DISTANCES = tuple(round(1.2 * i, 10) for i in range(17))
+
+
 @dataclass(frozen=True)
 class ReceiverParameters:
     """Surface receivers at (x, d, 0) for each distance d from the track centre line,
     plus the point under the mid-track sleeper; velocities sampled every
-    ``sample_every`` microsteps."""
+    ``sample_every`` microsteps. Every point must be a surface node of the mesh (the
+    solver refuses one that is not, rather than move it to the nearest node)."""
 
-    distances: tuple[float, ...] = tuple(float(d) for d in range(21))
+    distances: tuple[float, ...] = DEFAULT_DISTANCES
     x: float = 0.0
     sample_every: int = 1
 
     def __post_init__(self) -> None:
-        try:
-            ds = tuple(float(d) for d in self.distances)
-        except (TypeError, ValueError) as exc:
-            raise InvalidArgument("model.receivers.distances", f"must be numbers: {exc}") from exc
-        if not all(math.isfinite(d) and d >= 0.0 for d in ds):
-            raise InvalidArgument("model.receivers.distances", f"must be >= 0 m, got {ds!r}")
-        object.__setattr__(self, "distances", ds)
+        ds = self.distances
+        if isinstance(ds, np.ndarray):
+            ds = tuple(ds.tolist())
+        if not isinstance(ds, tuple | list):
+            raise InvalidArgument(
+                "model.receivers.distances", f"must be a list of distances (m), got {ds!r}")
+        for i, d in enumerate(ds):
+            if not (_is_number(d) and math.isfinite(d) and d >= 0.0):
+                raise InvalidArgument(
+                    f"model.receivers.distances[{i}]", f"must be a number >= 0 m, got {d!r}")
+        object.__setattr__(self, "distances", tuple(float(d) for d in ds))
         if not math.isfinite(self.x):
             raise InvalidArgument("model.receivers.x", f"must be finite, got {self.x!r}")
-        if not (isinstance(self.sample_every, int) and self.sample_every >= 1):
+        if isinstance(self.sample_every, bool) or not (
+                isinstance(self.sample_every, int) and self.sample_every >= 1):
             raise InvalidArgument(
                 "model.receivers.sample_every",
                 f"must be an integer >= 1, got {self.sample_every!r}",
@@ -320,7 +350,7 @@ class SnapshotParameters:
     directory: str = "soil_snapshots"
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.every, int) and self.every >= 0):
+        if isinstance(self.every, bool) or not (isinstance(self.every, int) and self.every >= 0):
             raise InvalidArgument(
                 "model.snapshots.every", f"must be an integer >= 0, got {self.every!r}"
             )
@@ -339,10 +369,23 @@ class SoilParameters:
     snapshots: SnapshotParameters = field(default_factory=SnapshotParameters)
 
     @classmethod
-    def from_mapping(cls, model: Mapping[str, Any] | None) -> SoilParameters:
-        """Parse the configure ``model`` mapping; unknown keys are refused by name."""
+    def from_mapping(cls, model: Mapping[str, Any] | None, interface: Interface | None = None,
+                     *, owns_ballast: bool = True) -> SoilParameters:
+        """Parse the configure ``model`` mapping; unknown keys are refused by name.
+
+        With ``interface`` (the upper solver's coupling points), the sleepers and the
+        ballast come from it (module doc); ``owns_ballast``: the soil holds its own copy
+        of the ballast element (X-X, and a parameter set built outside a coupling), so
+        the interface must give it in full."""
+        params = cls._parse(model)
+        if interface is None:
+            return params
+        return _with_interface(params, model or {}, interface, owns_ballast)
+
+    @classmethod
+    def _parse(cls, model: Mapping[str, Any] | None) -> SoilParameters:
         model = _as_mapping("model", model if model is not None else {})
-        _reject_unknown("model", model, {f.name for f in fields(cls)})
+        _reject_unknown("model", model, {f.name for f in fields(cls)} | {"footprint"})
         kw: dict[str, Any] = {}
         if "material" in model:
             mat = model["material"]
@@ -356,10 +399,11 @@ class SoilParameters:
                 kw["material"] = _build(Material, mat, "model.material")
         if "mesh" in model:
             kw["mesh"] = _build(MeshParameters, model["mesh"], "model.mesh")
-        if "track" in model:
-            track = dict(_as_mapping("model.track", model["track"]))
-            if "footprint" in track:
-                track["footprint"] = _build(Footprint, track["footprint"], "model.track.footprint")
+        track = dict(_as_mapping("model.track", model["track"])) if "track" in model else {}
+        _reject_unknown("model.track", track, {"n_coupling", "spacing"})
+        if "footprint" in model:
+            track["footprint"] = _build(Footprint, model["footprint"], "model.footprint")
+        if track:
             kw["track"] = _build(TrackParameters, track, "model.track")
         for name, klass in (
             ("ballast", BallastParameters),
@@ -372,14 +416,101 @@ class SoilParameters:
         return cls(**kw)
 
 
+# ---- the upper solver's coupling interface -----------------------------------------
+
+#: How far (m) an interface point may lie from where this soil puts its sleeper.
+INTERFACE_TOLERANCE = 1e-9
+_REPEATED = "given by the coupling interface; do not repeat it"
+_SUPPORTED = ("this soil takes equally spaced points on y = 0, z = 0, centred on x = 0: "
+              "x_i = (i - (n - 1)/2) * spacing")
+
+
+def _with_interface(params: SoilParameters, model: Mapping[str, Any], interface: Interface,
+                    owns_ballast: bool) -> SoilParameters:
+    """``params`` with the sleepers and the ballast of ``interface``; the model keys that
+    would say them again are refused. The track keeps the model's footprint (the soil's
+    own modelling choice) and holds exactly the interface's count and spacing, so the
+    mesh and the rigid surfaces are those of the same sleepers given by the model."""
+    track = model.get("track") or {}
+    for key in ("n_coupling", "spacing"):
+        if key in track:
+            raise InvalidArgument(f"model.track.{key}", _REPEATED)
+    if "ballast" in model:
+        raise InvalidArgument("model.ballast", _REPEATED)
+    n, spacing = _interface_points(interface)
+    ballast = _interface_ballast(interface.element, owns_ballast)
+    return dataclasses.replace(
+        params,
+        track=TrackParameters(n_coupling=n, spacing=spacing, footprint=params.track.footprint),
+        ballast=ballast,
+    )
+
+
+def _interface_points(interface: Interface) -> tuple[int, float]:
+    """(n_coupling, spacing) of the interface's points, refused unless this soil can build
+    its sleepers exactly there."""
+    path = "coupling.interface"
+    spacing = interface.spacing
+    if spacing is None:
+        raise InvalidArgument(f"{path}.spacing", f"required: {_SUPPORTED}; give the spacing (m)")
+    if not (_is_number(spacing) and math.isfinite(spacing) and spacing > 0.0):
+        raise InvalidArgument(f"{path}.spacing", f"must be a number > 0 m, got {spacing!r}")
+    spacing = float(spacing)
+    c = np.asarray(interface.coordinates, dtype=np.float64)
+    if c.ndim != 2 or c.shape[0] < 1 or c.shape[1] != 3 or not np.isfinite(c).all():
+        raise InvalidArgument(f"{path}.coordinates",
+                              f"must be n >= 1 finite points (x, y, z) in m, got shape {c.shape}")
+    n = int(c.shape[0])
+    want = (np.arange(n) - (n - 1) / 2.0) * spacing
+    off = np.abs(c - np.column_stack([want, np.zeros(n), np.zeros(n)])).max(axis=1)
+    bad = np.nonzero(off > INTERFACE_TOLERANCE)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise InvalidArgument(
+            f"{path}.coordinates",
+            f"point {i} is at ({c[i, 0]:.12g}, {c[i, 1]:.12g}, {c[i, 2]:.12g}) m, expected "
+            f"({want[i]:.12g}, 0, 0) m to within {INTERFACE_TOLERANCE:g} m: {_SUPPORTED} "
+            f"(n = {n}, spacing = {spacing:g} m)")
+    return n, spacing
+
+
+def _interface_ballast(element: Mapping[str, Any], owns_ballast: bool) -> BallastParameters:
+    """The ballast spring-damper of the interface's element: this soil's own copy in X-X
+    (it must then be given in full), reported only otherwise."""
+    path = "coupling.interface.element"
+    keys = {"stiffness": ("k", "N/m"), "damping": ("d", "N s/m")}
+    if owns_ballast:
+        unknown = sorted(str(k) for k in element if k not in keys)
+        if unknown:
+            raise InvalidArgument(
+                f"{path}.{unknown[0]}", "this soil's copy of the coupling element is a linear "
+                f"spring-damper; known: {sorted(keys)}")
+    kw: dict[str, float] = {}
+    for key, (name, unit) in keys.items():
+        if key not in element:
+            if owns_ballast:
+                raise InvalidArgument(f"{path}.{key}", "required: the soil holds its own copy "
+                                      f"of the coupling element ({unit})")
+            continue
+        v = element[key]
+        if not (_is_number(v) and math.isfinite(v) and v >= 0.0):
+            raise InvalidArgument(f"{path}.{key}", f"must be a number >= 0 {unit}, got {v!r}")
+        kw[name] = float(v)
+    return BallastParameters(**kw)
+
+
 # ---- helpers ----------------------------------------------------------------------
+
+
+def _is_number(value: Any) -> bool:
+    """A real number, not a boolean (True is an int in Python, never a number on the wire)."""
+    return isinstance(value, Real) and not isinstance(value, bool | np.bool_)
 
 
 def _positive(name: str, value: float | None, *, allow_none: bool = False) -> None:
     if value is None and allow_none:
         return
-    if isinstance(value, bool) or not (
-            isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+    if not (_is_number(value) and math.isfinite(value) and value > 0.0):
         raise InvalidArgument(name, f"must be a number > 0, got {value!r}")
 
 
@@ -403,27 +534,38 @@ def _build(klass: type, value: Any, path: str) -> Any:
     known = {f.name for f in fields(klass)}
     _reject_unknown(path, mapping, known)
     kw = {}
+    defaults = klass()
     for f in fields(klass):
         if f.name not in mapping:
             continue
         v = mapping[f.name]
         if isinstance(v, list):
             v = tuple(v)
-        default = getattr(klass(), f.name) if f.name != "footprint" else None
-        # Coerce ints given for float fields; refuse wrong kinds with the dotted name.
-        if isinstance(default, bool):
-            if not isinstance(v, bool):
-                raise InvalidArgument(f"{path}.{f.name}", f"must be true or false, got {v!r}")
-        elif isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-            v = float(v)
-        elif isinstance(default, int) and isinstance(v, float) and v.is_integer():
-            v = int(v)
-        if isinstance(default, str) and not isinstance(v, str):
-            raise InvalidArgument(f"{path}.{f.name}", f"must be a string, got {v!r}")
-        kw[f.name] = v
+        default = getattr(defaults, f.name) if f.name != "footprint" else None
+        kw[f.name] = _coerce(f"{path}.{f.name}", default, v)
     try:
         return klass(**kw)
     except InvalidArgument:
         raise
     except (TypeError, ValueError) as exc:
         raise InvalidArgument(path, f"invalid value: {exc}") from exc
+
+
+def _coerce(path: str, default: Any, v: Any) -> Any:
+    """``v`` as the kind of ``default`` (int given for a float, 2.0 for an int), or refused
+    with its dotted path; fields whose default is None check themselves."""
+    if isinstance(default, bool):
+        if not isinstance(v, bool):
+            raise InvalidArgument(path, f"must be true or false, got {v!r}")
+    elif isinstance(default, float):
+        if not _is_number(v):
+            raise InvalidArgument(path, f"must be a number, got {v!r}")
+        v = float(v)
+    elif isinstance(default, int):
+        if isinstance(v, float) and v.is_integer():
+            v = int(v)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InvalidArgument(path, f"must be an integer, got {v!r}")
+    elif isinstance(default, str) and not isinstance(v, str):
+        raise InvalidArgument(path, f"must be a string, got {v!r}")
+    return v

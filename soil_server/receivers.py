@@ -7,6 +7,10 @@ the mid-track sleeper's rigid surface. Their three velocity components are
 recorded every ``sample_every`` microsteps and returned with each step as
 ``receiver_velocity`` (n_samples, n_receivers, 3) with ``receiver_times``
 (n_samples,), for PPV = max |v_z| (paper Eq. 6b) or max ||v|| (Eq. 6a).
+
+The solver takes receivers only where they are asked for: :func:`check_on_nodes`
+refuses a point that is not a surface node (the snap would record another place
+under the asked point's name).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from railcosim.protocol.errors import InvalidArgument
 from .mesh import BoxMesh
 from .parameters import ReceiverParameters
 
-__all__ = ["Receivers", "build_receivers"]
+__all__ = ["Receivers", "build_receivers", "check_on_nodes"]
 
 
 @dataclass(frozen=True)
@@ -63,3 +67,27 @@ def build_receivers(mesh: BoxMesh, p: ReceiverParameters, x_mid: float) -> Recei
     coords = np.asarray(coords)
     dofs = nodes_a[:, None] + mesh.n_nodes * np.arange(3)[None, :]
     return Receivers(names, coords, nodes_a, np.ascontiguousarray(dofs))
+
+
+def check_on_nodes(receivers: Receivers, p: ReceiverParameters, mesh: BoxMesh) -> None:
+    """Refuse a receiver of the line that :func:`build_receivers` moved to another node
+    than the point asked for (beyond 1e-6 h). One exactly on a node is left as it is, so
+    the receivers, and every result, of a model that passes are unchanged."""
+    h = mesh.h
+    tol = 1e-6 * min(h)
+    if not p.distances:  # no line: only the mid-sleeper point, a node by construction
+        return
+    x_node = float(receivers.positions[0][0])
+    if abs(x_node - p.x) > tol:
+        raise InvalidArgument(
+            "model.receivers.x",
+            f"{p.x:g} m is not on the soil mesh (nearest node at x = {x_node:g} m); "
+            f"use a multiple of hx = {h[0]:g} m",
+        )
+    for d, pos in zip(p.distances, receivers.positions, strict=False):
+        if abs(float(pos[1]) - d) > tol:
+            raise InvalidArgument(
+                "model.receivers.distances",
+                f"{d:g} m is not on the soil mesh (nearest node at {float(pos[1]):g} m); "
+                f"use multiples of hy = {h[1]:g} m",
+            )

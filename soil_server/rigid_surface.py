@@ -52,7 +52,7 @@ def build_rigid_surfaces(
     tol = 1e-6 * min(mesh.h)
     if wy > y_hi + tol:
         raise InvalidArgument(
-            "model.track.footprint.width_y",
+            "model.footprint.width_y",
             f"footprint reaches y = {wy} m, beyond the mesh half-width {y_hi} m",
         )
     xs = np.asarray(track.sleeper_positions())
@@ -66,7 +66,7 @@ def build_rigid_surfaces(
     for r, x in enumerate(xs):
         if x - b2 < lo_limit - tol or x + b2 > x_hi + tol:
             raise InvalidArgument(
-                "model.track.footprint",
+                "model.footprint",
                 f"footprint of coupling sleeper {r} spans x in [{x - b2:.6g}, {x + b2:.6g}] m, "
                 f"outside the mesh x in [{x_lo:.6g}, {x_hi:.6g}] m",
             )
@@ -74,7 +74,7 @@ def build_rigid_surfaces(
         jj = np.nonzero(ya <= wy + tol)[0]
         if ii.size == 0 or jj.size == 0:
             raise InvalidArgument(
-                "model.track.footprint",
+                "model.footprint",
                 f"footprint of sleeper {r} ({2 * b2:g} m x {wy:g} m) holds no mesh node at "
                 f"element size {mesh.h}; refine the mesh or enlarge the footprint",
             )
@@ -84,7 +84,7 @@ def build_rigid_surfaces(
     arr = np.asarray(nodes, dtype=np.int64)
     if np.unique(arr).size != arr.size:
         raise InvalidArgument(
-            "model.track.footprint",
+            "model.footprint",
             f"footprints of neighbouring sleepers share mesh nodes (length_x = {2 * b2:g} m, "
             f"spacing {track.spacing:g} m, hx = {mesh.h[0]:g} m)",
         )

@@ -15,6 +15,13 @@ Every step also returns ``receiver_velocity`` (n_samples, n_receivers, 3) and
 ``receiver_times`` (n_samples,) (see :mod:`railcosim.soil_server.receivers`); receiver
 names and positions are in configure's ``info``. The soil starts at rest: all
 quantities are the dynamic part relative to the static equilibrium of step 0.
+
+The coupling points: when the master passes the upper solver's ``coupling.interface``
+(configure and validate), the coupling-zone sleepers are its points and, in X-X, the
+soil's ballast copy its element (:mod:`railcosim.soil_server.parameters`); otherwise
+``model.track`` and ``model.ballast`` say them. ``validate`` checks a model as configure
+does, its geometry included (mesh, memory, footprints, receivers on surface nodes), and
+assembles nothing.
 """
 
 from __future__ import annotations
@@ -40,8 +47,10 @@ from .hht import HHTIntegrator
 from .integrator import Integrator
 from .mesh import achievable_frequency
 from .parameters import SoilParameters
+from .receivers import check_on_nodes
+from .schema import MODEL_SCHEMA
 from .snapshots import SurfaceSnapshots
-from .system import SoilSystem
+from .system import SoilGeometry, SoilSystem, build_geometry
 
 __all__ = ["INTEGRATORS", "SoilSolver"]
 
@@ -54,12 +63,20 @@ INTEGRATORS: dict[str, type[Integrator]] = {"explicit": ExplicitIntegrator, "hht
 _INPUTS = {"x-t": ("ballast_force",), "x-x": ("sleeper_motion",)}
 _OUTPUTS = {"x-t": ("ground_motion",), "x-x": ("ground_motion", "soil_ballast_force")}
 
-#: A small, quick model the conformance kit can configure (3 sleepers, ~1.3k DOF).
+#: A small, quick model the conformance kit can configure (3 sleepers, ~1.3k DOF), every
+#: key written out (defaults but the box) so the kit's schema check reaches every constraint.
 CONFORMANCE_MODEL: dict[str, Any] = {
     "material": "medium",
-    "mesh": {"element_size": 0.6, "margin_x": 1.2, "half_width": 2.4, "depth": 2.4},
-    "track": {"n_coupling": 3, "spacing": 0.6, "footprint": {"length_x": 0.3, "width_y": 1.3}},
-    "receivers": {"distances": [0.0, 1.2, 2.4]},
+    "mesh": {"element_size": 0.6, "f_max": None, "elements_per_wavelength": 10.0,
+             "margin_x": 1.2, "half_width": 2.4, "depth": 2.4, "x_symmetry": False,
+             "boundary": "absorbing", "memory_limit": None, "grade_below": None},
+    "track": {"n_coupling": 3, "spacing": 0.6},
+    "footprint": {"length_x": 0.3, "width_y": 1.3},
+    "ballast": {"k": 25.5e6, "d": 40e3},
+    "receivers": {"distances": [0.0, 1.2, 2.4], "x": 0.0, "sample_every": 1},
+    "integrator": {"kind": "explicit", "safety": 0.9, "alpha": -0.05, "dt": None,
+                   "linear_solver": "auto", "max_velocity": 100.0},
+    "snapshots": {"every": 0, "directory": "soil_snapshots"},
 }
 
 STATIC_STATEMENT = (
@@ -94,6 +111,89 @@ class _SleeperMotionInput:
         out += self.d * self.buf[:, 1]
 
 
+def _parse(model: Mapping[str, Any], coupling: CouplingSpec | None) -> SoilParameters:
+    """The coupling's variables checked, then the model parsed with the coupling's
+    interface (the upper's points), when there is one."""
+    if coupling is None:
+        return SoilParameters.from_mapping(model)
+    ctype = coupling.type
+    if tuple(coupling.inputs) != _INPUTS[ctype]:
+        raise InvalidArgument(
+            "coupling.inputs",
+            f"the soil (lower) in {ctype} takes inputs {list(_INPUTS[ctype])}, "
+            f"got {list(coupling.inputs)}",
+        )
+    extra_out = set(coupling.outputs) - set(_OUTPUTS[ctype])
+    if extra_out:
+        raise InvalidArgument(
+            "coupling.outputs",
+            f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, "
+            f"not {sorted(extra_out)}",
+        )
+    return SoilParameters.from_mapping(model, coupling.interface, owns_ballast=ctype == "x-x")
+
+
+def _geometry(params: SoilParameters) -> SoilGeometry:
+    """Mesh, footprints and receivers, every receiver on a surface node (the check that
+    configure and validate share)."""
+    geometry = build_geometry(params)
+    check_on_nodes(geometry.receivers, params.receivers, geometry.mesh)
+    return geometry
+
+
+def _outputs(n: int, n_receivers: int, ctype: str | None) -> dict[str, OutputInfo]:
+    outputs = {
+        "ground_motion": OutputInfo(
+            (n, 2), "m, m/s", "[q_g, dq_g/dt] of each rigid surface, positive upward"
+        ),
+        "receiver_velocity": OutputInfo(
+            (-1, n_receivers, 3), "m/s", "surface receiver velocities (vx, vy, vz) per sample"
+        ),
+        "receiver_times": OutputInfo((-1,), "s", "time of each receiver sample"),
+    }
+    if ctype == "x-x":
+        outputs["soil_ballast_force"] = OutputInfo(
+            (n,), "N", "the soil's own ballast force on the soil, positive downward"
+        )
+    return outputs
+
+
+def _info(params: SoilParameters, geometry: SoilGeometry, ctype: str | None) -> dict[str, Any]:
+    """The facts of configure's ``info`` beyond the geometry's that need no assembly."""
+    mat = params.material
+    return {
+        "dofs": geometry.mesh.n_dofs,
+        "achievable_frequency": achievable_frequency(
+            mat, geometry.mesh.h, params.mesh.elements_per_wavelength
+        ),
+        "elements_per_wavelength": params.mesh.elements_per_wavelength,
+        "material": {"E": mat.E, "nu": mat.nu, "rho": mat.rho, "beta": mat.beta,
+                     "c_s": mat.c_s, "c_p": mat.c_p},
+        "ballast": {"k": params.ballast.k, "d": params.ballast.d, "owned": ctype == "x-x"},
+        "static_equilibrium": STATIC_STATEMENT,
+        "warnings": _resolution_warnings(params),
+    }
+
+
+def _resolution_warnings(params: SoilParameters) -> list[str]:
+    mp = params.mesh
+    if mp.f_max is None or mp.element_size is None:
+        return []
+    f_ach = achievable_frequency(
+        params.material,
+        mp.element_size,  # type: ignore[arg-type]
+        mp.elements_per_wavelength,
+    )
+    if f_ach >= mp.f_max:
+        return []
+    return [
+        f"model.mesh.element_size {max(mp.element_size):g} m cannot resolve "  # type: ignore[arg-type]
+        f"f_max = {mp.f_max:g} Hz with {mp.elements_per_wavelength:g} elements per shear "
+        f"wavelength (c_s = {params.material.c_s:.4g} m/s): achievable frequency "
+        f"{f_ach:.4g} Hz"
+    ]
+
+
 class SoilSolver(Solver):
     """3D FE soil (structured hexahedra, absorbing boundary, rigid surfaces, receivers)."""
 
@@ -116,6 +216,7 @@ class SoilSolver(Solver):
                 "input_scale": {"ballast_force": 1e3},
             }
         },
+        model_schema=MODEL_SCHEMA,
     )
 
     def __init__(self) -> None:
@@ -130,26 +231,13 @@ class SoilSolver(Solver):
     # ---- configure -----------------------------------------------------------------
 
     def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
-        ctype = coupling.type
-        if tuple(coupling.inputs) != _INPUTS[ctype]:
-            raise InvalidArgument(
-                "coupling.inputs",
-                f"the soil (lower) in {ctype} takes inputs {list(_INPUTS[ctype])}, "
-                f"got {list(coupling.inputs)}",
-            )
-        extra_out = set(coupling.outputs) - set(_OUTPUTS[ctype])
-        if extra_out:
-            raise InvalidArgument(
-                "coupling.outputs",
-                f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, "
-                f"not {sorted(extra_out)}",
-            )
-        params = SoilParameters.from_mapping(model)
-        warnings = self._resolution_warnings(params)
+        params = _parse(model, coupling)
         # Drop the previous session's buffers before allocating the new ones.
         self.system = self.integrator = self.snapshots = None
-        system = SoilSystem(params)
+        geometry = _geometry(params)
+        system = SoilSystem(params, geometry)
         n = system.rigid.n
+        ctype = coupling.type
         if ctype == "x-x":
             k_x, d_x = np.full(n, params.ballast.k), np.full(n, params.ballast.d)
         else:
@@ -160,40 +248,9 @@ class SoilSolver(Solver):
                 system.mesh, params.snapshots.directory, params.snapshots.every
             )
         self.params, self.system, self.integrator, self._type = params, system, integrator, ctype
-        nrec = system.receivers.n
-        outputs = {
-            "ground_motion": OutputInfo(
-                (n, 2), "m, m/s", "[q_g, dq_g/dt] of each rigid surface, positive upward"
-            ),
-            "receiver_velocity": OutputInfo(
-                (-1, nrec, 3), "m/s", "surface receiver velocities (vx, vy, vz) per sample"
-            ),
-            "receiver_times": OutputInfo((-1,), "s", "time of each receiver sample"),
-        }
-        if ctype == "x-x":
-            outputs["soil_ballast_force"] = OutputInfo(
-                (n,), "N", "the soil's own ballast force on the soil, positive downward"
-            )
-        h = system.mesh.h
-        info: dict[str, Any] = {
-            **system.info(),
-            **integrator.info(),
-            "achievable_frequency": achievable_frequency(
-                params.material, h, params.mesh.elements_per_wavelength
-            ),
-            "elements_per_wavelength": params.mesh.elements_per_wavelength,
-            "material": {
-                "E": params.material.E,
-                "nu": params.material.nu,
-                "rho": params.material.rho,
-                "beta": params.material.beta,
-                "c_s": params.material.c_s,
-                "c_p": params.material.c_p,
-            },
-            "ballast": {"k": params.ballast.k, "d": params.ballast.d, "owned": ctype == "x-x"},
-            "static_equilibrium": STATIC_STATEMENT,
-            "warnings": warnings,
-        }
+        info = _info(params, geometry, ctype)
+        for msg in info["warnings"]:
+            log.warning(msg)
         log.info(
             "soil configured: %d DOF, %s microstep %.3g s",
             system.mesh.n_dofs,
@@ -201,29 +258,31 @@ class SoilSolver(Solver):
             integrator.dt,
         )
         return ConfigureResult(
-            n_points=n, outputs=outputs, point_positions=system.rigid.positions.copy(), info=info
+            n_points=n,
+            outputs=_outputs(n, system.receivers.n, ctype),
+            point_positions=system.rigid.positions.copy(),
+            info={**system.info(), **integrator.info(), **info},
         )
 
-    @staticmethod
-    def _resolution_warnings(params: SoilParameters) -> list[str]:
-        mp = params.mesh
-        if mp.f_max is None or mp.element_size is None:
-            return []
-        f_ach = achievable_frequency(
-            params.material,
-            mp.element_size,  # type: ignore[arg-type]
-            mp.elements_per_wavelength,
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        """What configure would answer for ``model`` (and ``coupling``, its interface
+        included), refused with the same errors: the model parsed and its geometry built
+        (mesh grid, memory estimate, footprints, receivers), nothing assembled or
+        allocated, the solver and any session it holds left as they were. The ``info``
+        is configure's but what needs the assembled system (rigid-surface masses,
+        microstep and stability bounds, threads); ``dofs`` is the DOF count."""
+        params = _parse(model, coupling)
+        geometry = _geometry(params)
+        ctype = None if coupling is None else coupling.type
+        n = geometry.rigid.n
+        return ConfigureResult(
+            n_points=n,
+            outputs=_outputs(n, geometry.receivers.n, ctype),
+            point_positions=geometry.rigid.positions.copy(),
+            info={**geometry.info(), **_info(params, geometry, ctype)},
         )
-        if f_ach >= mp.f_max:
-            return []
-        msg = (
-            f"model.mesh.element_size {max(mp.element_size):g} m cannot resolve "  # type: ignore[arg-type]
-            f"f_max = {mp.f_max:g} Hz with {mp.elements_per_wavelength:g} elements per shear "
-            f"wavelength (c_s = {params.material.c_s:.4g} m/s): achievable frequency "
-            f"{f_ach:.4g} Hz"
-        )
-        log.warning(msg)
-        return [msg]
 
     # ---- run -----------------------------------------------------------------------------
 

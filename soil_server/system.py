@@ -37,7 +37,7 @@ from .parameters import SoilParameters
 from .receivers import Receivers, build_receivers
 from .rigid_surface import RigidSurfaces, build_rigid_surfaces
 
-__all__ = ["ReducedMatrices", "SoilSystem", "memory_estimate"]
+__all__ = ["ReducedMatrices", "SoilGeometry", "SoilSystem", "build_geometry", "memory_estimate"]
 
 #: Explicit integrator: w, v, K*w, their rollback copies, power-iteration scratch (float64).
 EXPLICIT_BYTES_PER_DOF = 8 * 10
@@ -73,6 +73,63 @@ def memory_estimate(mesh: BoxMesh, kind: str) -> float:
 
 
 @dataclass(frozen=True)
+class SoilGeometry:
+    """The cheap part of a soil model: the mesh (its node grid, not its fields), the
+    integrator's memory estimate, the boundary faces, the rigid surfaces and the
+    receivers. Building it checks every geometric rule (box, memory, footprints,
+    receivers) and allocates no matrix and no field, so a model can be checked in full
+    without being assembled (the solver's ``validate``)."""
+
+    mesh: BoxMesh
+    memory_bytes: float
+    faces: Faces
+    rigid: RigidSurfaces
+    receivers: Receivers
+
+    def info(self) -> dict[str, object]:
+        """The geometric facts of configure's result."""
+        mesh = self.mesh
+        return {
+            "n_nodes": mesh.n_nodes,
+            "n_dofs": mesh.n_dofs,
+            "mesh_nodes": list(mesh.n),
+            "element_size": list(mesh.h),
+            **({"layer_thickness": mesh.spacing(2).tolist()} if mesh.graded else {}),
+            "box": [list(e) for e in mesh.extent],
+            "faces": dict(self.faces.items()),
+            "footprint_nodes": [
+                int(self.rigid.ptr[r + 1] - self.rigid.ptr[r]) for r in range(self.rigid.n)
+            ],
+            "receiver_names": list(self.receivers.names),
+            "receiver_positions": self.receivers.positions.tolist(),
+            "memory_estimate_bytes": self.memory_bytes,
+        }
+
+
+def build_geometry(params: SoilParameters) -> SoilGeometry:
+    """Mesh, memory check, faces, rigid surfaces and receivers of ``params``, in that order:
+    a mesh too large for the memory is refused before anything is built on it."""
+    mesh = build_mesh(params.material, params.mesh, params.track)
+    memory_bytes = memory_estimate(mesh, params.integrator.kind)
+    limit = params.mesh.memory_limit or 0.8 * _available_memory()
+    if memory_bytes > limit:
+        raise InvalidArgument(
+            "model.mesh",
+            f"a mesh of {mesh.n_dofs} DOF ({mesh.n[0]} x {mesh.n[1]} x "
+            f"{mesh.n[2]} nodes) needs about {memory_bytes / 2**30:.3g} GiB for the "
+            f"{params.integrator.kind} integrator, over the limit of {limit / 2**30:.3g} GiB; "
+            "coarsen the element size or shrink the box",
+            estimate_bytes=memory_bytes,
+            limit_bytes=limit,
+        )
+    faces = Faces.from_mesh_parameters(params.mesh)
+    rigid = build_rigid_surfaces(mesh, params.track, params.mesh)
+    x_mid = float(rigid.positions[(rigid.n - 1) // 2])
+    receivers = build_receivers(mesh, params.receivers, x_mid)
+    return SoilGeometry(mesh, memory_bytes, faces, rigid, receivers)
+
+
+@dataclass(frozen=True)
 class ReducedMatrices:
     """The assembled reduced system (see module docstring). All matrices CSR."""
 
@@ -93,26 +150,16 @@ class ReducedMatrices:
 class SoilSystem:
     """Mesh + material + boundary + rigid surfaces + receivers of one soil model."""
 
-    def __init__(self, params: SoilParameters):
+    def __init__(self, params: SoilParameters, geometry: SoilGeometry | None = None):
+        """``geometry``: :func:`build_geometry` of ``params`` when the caller has it."""
         self.params = params
         self.material = params.material
-        self.mesh = build_mesh(params.material, params.mesh, params.track)
-        self.memory_bytes = memory_estimate(self.mesh, params.integrator.kind)
-        limit = params.mesh.memory_limit or 0.8 * _available_memory()
-        if self.memory_bytes > limit:
-            raise InvalidArgument(
-                "model.mesh",
-                f"a mesh of {self.mesh.n_dofs} DOF ({self.mesh.n[0]} x {self.mesh.n[1]} x "
-                f"{self.mesh.n[2]} nodes) needs about {self.memory_bytes / 2**30:.3g} GiB for the "
-                f"{params.integrator.kind} integrator, over the limit of {limit / 2**30:.3g} GiB; "
-                "coarsen the element size or shrink the box",
-                estimate_bytes=self.memory_bytes,
-                limit_bytes=limit,
-            )
-        self.faces = Faces.from_mesh_parameters(params.mesh)
-        self.rigid: RigidSurfaces = build_rigid_surfaces(self.mesh, params.track, params.mesh)
-        x_mid = float(self.rigid.positions[(self.rigid.n - 1) // 2])
-        self.receivers: Receivers = build_receivers(self.mesh, params.receivers, x_mid)
+        self.geometry = build_geometry(params) if geometry is None else geometry
+        self.mesh = self.geometry.mesh
+        self.memory_bytes = self.geometry.memory_bytes
+        self.faces = self.geometry.faces
+        self.rigid: RigidSurfaces = self.geometry.rigid
+        self.receivers: Receivers = self.geometry.receivers
         self.tables: TypeTables = mesh_tables(self.mesh, self.material, self.faces)
         self.rigid_mass = np.array(
             [self.node_mass(self.rigid.nodes_of(r)).sum() for r in range(self.rigid.n)]
@@ -221,22 +268,10 @@ class SoilSystem:
         )
 
     def info(self) -> dict[str, object]:
-        """Facts for configure's result and the results metadata."""
-        mesh = self.mesh
+        """Facts for configure's result and the results metadata: the geometry's, the rigid
+        surfaces' masses and the kernels' thread count."""
         return {
-            "n_nodes": mesh.n_nodes,
-            "n_dofs": mesh.n_dofs,
-            "mesh_nodes": list(mesh.n),
-            "element_size": list(mesh.h),
-            **({"layer_thickness": mesh.spacing(2).tolist()} if mesh.graded else {}),
-            "box": [list(e) for e in mesh.extent],
-            "faces": dict(self.faces.items()),
-            "footprint_nodes": [
-                int(self.rigid.ptr[r + 1] - self.rigid.ptr[r]) for r in range(self.rigid.n)
-            ],
+            **self.geometry.info(),
             "rigid_mass": self.rigid_mass.tolist(),
-            "receiver_names": list(self.receivers.names),
-            "receiver_positions": self.receivers.positions.tolist(),
-            "memory_estimate_bytes": self.memory_bytes,
             "threads": numba.get_num_threads(),
         }

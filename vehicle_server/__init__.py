@@ -1,7 +1,8 @@
 """vehicle_server: the vehicle/track (upper) subsystem of the paper as a protocol server.
 
 Physics (no ZeroMQ here): :mod:`~railcosim.vehicle_server.parameters` (paper defaults,
-validation), :mod:`~railcosim.vehicle_server.track` (rail beam elements, railpads,
+validation), :mod:`~railcosim.vehicle_server.schema` (the model's JSON Schema),
+:mod:`~railcosim.vehicle_server.track` (rail beam elements, railpads,
 sleepers, ballast), :mod:`~railcosim.vehicle_server.contact` (Hertz, Hermite shape
 functions), :mod:`~railcosim.vehicle_server.profile` (rail irregularity),
 :mod:`~railcosim.vehicle_server.banded` (banded kernels),

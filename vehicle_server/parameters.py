@@ -56,6 +56,14 @@ __all__ = [
 #: m_v * g moving at the wheel speed (the moving-load problem).
 CONTACT_MODELS = ("hertz", "moving_force")
 
+#: Integer ranges, [low, high], shared with the model schema (:mod:`.schema`).
+ELEMENTS_PER_BAY = (1, 64)
+ZONE_SLEEPERS = (0, 100_000)  # n_start, n_end; n_coupling needs at least 1
+HALVINGS = (0, 30)  # max_halvings; min_halvings in [0, max_halvings]
+NEWTON_ITERATIONS = (1, 1000)
+#: newton_tolerance lies in (0, NEWTON_TOLERANCE_MAX).
+NEWTON_TOLERANCE_MAX = 1e-3
+
 
 # ---- scalar checks ----------------------------------------------------------------
 
@@ -177,7 +185,7 @@ class RailParams:
     def __post_init__(self) -> None:
         for name in ("A", "I", "E", "rho"):
             _positive(f"model.rail.{name}", getattr(self, name))
-        _int_range("model.rail.elements_per_bay", self.elements_per_bay, 1, 64)
+        _int_range("model.rail.elements_per_bay", self.elements_per_bay, *ELEMENTS_PER_BAY)
 
     @property
     def EI(self) -> float:  # noqa: N802 (bending stiffness, the usual symbol)
@@ -214,10 +222,10 @@ class SleeperParams:
     def __post_init__(self) -> None:
         _positive("model.sleeper.mass", self.mass)
         _positive("model.sleeper.spacing", self.spacing)
-        _int_range("model.sleeper.n_start", self.n_start, 0, 100_000)
-        _int_range("model.sleeper.n_end", self.n_end, 0, 100_000)
+        _int_range("model.sleeper.n_start", self.n_start, *ZONE_SLEEPERS)
+        _int_range("model.sleeper.n_end", self.n_end, *ZONE_SLEEPERS)
         # At least one coupling sleeper: otherwise there is nothing to co-simulate.
-        _int_range("model.sleeper.n_coupling", self.n_coupling, 1, 100_000)
+        _int_range("model.sleeper.n_coupling", self.n_coupling, 1, ZONE_SLEEPERS[1])
         if self.count < 2:
             raise InvalidArgument(
                 "model.sleeper.n_coupling",
@@ -276,14 +284,15 @@ class IntegratorParams:
 
     def __post_init__(self) -> None:
         _positive("model.integrator.tolerance", self.tolerance)
-        _int_range("model.integrator.max_halvings", self.max_halvings, 0, 30)
+        _int_range("model.integrator.max_halvings", self.max_halvings, *HALVINGS)
         _int_range("model.integrator.min_halvings", self.min_halvings, 0, self.max_halvings)
-        if not 0.0 < self.newton_tolerance < 1e-3:
+        if not 0.0 < self.newton_tolerance < NEWTON_TOLERANCE_MAX:
             raise InvalidArgument(
                 "model.integrator.newton_tolerance",
-                f"must be in (0, 1e-3), got {self.newton_tolerance!r}",
+                f"must be in (0, {NEWTON_TOLERANCE_MAX:g}), got {self.newton_tolerance!r}",
             )
-        _int_range("model.integrator.newton_max_iterations", self.newton_max_iterations, 1, 1000)
+        _int_range("model.integrator.newton_max_iterations", self.newton_max_iterations,
+                   *NEWTON_ITERATIONS)
 
 
 @dataclass(frozen=True)
@@ -299,12 +308,12 @@ class ProfileParams:
     r: tuple[float, ...]
 
     def __post_init__(self) -> None:
+        if len(self.x) < 2:
+            raise InvalidArgument("model.profile.x", "needs at least 2 samples")
         if len(self.x) != len(self.r):
             raise InvalidArgument(
                 "model.profile.r", f"needs as many samples as x ({len(self.x)}), got {len(self.r)}"
             )
-        if len(self.x) < 2:
-            raise InvalidArgument("model.profile.x", "needs at least 2 samples")
         if not np.all(np.diff(np.asarray(self.x)) > 0.0):
             raise InvalidArgument("model.profile.x", "must be strictly increasing")
 
@@ -380,6 +389,19 @@ class VehicleParams:
             return self.wheelset.x0
         lo, hi = self.rail_extent
         return lo + min(1.0, 0.5 * (hi - lo))
+
+    @property
+    def coupling_positions(self) -> np.ndarray:
+        """x of the coupling-zone sleepers (m): the coupling points, in sleeper order."""
+        s = self.sleeper
+        return s.positions()[s.n_start : s.n_start + s.n_coupling]
+
+    @property
+    def n_dof(self) -> int:
+        """DOF count of the assembled model (:mod:`.track`): w and theta at every rail
+        node, one per sleeper, the wheel."""
+        s = self.sleeper
+        return 2 * (self.rail.elements_per_bay * (s.count - 1) + 1) + s.count + 1
 
     @property
     def static_wheel_load(self) -> float:

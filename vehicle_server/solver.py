@@ -35,6 +35,7 @@ from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
+    Interface,
     OutputInfo,
     Solver,
     StepResult,
@@ -58,7 +59,8 @@ from .integrator import (
     Status,
 )
 from .model import VehicleModel
-from .parameters import VehicleParams
+from .parameters import IntegratorParams, SleeperParams, VehicleParams, WheelsetParams
+from .schema import MODEL_SCHEMA
 from .statics import StaticState, static_equilibrium
 
 __all__ = ["COUPLING_OUTPUTS", "MONITORED", "STATIC_STATEMENT", "VehicleSolver",
@@ -97,15 +99,84 @@ def example_configure(coupling: str = "x-t", order: int = 1) -> dict[str, Any]:
     """A small valid configure payload (wire form) for the conformance kit.
 
     A short track (2 + 5 + 2 sleepers), the wheel starting near the first
-    sleeper: a few hundred macro steps of 1e-3 s fit on the rail.
+    sleeper: a few hundred macro steps of 1e-3 s fit on the rail. Every key of the
+    model schema is written out (paper defaults elsewhere, a flat rail profile), so
+    that the kit's schema check reaches every constraint the schema states.
     """
-    model = {
-        "sleeper": {"n_start": 2, "n_coupling": 5, "n_end": 2},
-        "wheelset": {"speed": 1.0, "x0": -2.1},
-        "integrator": {"tolerance": 1e-7},
-    }
+    params = VehicleParams(
+        wheelset=WheelsetParams(speed=1.0, x0=-2.1),
+        sleeper=SleeperParams(n_start=2, n_coupling=5, n_end=2),
+        integrator=IntegratorParams(tolerance=1e-7),
+    )
+    model = {**params.to_mapping(), "profile": {"x": [-3.0, 3.0], "r": [0.0, 0.0]}}
     spec = CouplingSpec(coupling, "upper", ("ground_motion",), COUPLING_OUTPUTS, order, 5)
     return {"model": model, "coupling": spec.to_wire()}
+
+
+def _check_coupling(coupling: CouplingSpec, n: int) -> None:
+    """What the vehicle takes and gives, and the number of points the master expects."""
+    bad_in = [name for name in coupling.inputs if name != "ground_motion"]
+    if bad_in:
+        raise InvalidArgument(
+            "coupling.inputs",
+            f"the vehicle (upper) subsystem takes only ground_motion, got {bad_in}",
+        )
+    provided = (*COUPLING_OUTPUTS, *MONITORED)
+    bad_out = [name for name in coupling.outputs if name not in provided]
+    if bad_out:
+        raise Unsupported(
+            "coupling.outputs", f"the vehicle provides {list(provided)}, not {bad_out}"
+        )
+    if coupling.n_points is not None and coupling.n_points != n:
+        # checked here too, so a refused configure leaves the previous session intact
+        raise InvalidArgument(
+            "coupling.n_points",
+            f"master expects {coupling.n_points} coupling points, the model has "
+            f"sleeper.n_coupling = {n}",
+        )
+
+
+def _outputs(n: int) -> dict[str, OutputInfo]:
+    outputs = {
+        name: OutputInfo((n, *VARIABLES[name].per_point), VARIABLES[name].unit,
+                         VARIABLES[name].sign)
+        for name in COUPLING_OUTPUTS
+    }
+    outputs.update({k: OutputInfo((1,), u, d) for k, (u, d) in MONITORED.items()})
+    return outputs
+
+
+def _interface(params: VehicleParams, positions: np.ndarray) -> Interface:
+    """The coupling points declared to the lower solver: the coupling-zone sleepers at
+    (x_i, 0, 0) (``positions``, the very floats of ``point_positions``), equally spaced
+    by the sleeper spacing, each on its ballast spring-damper."""
+    coordinates = np.zeros((positions.shape[0], 3))
+    coordinates[:, 0] = positions
+    return Interface(
+        coordinates,
+        kind="sleeper",
+        spacing=float(params.sleeper.spacing),
+        element={"stiffness": float(params.ballast.k), "damping": float(params.ballast.d)},
+    )
+
+
+def _info(params: VehicleParams) -> dict[str, Any]:
+    """The facts of configure's ``info`` that need no assembled model."""
+    s, integ = params.sleeper, params.integrator
+    return {
+        "dof": params.n_dof,
+        "static_state": STATIC_STATEMENT,
+        "rail_elements": params.rail.elements_per_bay * (s.count - 1),
+        "rail_end_conditions": "free ends at the first and the last sleeper",
+        "sleepers": int(s.count),
+        "wheel_start": float(params.start_position),
+        "speed": float(params.wheelset.speed),
+        "rail_extent": list(params.rail_extent),
+        "integrator": "Newmark beta=1/4 gamma=1/2, adaptive h = H/2^m, "
+        f"local displacement error <= {integ.tolerance:g} m "
+        f"(m in [{integ.min_halvings}, {integ.max_halvings}], adaptive={integ.adaptive})",
+        "contact": params.contact.model,
+    }
 
 
 class VehicleSolver(Solver):
@@ -120,6 +191,7 @@ class VehicleSolver(Solver):
         description="2D vehicle/track (upper) subsystem: Newmark trapezoidal, adaptive "
         "microstep, Hertz contact; " + STATIC_STATEMENT,
         extra={"conformance": example_configure("x-t", 1), "static": STATIC_STATEMENT},
+        model_schema=MODEL_SCHEMA,
     )
 
     def __init__(self) -> None:
@@ -136,63 +208,45 @@ class VehicleSolver(Solver):
 
     def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
         params = VehicleParams.from_mapping(model)
-        bad_in = [n for n in coupling.inputs if n != "ground_motion"]
-        if bad_in:
-            raise InvalidArgument(
-                "coupling.inputs",
-                f"the vehicle (upper) subsystem takes only ground_motion, got {bad_in}",
-            )
-        provided = (*COUPLING_OUTPUTS, *MONITORED)
-        bad_out = [n for n in coupling.outputs if n not in provided]
-        if bad_out:
-            raise Unsupported(
-                "coupling.outputs", f"the vehicle provides {list(provided)}, not {bad_out}"
-            )
+        _check_coupling(coupling, params.sleeper.n_coupling)
         model_ = VehicleModel(params)
         n = len(model_.dofs.coupling)
-        if coupling.n_points is not None and coupling.n_points != n:
-            # checked here too, so a refused configure leaves the previous session intact
-            raise InvalidArgument(
-                "coupling.n_points",
-                f"master expects {coupling.n_points} coupling points, the model has "
-                f"sleeper.n_coupling = {n}",
-            )
         # allocates the hot loop's buffers now (Solver rule 2); nothing is kept before
         # every check has passed
         integrator = Newmark(model_.kernel_data, n)
         self.model, self.integrator = model_, integrator
         self._has_ground = "ground_motion" in coupling.inputs
         self._rigid_ground = np.zeros((n, 2))
-        N = self.model.n_dof
-        outputs = {
-            name: OutputInfo((n, *VARIABLES[name].per_point), VARIABLES[name].unit,
-                             VARIABLES[name].sign)
-            for name in COUPLING_OUTPUTS
-        }
-        outputs.update({k: OutputInfo((1,), u, d) for k, (u, d) in MONITORED.items()})
-        dm = self.model.dofs
-        info = {
-            "dof": N,
-            "static_state": STATIC_STATEMENT,
-            "rail_elements": dm.n_elements,
-            "rail_end_conditions": "free ends at the first and the last sleeper",
-            "sleepers": int(params.sleeper.count),
-            "wheel_start": float(self.model.x0),
-            "speed": float(params.wheelset.speed),
-            "rail_extent": list(params.rail_extent),
-            "integrator": "Newmark beta=1/4 gamma=1/2, adaptive h = H/2^m, "
-            f"local displacement error <= {params.integrator.tolerance:g} m "
-            f"(m in [{params.integrator.min_halvings}, {params.integrator.max_halvings}], "
-            f"adaptive={params.integrator.adaptive})",
-            "contact": params.contact.model,
-            "half_bandwidth": int(self.model.track.kd),
-        }
-        log.info("vehicle configured: %d DOF, %d coupling sleepers", N, n)
+        info = {**_info(params), "dof": model_.n_dof, "rail_elements": model_.dofs.n_elements,
+                "half_bandwidth": int(model_.track.kd)}
+        log.info("vehicle configured: %d DOF, %d coupling sleepers", model_.n_dof, n)
+        positions = model_.point_positions
         return ConfigureResult(
             n_points=n,
-            outputs=outputs,
-            point_positions=self.model.point_positions,
+            outputs=_outputs(n),
+            point_positions=positions,
             info=info,
+            interface=_interface(params, positions),
+        )
+
+    def _validate_impl(
+        self, model: Mapping[str, Any], coupling: CouplingSpec | None
+    ) -> ConfigureResult:
+        """What configure would answer for ``model`` (and ``coupling``), from the
+        parameters alone: nothing is assembled, no buffer allocated, the solver (and any
+        session it holds) left as it was. The answer is configure's, except
+        ``info.half_bandwidth``, which is measured on the assembled matrices."""
+        params = VehicleParams.from_mapping(model)
+        n = params.sleeper.n_coupling
+        if coupling is not None:
+            _check_coupling(coupling, n)
+        positions = params.coupling_positions
+        return ConfigureResult(
+            n_points=n,
+            outputs=_outputs(n),
+            point_positions=positions,
+            info=_info(params),
+            interface=_interface(params, positions),
         )
 
     def _initialize_impl(self, t0: float) -> dict[str, np.ndarray]:

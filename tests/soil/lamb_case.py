@@ -76,11 +76,8 @@ def run_lamb(
             "x_symmetry": True,
             "boundary": boundary,
         },
-        "track": {
-            "n_coupling": 1,
-            "spacing": 1.0,
-            "footprint": {"length_x": 1e-3 * h, "width_y": 1e-3 * h},
-        },
+        "track": {"n_coupling": 1, "spacing": 1.0},
+        "footprint": {"length_x": 1e-3 * h, "width_y": 1e-3 * h},
         "receivers": {"distances": list(distances), "sample_every": 1000000},
         "integrator": {"kind": kind, "dt": dt},
     }

@@ -34,6 +34,6 @@ def test_default_model_runs_a_passing_load():
         t += H
         v = res.outputs["receiver_velocity"]
         peak_near = max(peak_near, np.abs(v[:, 0, 2]).max())
-        peak_far = max(peak_far, np.abs(v[:, 20, 2]).max())
+        peak_far = max(peak_far, np.abs(v[:, -2, 2]).max())  # the farthest line receiver
     assert np.all(np.isfinite(res.outputs["ground_motion"]))
     assert peak_near > 5 * peak_far > 0

@@ -31,7 +31,8 @@ MODEL = {
         "depth": 2.4,
         "boundary": "fixed",
     },
-    "track": {"n_coupling": 3, "spacing": 0.6, "footprint": {"length_x": 0.3, "width_y": 1.3}},
+    "track": {"n_coupling": 3, "spacing": 0.6},
+    "footprint": {"length_x": 0.3, "width_y": 1.3},
     "receivers": {"distances": [0.0, 1.2]},
 }
 XT = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))

@@ -80,12 +80,12 @@ def test_configure_reports_the_model():
         ({"soil": {}}, "model.soil"),
         ({"mesh__elementsize": 0.5}, "model.mesh.elementsize"),
         ({"mesh__boundary": "sponge"}, "model.mesh.boundary"),
-        ({"track__footprint__width_y": 5.0}, "model.track.footprint.width_y"),
-        ({"track__footprint__length_x": 1.5}, "model.track.footprint"),  # neighbours overlap
-        ({"mesh__x_symmetry": True}, "model.track.footprint"),  # sleepers at x < 0 off the mesh
+        ({"footprint__width_y": 5.0}, "model.footprint.width_y"),
+        ({"footprint__length_x": 1.5}, "model.footprint"),  # neighbours overlap
+        ({"mesh__x_symmetry": True}, "model.footprint"),  # sleepers at x < 0 off the mesh
         (
-            {"track__footprint__length_x": 0.1, "mesh__element_size": [0.5, 0.6, 0.6]},
-            "model.track.footprint",
+            {"footprint__length_x": 0.1, "mesh__element_size": [0.5, 0.6, 0.6]},
+            "model.footprint",
         ),  # no node within 5 cm of x = +-0.6
         ({"receivers__distances": [0.0, 30.0]}, "model.receivers.distances"),
         ({"integrator__kind": "rk4"}, "model.integrator.kind"),

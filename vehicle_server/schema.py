@@ -1,0 +1,161 @@
+"""The JSON Schema of the vehicle's configure ``model`` map (``capabilities.model_schema``).
+
+Built with :mod:`railcosim.protocol.schema` from the defaults, units and ranges of
+:mod:`railcosim.vehicle_server.parameters`, so that a master, a user or a tool sees
+every parameter without reading the parser. It states exactly the per-field checks
+:meth:`~railcosim.vehicle_server.parameters.VehicleParams.from_mapping` makes (types,
+bounds, enums, unknown keys refused at every level): every value the schema refuses,
+the parser refuses at the same dotted path, which is what the conformance kit holds
+the two to. Checks that tie fields together are the parser's alone, and said in the
+descriptions: ``integrator.min_halvings <= integrator.max_halvings``, at least two
+sleepers in all, ``wheelset.x0`` on the rail, ``profile.x`` strictly increasing with
+as many ``profile.r``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from railcosim.protocol.schema import array, boolean, integer, number, obj, string
+
+from .parameters import (
+    CONTACT_MODELS,
+    ELEMENTS_PER_BAY,
+    HALVINGS,
+    NEWTON_ITERATIONS,
+    NEWTON_TOLERANCE_MAX,
+    ZONE_SLEEPERS,
+    BallastParams,
+    ContactParams,
+    IntegratorParams,
+    RailpadParams,
+    RailParams,
+    SleeperParams,
+    VehicleParams,
+    WheelsetParams,
+)
+
+__all__ = ["MODEL_SCHEMA"]
+
+
+def _positive(description: str, unit: str, default: float) -> dict[str, Any]:
+    return number(description, unit=unit, default=default, exclusive_minimum=0.0)
+
+
+def _non_negative(description: str, unit: str, default: float) -> dict[str, Any]:
+    return number(description, unit=unit, default=default, minimum=0.0)
+
+
+def _wheelset() -> dict[str, Any]:
+    w = WheelsetParams()
+    return obj({
+        "mass": _positive("wheelset mass acting on the one rail line", "kg", w.mass),
+        "speed": _positive("wheel speed along +x", "m/s", w.speed),
+        "x0": number("wheel position at t0; must lie on the rail (first to last sleeper); "
+                     "null: 1 m after the first sleeper", unit="m", default=None,
+                     nullable=True),
+    }, "wheelset (paper Table 1)")
+
+
+def _contact() -> dict[str, Any]:
+    c = ContactParams()
+    return obj({
+        "k_hz": _positive("Hertz constant, f = k_hz delta^1.5", "N/m^1.5", c.k_hz),
+        "model": string("contact law: 'hertz', or 'moving_force' (the constant static "
+                        "wheel load m_v g moving at the wheel speed)",
+                        enum=CONTACT_MODELS, default=c.model),
+    }, "wheel/rail contact")
+
+
+def _rail() -> dict[str, Any]:
+    r = RailParams()
+    return obj({
+        "A": _positive("cross-section area", "m^2", r.A),
+        "I": _positive("second moment of area", "m^4", r.I),
+        "E": _positive("Young's modulus", "Pa", r.E),
+        "rho": _positive("density", "kg/m^3", r.rho),
+        "elements_per_bay": integer("Euler-Bernoulli elements between two sleepers",
+                                    default=r.elements_per_bay, minimum=ELEMENTS_PER_BAY[0],
+                                    maximum=ELEMENTS_PER_BAY[1]),
+    }, "rail (Euler-Bernoulli beam, free ends at the first and the last sleeper)")
+
+
+def _spring_damper(defaults: RailpadParams | BallastParams, what: str) -> dict[str, Any]:
+    return obj({
+        "k": _positive("stiffness", "N/m", defaults.k),
+        "d": _non_negative("damping", "N s/m", defaults.d),
+    }, what)
+
+
+def _sleeper() -> dict[str, Any]:
+    s = SleeperParams()
+    low, high = ZONE_SLEEPERS
+    return obj({
+        "mass": _positive("lumped sleeper mass", "kg", s.mass),
+        "spacing": _positive("sleeper spacing L_s", "m", s.spacing),
+        "n_start": integer("sleepers before the coupling zone (ground held fixed)",
+                           default=s.n_start, minimum=low, maximum=high),
+        "n_coupling": integer("coupling-zone sleepers, the coupling points, coupling "
+                              "sleeper i at x_i = (i - (n_coupling - 1)/2) * spacing; "
+                              "n_start + n_coupling + n_end >= 2",
+                              default=s.n_coupling, minimum=1, maximum=high),
+        "n_end": integer("sleepers after the coupling zone (ground held fixed)",
+                         default=s.n_end, minimum=low, maximum=high),
+    }, "sleepers and the three track zones")
+
+
+def _integrator() -> dict[str, Any]:
+    i = IntegratorParams()
+    return obj({
+        "tolerance": _positive("bound on the estimated local displacement error of one "
+                               "microstep (max norm, rotations scaled by the element "
+                               "length)", "m", i.tolerance),
+        "max_halvings": integer("deepest microstep level m, h = H / 2^m",
+                                default=i.max_halvings, minimum=HALVINGS[0],
+                                maximum=HALVINGS[1]),
+        "min_halvings": integer("shallowest microstep level; <= max_halvings",
+                                default=i.min_halvings, minimum=HALVINGS[0],
+                                maximum=HALVINGS[1]),
+        "adaptive": boolean("adapt the microstep level; false: h = H / 2^min_halvings",
+                            default=i.adaptive),
+        "newton_tolerance": number("relative change of the contact compression that ends "
+                                   "Newton's iteration", unit="1", default=i.newton_tolerance,
+                                   exclusive_minimum=0.0,
+                                   exclusive_maximum=NEWTON_TOLERANCE_MAX),
+        "newton_max_iterations": integer("Newton iterations per microstep at most",
+                                         default=i.newton_max_iterations,
+                                         minimum=NEWTON_ITERATIONS[0],
+                                         maximum=NEWTON_ITERATIONS[1]),
+    }, "Newmark (beta = 1/4, gamma = 1/2) with an adaptive microstep")
+
+
+def _profile() -> dict[str, Any]:
+    schema = obj({
+        "x": array(number("sample abscissa", unit="m"), "samples, strictly increasing",
+                   unit="m", min_items=2),
+        "r": array(number("rail height", unit="m"), "rail height at each x, up +; as many "
+                   "as x", unit="m", min_items=2),
+    }, "rail vertical irregularity r(x) (not-a-knot cubic spline, end values held "
+       "outside); null: a smooth rail", required=("x", "r"), nullable=True)
+    schema["default"] = None
+    return schema
+
+
+def model_schema() -> dict[str, Any]:
+    """The schema of the whole ``model`` map (every key optional, paper defaults)."""
+    return obj({
+        "wheelset": _wheelset(),
+        "contact": _contact(),
+        "rail": _rail(),
+        "railpad": _spring_damper(RailpadParams(), "railpad spring-damper, rail to sleeper"),
+        "sleeper": _sleeper(),
+        "ballast": _spring_damper(BallastParams(), "ballast spring-damper, sleeper to ground; "
+                                  "the coupling element of every coupling point"),
+        "integrator": _integrator(),
+        "gravity": _non_negative("gravitational acceleration", "m/s^2", VehicleParams().gravity),
+        "profile": _profile(),
+    }, "2D vehicle/track (upper) subsystem; SI units, z up")
+
+
+#: Published in the vehicle's capabilities (hello).
+MODEL_SCHEMA: dict[str, Any] = model_schema()
