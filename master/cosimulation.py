@@ -3,7 +3,8 @@
 ::
 
     hello both -> capability check (one CapabilityMismatch naming both sides)
-    configure both (CouplingSpec from the coupling type) -> n_points / positions check
+    configure upper, then lower (CouplingSpec from the coupling type; the interface
+        the upper declares goes on to the lower) -> n_points / positions check
     initialize(t0) both -> history <- outputs at t0
     for n in 0..N-1:  t_n = t0 + n*H   (exact count, no drift)
         scheme.advance(step n)          Jacobi: both at once; Gauss-Seidel: in order
@@ -63,6 +64,7 @@ verdict (stable or not) in every case.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import math
@@ -72,9 +74,19 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from railcosim.protocol.codec import VALIDATE_MINOR
 from railcosim.protocol.endpoint import Endpoint, Reply
-from railcosim.protocol.errors import CapabilityMismatch, CosimError, RunError, SetupError
-from railcosim.protocol.solver import COUPLING_ROLES
+from railcosim.protocol.errors import (
+    CapabilityMismatch,
+    CosimError,
+    ErrorCode,
+    InvalidArgument,
+    RemoteSetupError,
+    RunError,
+    SetupError,
+)
+from railcosim.protocol.ops import protocol_failure
+from railcosim.protocol.solver import COUPLING_ROLES, CouplingSpec, Interface
 
 from .config import CosimConfig
 from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
@@ -92,6 +104,9 @@ from .stability import InstabilityAlarm, Verdict, coupling_series
 __all__ = ["Cosimulation", "RunResult"]
 
 log = logging.getLogger(__name__)
+
+#: Protocol 1.2 brought ``coupling.interface`` for the lower solver, with ``validate``.
+INTERFACE_MINOR = VALIDATE_MINOR
 
 
 @dataclass
@@ -193,11 +208,14 @@ class Cosimulation:
             self._require_rollback(
                 f"iterative coupling ({cfg.iteration.acceleration}) repeats every macro step",
                 "run without [iteration], or use a solver with rollback")
-        for role in COUPLING_ROLES:
+        self._validate_models()
+        interface: Interface | None = None
+        for role in COUPLING_ROLES:  # upper first: its interface goes on to the lower
             ep = self.endpoints[role]
-            spec = self.coupling.spec(role, cfg.order)
-            rep = ep.configure(cfg.models[role], spec)
+            rep = ep.configure(cfg.models[role], self._spec(role, interface))
             self._configure[role] = rep
+            if role == "upper":
+                interface = self._declared_interface(ep, rep)
             n = rep.result.get("n_points")
             pos = rep.arrays.get("point_positions")
             self.solvers[role] = SolverInfo(
@@ -211,6 +229,54 @@ class Cosimulation:
             log.info("configured %s as %s in %s (%s points)", ep.name, role, cfg.coupling, n)
         self.coupling.check_points(self.solvers)
         return dict(self.solvers)
+
+    def _spec(self, role: str, interface: Interface | None) -> CouplingSpec:
+        """The role's CouplingSpec; the lower one carries the upper's interface when it
+        speaks a protocol that has one."""
+        spec = self.coupling.spec(role, self.config.order)
+        if role == "lower" and interface is not None and self._speaks(role, INTERFACE_MINOR):
+            spec = dataclasses.replace(spec, interface=interface)
+        return spec
+
+    def _validate_models(self) -> None:
+        """Have each solver check its model before any session starts (protocol 1.2
+        ``validate``), upper first so the lower checks against the upper's interface: a
+        bad parameter is then a SetupError naming its field while no server holds a
+        session, and a slow configure never starts for nothing. A solver that cannot
+        validate (older protocol, or UNSUPPORTED) is checked by its configure instead."""
+        interface: Interface | None = None
+        for role in COUPLING_ROLES:
+            ep = self.endpoints[role]
+            if not self._speaks(role, VALIDATE_MINOR):
+                continue
+            try:
+                rep = ep.validate(self.config.models[role], self._spec(role, interface))
+            except RemoteSetupError as exc:  # no pre-check there: configure checks it
+                if exc.code == ErrorCode.UNKNOWN_OP or (
+                        exc.code == ErrorCode.UNSUPPORTED
+                        and exc.details.get("field") == "validate"):
+                    continue
+                raise
+            if role == "upper":
+                interface = self._declared_interface(ep, rep)
+
+    def _speaks(self, role: str, minor: int) -> bool:
+        """True when the protocol negotiated with ``role`` is at least 1.``minor``."""
+        proto = self._hello[role].get("protocol")
+        return isinstance(proto, list) and len(proto) == 2 and proto[1] >= minor
+
+    def _declared_interface(self, ep: Endpoint, rep: Reply) -> Interface | None:
+        """The coupling points the upper solver declared in its configure (or validate)
+        reply, if any."""
+        wire = rep.result.get("interface")
+        if wire is None:
+            return None
+        try:
+            return Interface.from_wire(wire, "interface")
+        except InvalidArgument as exc:  # the upper's reply, not the user's input, is wrong
+            raise protocol_failure(
+                "configure", f"configure reply: {exc.field}: {exc.message}",
+                server=ep.name, endpoint=ep.address) from None
 
     def _send_all(self, n: int, op: str, tag: str) -> dict[str, int]:
         """Send ``op`` (save / restore) with ``tag`` to every solver; request ids by role."""

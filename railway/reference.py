@@ -59,6 +59,11 @@ def write_monolithic(scenario: Any, path: str | Path, **options: Any) -> Path:
     reason = monolithic_unavailable()
     if reason is not None:
         raise RuntimeError(reason)
+    if scenario.vehicle is None or scenario.soil is None:
+        raise RuntimeError(
+            "the monolithic reference integrates the bundled vehicle and soil models in this "
+            "process: it needs a scenario whose solvers are the bundled ones spawned here "
+            "(no [endpoints] vehicle/soil, soil solver 'builtin')")
     w0 = time.perf_counter()
     res = _run_function()(scenario, **options)
     wall = time.perf_counter() - w0

@@ -79,9 +79,11 @@ def load(path: Path, **overrides: Any) -> Scenario:
     """Parse ``path`` and apply the overrides; a :class:`click.UsageError` naming key and line."""
     from .scenario import load_scenario
 
+    given = {k: v for k, v in overrides.items() if v is not None}
     try:
-        return load_scenario(path).with_overrides(
-            **{k: v for k, v in overrides.items() if v is not None})
+        return load_scenario(path, soil_solver=given.get("soil_solver", "builtin"),
+                             vehicle_endpoint=given.get("vehicle_endpoint"),
+                             soil_endpoint=given.get("soil_endpoint")).with_overrides(**given)
     except ScenarioError as exc:
         raise click.UsageError(str(exc)) from None
 
@@ -163,7 +165,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
               soil_endpoint=soil_endpoint, heartbeat_timeout=heartbeat_timeout,
               spin_wait=spin_wait, iteration=iteration,
-              results=None if out is None else str(out))
+              results=None if out is None else str(out), soil_solver=soil_solver)
     if monolithic:
         from .reference import monolithic_unavailable
 
@@ -179,7 +181,12 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
     except KeyboardInterrupt:
         click.echo(f"interrupted: servers stopped; partial results in {path}", err=True)
         ctx.exit(EXIT_INTERRUPTED)
-    except (CosimError, ServerStartError) as exc:
+    except CosimError as exc:
+        refused = sc.error_for(exc)  # a solver refusing a key of the scenario: bad usage
+        if refused is not None:
+            raise click.UsageError(str(refused)) from None
+        raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
+    except ServerStartError as exc:
         raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
     try:
         rep = report(sc, path, references, monolithic)

@@ -33,7 +33,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from railcosim.protocol.errors import InvalidArgument, SetupError
+from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
 
 from .scenario import Scenario, load_scenario
 
@@ -242,14 +242,23 @@ def run(
     unknown = sorted(set(overrides) - set(OVERRIDES))
     if unknown:
         raise TypeError(f"run() got unknown override(s) {unknown}; known: {list(OVERRIDES)}")
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    sc = (scenario if isinstance(scenario, Scenario)
+          else load_scenario(scenario, soil_solver=soil_solver,
+                             vehicle_endpoint=overrides.get("vehicle_endpoint"),
+                             soil_endpoint=overrides.get("soil_endpoint")))
     given = {k: v for k, v in overrides.items() if v is not None}
     if out is not None:
         given["results"] = str(out)
-    if given:
-        sc = sc.with_overrides(**given)
     check_soil_solver(soil_solver, sc)
+    if given or soil_solver != sc.soil_solver:
+        sc = sc.with_overrides(**given, soil_solver=soil_solver)
     path = sc.results_path
-    execute_run(sc, path, keep_going=keep_going, progress=progress, soil_solver=soil_solver)
+    try:
+        execute_run(sc, path, keep_going=keep_going, progress=progress, soil_solver=soil_solver)
+    except CosimError as exc:
+        refused = sc.error_for(exc)  # a solver refusing a key of the scenario
+        if refused is not None:
+            raise refused from exc
+        raise
     report(sc, path, tuple(Path(p) for p in references), monolithic)
     return read_results(path)

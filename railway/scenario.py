@@ -33,10 +33,14 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  fields, plus enabled and keep_going)
     [study]      optional: the matrix of ``railcosim study`` (StudySpec)
 
-What is shared by both solvers is written once: the soil's coupling-zone
-sleepers (count, spacing) and its X-X ballast copy come from
-``[vehicle.sleeper]`` and ``[vehicle.ballast]``, its receivers from
-``[outputs]``; writing them under ``[soil]`` is refused with a pointer.
+Each solver owns its section: ``[vehicle]`` is the vehicle server's configure
+``model`` map as written, ``[soil]`` the soil server's (its keys are the soil
+solver's own: a third-party soil brings its own schema), plus one composition
+rule: the soil's ``receivers`` come from ``[outputs]`` (receiver_distances,
+receiver_x, receiver_sample_every). What both solvers share is said once and
+negotiated at configure: the vehicle declares its coupling points (the
+coupling-zone sleepers and their ballast element) and the soil builds its
+interface from them, so ``[soil]`` never repeats the sleepers or the ballast.
 
 Every error is a :class:`ScenarioError` (a :class:`railcosim.master.config.ConfigError`,
 hence a :class:`railcosim.protocol.errors.SetupError`) that names the key in the
@@ -44,11 +48,13 @@ file's dotted form and, where the key or its table appears in the file, the
 line: ``paper.toml:12: run.macro_step: must be > 0 s, got -0.001``.
 tomllib gives no positions, so lines come from a scan of the source for
 ``[table]`` headers and ``key =`` lines (inline tables: the line of the
-key holding them). The vehicle and soil sections are validated by the
-servers' own parsers (``VehicleParams.from_mapping``,
-``SoilParameters.from_mapping``) plus the soil's geometric checks (mesh,
-footprints, receivers), so a bad solver parameter is reported here, before
-any process starts.
+key holding them). The solver sections are checked by the solvers
+themselves (``Solver.validate``: the same check as their configure, the
+soil's geometry included): in this process for the bundled solvers that the
+run spawns, so a bad parameter is reported before any process starts; over
+the protocol (``validate``, then ``configure``) for a remote or third-party
+solver, before any step, the error's field mapped back to its key and line
+the same way (:meth:`Scenario.error_for`).
 """
 
 from __future__ import annotations
@@ -66,13 +72,12 @@ from types import MappingProxyType
 from typing import Any, ClassVar
 
 from railcosim.master.config import ConfigError, CosimConfig
-from railcosim.protocol.errors import InvalidArgument
+from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.protocol.errors import CosimError, InvalidArgument
+from railcosim.protocol.solver import ConfigureResult, Interface, Solver
 from railcosim.protocol.spin import DEFAULT_SPIN_BUDGET, MAX_SPIN_BUDGET
 from railcosim.protocol.transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT
-from railcosim.soil_server.mesh import build_mesh
 from railcosim.soil_server.parameters import SoilParameters
-from railcosim.soil_server.receivers import build_receivers
-from railcosim.soil_server.rigid_surface import build_rigid_surfaces
 from railcosim.vehicle_server.parameters import VehicleParams
 
 __all__ = [
@@ -597,12 +602,8 @@ class StudySpec:
 
 # ---- the scenario -------------------------------------------------------------------------
 
-#: The soil sections a scenario may set; the others are derived (module doc).
-SOIL_KEYS = ("material", "mesh", "footprint", "integrator", "snapshots")
+#: [soil] keys the application fills in itself (module doc), with where they are set.
 _SOIL_DERIVED = {
-    "track": "the coupling-zone sleepers come from [vehicle.sleeper] and the footprint from "
-    "[soil.footprint]",
-    "ballast": "the soil's X-X ballast copy is [vehicle.ballast]",
     "receivers": "receivers are set in [outputs] (receiver_distances, receiver_x, "
     "receiver_sample_every)",
 }
@@ -633,8 +634,10 @@ def _fmt_h(h: float) -> str:
 @dataclass(frozen=True)
 class Scenario:
     """One parsed scenario. ``vehicle_model`` / ``soil_model``: the configure ``model``
-    maps (wire form, derived keys filled in); ``vehicle`` / ``soil``: the servers'
-    parsed parameter objects; ``soil_dofs``: the soil mesh's DOF count."""
+    maps (module doc); ``vehicle`` / ``soil``: the bundled solvers' parsed parameters and
+    ``soil_dofs`` the soil mesh's DOF count, when this process checked them (None / 0
+    for a remote or third-party solver, which checks its own model at set-up);
+    ``soil_solver``: which soil server the run spawns (``runs.SOIL_SOLVERS``)."""
 
     name: str
     run: RunSection
@@ -645,12 +648,30 @@ class Scenario:
     vehicle_model: Mapping[str, Any]
     soil_section: Mapping[str, Any]
     soil_model: Mapping[str, Any]
-    vehicle: Any = field(repr=False)
-    soil: Any = field(repr=False)
+    vehicle: Any = field(default=None, repr=False)
+    soil: Any = field(default=None, repr=False)
     soil_dofs: int = 0
     source: str | None = None
     text: str | None = field(default=None, repr=False)
     iteration: IterationSection | None = None  # None: explicit coupling (the paper's)
+    soil_solver: str = "builtin"
+
+    def error_for(self, exc: CosimError) -> ScenarioError | None:
+        """The scenario error behind a solver's set-up refusal (a ``validate`` or
+        ``configure`` error naming a field of its model), located at its key and line;
+        None when the error is not about this scenario's sections."""
+        field_name = exc.details.get("field")
+        role = {v: k for k, v in ROLE_SECTIONS.items()}.get(exc.server or "")
+        if exc.op not in ("validate", "configure") or role is None or not isinstance(
+                field_name, str):
+            return None
+        key = scenario_key(role, field_name)
+        if key is None:
+            return None
+        found = ScenarioError(f"{exc.message.partition(': ')[2] or exc.message} "
+                              f"(refused by the {exc.server} server)", key=key)
+        line = LineIndex(self.text).find(key) if self.text is not None else None
+        return found.located(self.source, line)
 
     @property
     def soil_name(self) -> str:
@@ -705,6 +726,7 @@ class Scenario:
         spin_wait: float | None = None,
         iteration: str | None = None,
         results: str | None = None,
+        soil_solver: str | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and re-validated."""
         run_kw: dict[str, Any] = {k: v for k, v in (("coupling", coupling), ("scheme", scheme),
@@ -737,13 +759,13 @@ class Scenario:
                 raise ScenarioError(f"must be one of {list(SOIL_PRESETS)}, got {soil!r}",
                                     key="soil.material", file=self.source)
             soil_section["material"] = soil
-        if soil_integrator is not None:  # checked by the soil's parser in _assemble
+        if soil_integrator is not None:  # checked by the soil itself in _assemble
             soil_section["integrator"] = {**dict(soil_section.get("integrator") or {}),
                                           "kind": soil_integrator}
         try:
             return _assemble(self.name, self.source, self.text, new_run, new_ep, new_out,
                              self.alarm, self.study, _thaw(self.vehicle_model), soil_section,
-                             new_it)
+                             new_it, self.soil_solver if soil_solver is None else soil_solver)
         except ScenarioError as exc:
             raise exc.located(self.source, None) from None
 
@@ -765,18 +787,27 @@ class Scenario:
 # ---- parsing ----------------------------------------------------------------------------------
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and parse a scenario file."""
+def load_scenario(path: str | Path, *, soil_solver: str = "builtin",
+                  vehicle_endpoint: str | None = None,
+                  soil_endpoint: str | None = None) -> Scenario:
+    """Read and parse a scenario file. ``soil_solver``: the soil server the run spawns;
+    ``vehicle_endpoint`` / ``soil_endpoint``: running servers instead of ``[endpoints]``.
+    They decide which sections are checked here: those of the bundled solvers the run
+    spawns (module doc); the others' at set-up."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario: {exc.strerror or exc}", file=str(p)) from None
-    return parse_scenario(text, source=str(p), name=p.stem)
+    return parse_scenario(text, source=str(p), name=p.stem, soil_solver=soil_solver,
+                          vehicle_endpoint=vehicle_endpoint, soil_endpoint=soil_endpoint)
 
 
-def parse_scenario(text: str, *, source: str | None = None, name: str | None = None) -> Scenario:
-    """Parse scenario ``text`` (``source``: its file name, for messages)."""
+def parse_scenario(text: str, *, source: str | None = None, name: str | None = None,
+                   soil_solver: str = "builtin", vehicle_endpoint: str | None = None,
+                   soil_endpoint: str | None = None) -> Scenario:
+    """Parse scenario ``text`` (``source``: its file name, for messages; the other
+    arguments as in :func:`load_scenario`)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -785,13 +816,15 @@ def parse_scenario(text: str, *, source: str | None = None, name: str | None = N
                             line=int(m.group(1)) if m else None) from None
     index = LineIndex(text)
     try:
-        return _parse(data, index, source, text, name or "scenario")
+        remote = {k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint))
+                  if v is not None}
+        return _parse(data, index, source, text, name or "scenario", soil_solver, remote)
     except ScenarioError as exc:
         raise exc.located(source, index.find(exc.key) if exc.key else None) from None
 
 
 def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str,
-           name: str) -> Scenario:
+           name: str, soil_solver: str, remote: Mapping[str, str]) -> Scenario:
     for key in data:
         if key not in _SECTIONS:
             raise _fail(key, f"unknown section; known sections: {list(_SECTIONS)}")
@@ -800,6 +833,8 @@ def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str
             raise _fail(key, f"missing section [{key}]")
     run = _build(RunSection, data["run"], "run")
     endpoints = _build(EndpointsSection, data.get("endpoints", {}), "endpoints")
+    if remote:
+        endpoints = dataclasses.replace(endpoints, **remote)
     outputs = _build(OutputsSection, data["outputs"], "outputs")
     alarm = _build(AlarmSection, data.get("alarm", {}), "alarm")
     iteration = (_build(IterationSection, data["iteration"], "iteration")
@@ -814,43 +849,71 @@ def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str
     for key in soil:
         if key in _SOIL_DERIVED:
             raise _fail(f"soil.{key}", f"not set here: {_SOIL_DERIVED[key]}")
-        if key not in SOIL_KEYS:
-            raise _fail(f"soil.{key}", f"unknown key; known keys of [soil]: {list(SOIL_KEYS)}")
-    if "material" not in soil:
-        raise _fail("soil.material",
-                    f"required: a preset {list(SOIL_PRESETS)} or a table {{E, nu, rho, beta}}")
     sc = _assemble(name, source, text, run, endpoints, outputs, alarm, study, vehicle, soil,
-                   iteration)
+                   iteration, soil_solver)
     study.expand(sc)  # refuse a matrix the time grid cannot carry, before anything runs
     return sc
 
 
-# Soil-parser field names (model.*) that are scenario keys elsewhere.
-_SOIL_FIELD_MAP = (
-    ("model.track.footprint", "soil.footprint"),
-    ("model.track.n_coupling", "vehicle.sleeper.n_coupling"),
-    ("model.track.spacing", "vehicle.sleeper.spacing"),
-    ("model.track", "vehicle.sleeper"),
-    ("model.ballast", "vehicle.ballast"),
-    ("model.receivers.distances", "outputs.receiver_distances"),
-    ("model.receivers.x", "outputs.receiver_x"),
-    ("model.receivers.sample_every", "outputs.receiver_sample_every"),
-    ("model.receivers", "outputs.receiver_distances"),
-    ("model", "soil"),
-)
+#: Scenario keys of the fields a solver names in its errors, by role: the model's keys
+#: are the section's, except those the application composes (module doc).
+_FIELD_KEYS = {
+    "upper": (("model", "vehicle"),),
+    "lower": (
+        ("model.receivers.distances", "outputs.receiver_distances"),
+        ("model.receivers.x", "outputs.receiver_x"),
+        ("model.receivers.sample_every", "outputs.receiver_sample_every"),
+        ("model.receivers", "outputs.receiver_distances"),
+        ("model", "soil"),
+        # The soil refusing the vehicle's coupling points: they come from its sleepers.
+        ("coupling.interface.element", "vehicle.ballast"),
+        ("coupling.interface", "vehicle.sleeper"),
+    ),
+}
+#: The server name each role gets when this application runs it (runs.SERVER_MODULES).
+ROLE_SECTIONS = {"upper": "vehicle", "lower": "soil"}
 
 
-def _soil_key(field_name: str) -> str:
-    for src, dst in _SOIL_FIELD_MAP:
-        if field_name == src or field_name.startswith(src + "."):
+def scenario_key(role: str, field_name: str) -> str | None:
+    """The scenario key of a field a solver in ``role`` names (``model.rail.E`` ->
+    ``vehicle.rail.E``), None for fields that are not the scenario's."""
+    for src, dst in _FIELD_KEYS[role]:
+        if field_name == src or field_name.startswith(src + ".") or field_name.startswith(
+                src + "["):
             return dst + field_name[len(src):]
-    return f"soil.{field_name}"
+    return None
 
 
-def _vehicle_key(field_name: str) -> str:
-    if field_name == "model" or field_name.startswith("model."):
-        return "vehicle" + field_name[len("model"):]
-    return f"vehicle.{field_name}"
+def _solver_error(role: str, exc: InvalidArgument) -> ScenarioError:
+    key = scenario_key(role, exc.field)
+    message = exc.message.partition(": ")[2] or exc.message
+    if key is None:  # about the coupling, not about the section: say which solver
+        return ScenarioError(f"{ROLE_SECTIONS[role]} solver refused {exc.field}: {message}",
+                             key=ROLE_SECTIONS[role])
+    return _fail(key, message)
+
+
+def _validate(role: str, solver: Solver, model: Mapping[str, Any], coupling: str, order: int,
+              interface: Interface | None = None) -> ConfigureResult:
+    """``solver.validate`` (the same check as its configure), errors as ScenarioErrors."""
+    spec = COUPLING_TYPES[coupling]().spec(role, order)
+    if interface is not None:
+        spec = dataclasses.replace(spec, interface=interface)
+    try:
+        return solver.validate(model, spec)
+    except InvalidArgument as exc:
+        raise _solver_error(role, exc) from None
+
+
+def _soil_model(soil: Mapping[str, Any], outputs: OutputsSection) -> dict[str, Any]:
+    """The soil's configure model: its section as written, the receivers from [outputs]."""
+    model = {k: _thaw(v) for k, v in soil.items()}
+    model["receivers"] = {
+        "distances": list(outputs.receiver_distances),
+        "x": outputs.receiver_x,
+        "sample_every": outputs.receiver_sample_every,
+    }
+    return model
 
 
 def _assemble(
@@ -865,36 +928,29 @@ def _assemble(
     vehicle: Mapping[str, Any],
     soil: Mapping[str, Any],
     iteration: IterationSection | None = None,
+    soil_solver: str = "builtin",
 ) -> Scenario:
-    """Validate the solver sections with the servers' parsers and build the Scenario."""
-    try:
-        vp = VehicleParams.from_mapping(vehicle)
-    except InvalidArgument as exc:
-        raise _fail(_vehicle_key(exc.field), exc.message.partition(": ")[2] or exc.message) \
-            from None
-    _check_wheel_stays_on_rail(vp, run)
-    vehicle_model = vp.to_mapping()
-    soil_model: dict[str, Any] = {k: _thaw(v) for k, v in soil.items() if k != "footprint"}
-    soil_model["track"] = {
-        "n_coupling": vp.sleeper.n_coupling,
-        "spacing": vp.sleeper.spacing,
-        **({"footprint": _thaw(soil["footprint"])} if "footprint" in soil else {}),
-    }
-    soil_model["ballast"] = {"k": vp.ballast.k, "d": vp.ballast.d}
-    soil_model["receivers"] = {
-        "distances": list(outputs.receiver_distances),
-        "x": outputs.receiver_x,
-        "sample_every": outputs.receiver_sample_every,
-    }
-    try:
-        sp = SoilParameters.from_mapping(soil_model)
-        mesh = build_mesh(sp.material, sp.mesh, sp.track)
-        rigid = build_rigid_surfaces(mesh, sp.track, sp.mesh)
-        receivers = build_receivers(mesh, sp.receivers, float(rigid.positions[(rigid.n - 1) // 2]))
-    except InvalidArgument as exc:
-        raise _fail(_soil_key(exc.field), exc.message.partition(": ")[2] or exc.message) \
-            from None
-    _check_receivers_on_nodes(receivers.positions, outputs, mesh.h)
+    """Compose the solvers' models, have the bundled ones the run spawns check theirs
+    (module doc), and build the Scenario."""
+    vehicle_model = _thaw(vehicle)
+    soil_model = _soil_model(soil, outputs)
+    vp = sp = None
+    dofs = 0
+    interface = None
+    if endpoints.vehicle is None:  # the bundled vehicle, spawned by the run
+        from railcosim.vehicle_server.solver import VehicleSolver
+
+        checked = _validate("upper", VehicleSolver(), vehicle_model, run.coupling, run.order)
+        interface = checked.interface
+        vp = VehicleParams.from_mapping(vehicle_model)
+        _check_wheel_stays_on_rail(vp, run)
+    if endpoints.soil is None and soil_solver == "builtin" and interface is not None:
+        from railcosim.soil_server.solver import SoilSolver
+
+        checked = _validate("lower", SoilSolver(), soil_model, run.coupling, run.order,
+                            interface)
+        dofs = int(checked.info.get("dofs", 0))
+        sp = SoilParameters.from_mapping(soil_model, interface=interface)
     return Scenario(
         name=name,
         run=run,
@@ -907,10 +963,11 @@ def _assemble(
         soil_model=_freeze(soil_model),
         vehicle=vp,
         soil=sp,
-        soil_dofs=int(mesh.n_dofs),
+        soil_dofs=dofs,
         source=source,
         text=text,
         iteration=iteration,
+        soil_solver=soil_solver,
     )
 
 
@@ -925,17 +982,3 @@ def _check_wheel_stays_on_rail(vp: Any, run: RunSection) -> None:
             f"reach x = {x_end:.4g} m, beyond the rail's end at {x_hi:g} m; "
             f"t_end must be <= {run.t0 + (x_hi - vp.start_position) / vp.wheelset.speed:.4g} s",
         )
-
-
-def _check_receivers_on_nodes(positions: Any, outputs: OutputsSection, h: Any) -> None:
-    """The soil snaps receivers to the nearest surface node; refuse a silent move."""
-    tol = 1e-6 * min(h)
-    if abs(float(positions[0][0]) - outputs.receiver_x) > tol:
-        raise _fail("outputs.receiver_x",
-                    f"{outputs.receiver_x:g} m is not on the soil mesh (nearest node at "
-                    f"x = {float(positions[0][0]):g} m); use a multiple of hx = {h[0]:g} m")
-    for d, pos in zip(outputs.receiver_distances, positions, strict=False):
-        if abs(float(pos[1]) - d) > tol:
-            raise _fail("outputs.receiver_distances",
-                        f"{d:g} m is not on the soil mesh (nearest node at {float(pos[1]):g} m); "
-                        f"use multiples of hy = {h[1]:g} m")

@@ -239,7 +239,8 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
     from .run_command import load
     from .study_table import format_table, study_rows, write_table
 
-    sc = load(scenario, soil_integrator=soil_integrator, iteration=iteration)
+    sc = load(scenario, soil_integrator=soil_integrator, iteration=iteration,
+              soil_solver=soil_solver)
     accel = "none" if sc.iteration is None else sc.iteration.acceleration
     check_soil_solver(soil_solver, sc)
     cases = _spec(sc, couplings, schemes, macro_steps, soils)

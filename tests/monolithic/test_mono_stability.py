@@ -89,8 +89,10 @@ def test_explicit_default_makes_the_same_jacobi_xt_stable():
 
 def _run(coupling: str, kind: str, t_end: float) -> tuple[np.ndarray, np.ndarray]:
     veh = {**VEHICLE, "wheelset": {"speed": 4.0}}
+    # The soil takes its sleepers from the vehicle's declared interface, not its model.
+    lower = {k: v for k, v in soil(kind).items() if k != "track"}
     cfg = CosimConfig(t_end=t_end, H=H, coupling=coupling, scheme="jacobi", order=0,
-                      models={"upper": veh, "lower": soil(kind)})
+                      models={"upper": veh, "lower": lower})
     eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
            "lower": LocalEndpoint(SoilSolver(), "soil")}
     rec = Cosimulation(cfg, eps, progress=False).run().record

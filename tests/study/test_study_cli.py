@@ -92,7 +92,7 @@ def test_run_end_to_end(e2e):
         assert needle in out, (needle, out)
     res = read_results(path)
     assert res.status == "completed" and res.kind == "cosimulation"
-    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 1]
+    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 2]
     assert res.scenario["name"] == "ci" and res.scenario["run"]["macro_step"] == 1e-3
     assert res.config["coupling"] == "x-t" and res.config["scheme"] == "gauss-seidel"
     assert res.iteration == "none"
@@ -248,6 +248,34 @@ def test_run_drives_remote_servers_and_leaves_them_running(tmp_path):
     assert res.status == "completed" and res.time.size == 31 and res.scheme == "jacobi"
     assert res.solvers["upper"]["address"] == veh and res.solvers["lower"]["address"] == soil
     assert not list(tmp_path.glob("*.log"))  # no local server was spawned
+
+
+def test_remote_servers_check_their_own_sections_and_the_error_names_the_line(tmp_path):
+    """A typo in a section of a remote solver is refused by that solver's ``validate``
+    before any session starts; the master names the scenario key and its line, exit 2."""
+    from railcosim.protocol.client import SolverClient
+    from railcosim.protocol.testing import spawn_server
+
+    bad = _variant(tmp_path, "typo", "depth = 5.0", "depht = 5.0")
+    line = next(i for i, s in enumerate(bad.read_text().splitlines(), 1) if "depht" in s)
+    bad_vehicle = _variant(tmp_path, "typo2", "n_coupling = 21", "n_coupling = 21\nmas = 1.0")
+    vline = next(i for i, s in enumerate(bad_vehicle.read_text().splitlines(), 1)
+                 if s.startswith("mas ="))
+    serve = [sys.executable, "-m"]
+    quiet = ("--log-level", "WARNING")
+    with spawn_server([*serve, "railcosim.vehicle_server", *quiet], 60) as (veh, _), \
+            spawn_server([*serve, "railcosim.soil_server", *quiet], 60) as (soil, _):
+        for scenario, key, at in ((bad, "soil.mesh.depht", line),
+                                  (bad_vehicle, "vehicle.sleeper.mas", vline)):
+            out = tmp_path / f"{scenario.stem}.h5"
+            r = subprocess.run([*CLI, "run", str(scenario), "--vehicle", veh, "--soil", soil,
+                                "--wait-for-servers", "30", "-o", str(out)],
+                               capture_output=True, text=True, timeout=120)
+            assert r.returncode == 2, r.stderr[-2000:]
+            assert f"{scenario.name}:{at}: {key}: unknown" in r.stderr, r.stderr[-2000:]
+            for ep in (veh, soil):  # refused before any session: both servers still free
+                with SolverClient(ep, "check") as c:
+                    assert c.ping().result["state"] == "GREETED"
 
 
 # ---- bad input -------------------------------------------------------------------------

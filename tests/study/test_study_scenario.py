@@ -24,6 +24,20 @@ SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 SHIPPED = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
 
 
+def _toml(name: str) -> dict:
+    import tomllib
+
+    return tomllib.loads((SCENARIOS / f"{name}.toml").read_text())
+
+
+def _plain(obj):
+    if isinstance(obj, dict) or hasattr(obj, "items"):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_plain(v) for v in obj]
+    return obj
+
+
 def test_the_three_scenarios_are_shipped():
     assert {"paper", "quick", "ci"} <= set(SHIPPED)
 
@@ -35,7 +49,16 @@ def test_every_shipped_scenario_parses(name):
     cfg = sc.cosim_config()
     assert isinstance(cfg, CosimConfig)
     assert cfg.n_steps == sc.run.n_steps >= 1
-    assert cfg.models["lower"]["track"]["n_coupling"] == sc.vehicle.sleeper.n_coupling
+    # Each solver's model is its section as written; the soil's gets the receivers of
+    # [outputs], and its sleepers from the vehicle's declared interface.
+    assert cfg.models["upper"] == _plain(sc.vehicle_model) == _plain(_toml(name)["vehicle"])
+    soil = _plain(_toml(name)["soil"])
+    assert cfg.models["lower"] == {**soil, "receivers": {
+        "distances": list(sc.outputs.receiver_distances), "x": sc.outputs.receiver_x,
+        "sample_every": sc.outputs.receiver_sample_every}}
+    assert sc.soil.track.n_coupling == sc.vehicle.sleeper.n_coupling
+    assert sc.soil.track.spacing == sc.vehicle.sleeper.spacing
+    assert (sc.soil.ballast.k, sc.soil.ballast.d) == (sc.vehicle.ballast.k, sc.vehicle.ballast.d)
     # Receivers sit exactly where the file says (on mesh nodes, not snapped elsewhere).
     from railcosim.soil_server.mesh import build_mesh
     from railcosim.soil_server.receivers import build_receivers
@@ -104,8 +127,11 @@ def test_study_adds_the_reference_when_not_in_the_matrix():
 def test_scenario_models_are_accepted_by_the_real_servers():
     """The wire form built here configures the bundled servers (X-X: the soil also takes
     its ballast copy from [vehicle.ballast])."""
+    import dataclasses
+
     from railcosim.master.couplings import COUPLING_TYPES
     from railcosim.protocol.local import LocalEndpoint
+    from railcosim.protocol.solver import Interface
     from railcosim.soil_server.solver import SoilSolver
     from railcosim.vehicle_server.solver import VehicleSolver
 
@@ -113,11 +139,17 @@ def test_scenario_models_are_accepted_by_the_real_servers():
     for coupling in ("x-x",):
         cfg = sc.with_overrides(coupling=coupling).cosim_config()
         ct = COUPLING_TYPES[coupling]()
+        interface = None
         for role, solver in (("upper", VehicleSolver()), ("lower", SoilSolver())):
             ep = LocalEndpoint(solver, role)
             ep.hello()
-            rep = ep.configure(cfg.models[role], ct.spec(role, 0))
+            spec = ct.spec(role, 0)
+            if interface is not None:  # what the master passes on: the vehicle's points
+                spec = dataclasses.replace(spec, interface=interface)
+            rep = ep.configure(cfg.models[role], spec)
             assert rep.result["n_points"] == sc.vehicle.sleeper.n_coupling
+            if role == "upper":
+                interface = Interface.from_wire(rep.result["interface"])
 
 
 # ---- overrides ------------------------------------------------------------------------------
@@ -128,8 +160,12 @@ def test_overrides_apply_and_revalidate():
     o = sc.with_overrides(coupling="x-x", scheme="jacobi", macro_step=1e-4, soil="hard",
                           vehicle_endpoint="tcp://10.0.0.2:5601", results="out/{name}.h5")
     assert (o.run.coupling, o.run.scheme, o.run.macro_step) == ("x-x", "jacobi", 1e-4)
-    assert o.soil.material.E == 750e6 and o.soil_name == "hard"
+    assert o.soil_section["material"] == "hard" and o.soil_name == "hard"
     assert o.endpoints.vehicle == "tcp://10.0.0.2:5601" and o.endpoints.soil is None
+    # A remote vehicle checks its own model at set-up, and declares the soil's points
+    # there: nothing is parsed here for either.
+    assert o.vehicle is None and o.soil is None and o.soil_dofs == 0
+    assert sc.with_overrides(soil="hard").soil.material.E == 750e6  # both spawned: checked
     assert o.results_path == Path("out/hard-x-x-jacobi-H0.0001.h5")
     assert sc.run.coupling == "x-t"  # the original is untouched (frozen)
     with pytest.raises(ScenarioError, match=r"ci\.toml: run\.macro_step: must be > 0 s"):
@@ -222,8 +258,10 @@ def test_error_family():
         (_base() + "[vehicle.rails]\nE = 1.0\n", "vehicle.rails", "[vehicle.rails]",
          "unknown section"),
         (_base(depth="depth = 5.0\ncell = 2"), "soil.mesh.cell", "cell =", "unknown key"),
-        (_base() + "[soil.track]\nn_coupling = 3\n", "soil.track", "[soil.track]",
-         "[vehicle.sleeper]"),
+        (_base() + "[soil.track]\nn_coupling = 3\n", "soil.track.n_coupling", "n_coupling = 3",
+         "given by the coupling interface; do not repeat it"),
+        (_base() + "[soil.ballast]\nk = 1e6\n", "soil.ballast", "[soil.ballast]",
+         "given by the coupling interface; do not repeat it"),
         (_base() + "[soil.receivers]\nx = 3\n", "soil.receivers", "[soil.receivers]",
          "[outputs]"),
         (_base() + "[alarm]\nwindoww = 1.0\n", "alarm.windoww", "windoww", "unknown key"),
@@ -242,7 +280,6 @@ def test_error_family():
         (_base().replace('[outputs]\nresults = "r/{name}.h5"\nreceiver_distances = '
                          "[0.0, 1.2, 2.4]\n", ""), "outputs", None, "missing section"),
         (_base(t_end=""), "run.t_end", "[run]", "required in s"),
-        (_base(material=""), "soil.material", "[soil]", "required"),
         # impossible values
         (_base(macro_step="macro_step = -1e-3"), "run.macro_step", "macro_step",
          "must be > 0 s"),
