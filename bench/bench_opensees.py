@@ -56,38 +56,58 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from railcosim.protocol.client import SolverClient, Timeouts  # noqa: E402
-from railcosim.protocol.solver import CouplingSpec  # noqa: E402
+from railcosim.protocol.solver import CouplingSpec, Interface  # noqa: E402
 from railcosim.protocol.testing import spawn_server  # noqa: E402
 
 log = logging.getLogger("bench_opensees")
 
 H_ELEM = 0.6
 N_COUPLING = 21
+#: name -> (server command, integrator kind; None: OpenSees' own HHT-alpha ``analysis``).
 SERVERS = {
-    "builtin-explicit": (["-m", "railcosim.soil_server"], {"kind": "explicit"}),
-    "builtin-hht": (["-m", "railcosim.soil_server"], {"kind": "hht"}),
-    "opensees": (["-m", "examples.opensees_soil"], {"kind": "hht"}),
+    "builtin-explicit": (["-m", "railcosim.soil_server"], "explicit"),
+    "builtin-hht": (["-m", "railcosim.soil_server"], "hht"),
+    "opensees": (["-m", "examples.opensees_soil"], None),
 }
-COUPLING = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
 
 
-def model_for(n_dofs: float, H: float, integrator: dict[str, Any]) -> dict[str, Any]:
+def interface(n: int) -> Interface:
+    """``n`` sleepers 0.6 m apart with the paper's ballast: what the vehicle declares."""
+    coords = np.zeros((n, 3))
+    coords[:, 0] = (np.arange(n) - (n - 1) / 2.0) * 0.6
+    return Interface(coords, "sleeper", 0.6, {"stiffness": 25.5e6, "damping": 40e3})
+
+
+def coupling(n: int) -> CouplingSpec:
+    return CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",),
+                        interface=interface(n))
+
+
+def soil_model(name: str, box: dict[str, float], receivers: list[float], H: float
+               ) -> dict[str, Any]:
+    """The model of server ``name`` in its own schema: the built-in soil's ``mesh`` and
+    ``integrator``, or the OpenSees soil's ``box`` and ``analysis`` (dt = H)."""
+    kind = SERVERS[name][1]
+    model: dict[str, Any] = {"material": "soft", "receivers": {"distances": receivers}}
+    if kind is None:
+        model.update(box={k: v for k, v in box.items() if k != "memory_limit"},
+                     analysis={"dt": H})
+        if "memory_limit" in box:
+            model["memory_limit"] = box["memory_limit"]
+    else:
+        model.update(mesh=dict(box), integrator={"kind": kind, **({"dt": H} if kind == "hht"
+                                                                  else {})})
+    return model
+
+
+def model_for(name: str, n_dofs: float, H: float) -> dict[str, Any]:
     """A box of about ``n_dofs`` DOF: ny = nz = n nodes, nx = 2n (module doc)."""
     n = (n_dofs / 6.0) ** (1.0 / 3.0)
     half_x = (n - 0.5) * H_ELEM  # nx = 2 n_hi + 1 ~ 2n
     zone = 0.5 * (N_COUPLING - 1) * 0.6 + 0.15
-    integ = dict(integrator)
-    if integ["kind"] == "hht":
-        integ["dt"] = H
-    return {
-        "material": "soft",
-        "mesh": {"element_size": H_ELEM, "margin_x": max(half_x - zone, 0.6),
-                 "half_width": (n - 1) * H_ELEM, "depth": (n - 1) * H_ELEM,
-                 "memory_limit": 20e9},
-        "track": {"n_coupling": N_COUPLING, "spacing": 0.6},
-        "receivers": {"distances": [0.0, 1.2, 2.4, 4.8]},
-        "integrator": integ,
-    }
+    box = {"element_size": H_ELEM, "margin_x": max(half_x - zone, 0.6),
+           "half_width": (n - 1) * H_ELEM, "depth": (n - 1) * H_ELEM, "memory_limit": 20e9}
+    return soil_model(name, box, [0.0, 1.2, 2.4, 4.8], H)
 
 
 def ballast_forces(t: float) -> np.ndarray:
@@ -115,7 +135,7 @@ def _drive(ep: Any, pid: int, name: str, model: dict[str, Any], steps: int,
     """configure, initialize, 1 + ``steps`` steps of ``ep`` (served by process ``pid``)."""
     ep.hello()
     w0 = time.perf_counter()
-    info = dict(ep.configure(model, COUPLING).result["info"])
+    info = dict(ep.configure(model, coupling(N_COUPLING)).result["info"])
     configure_s = time.perf_counter() - w0
     ep.initialize(0.0)
     walls, outputs = [], []
@@ -155,13 +175,13 @@ def _env() -> dict[str, str]:
 
 def bench_server(name: str, n_dofs: float, steps: int, H: float) -> dict[str, Any]:
     """One server process driven over the protocol (the normal mode)."""
-    argv, integrator = SERVERS[name]
+    argv = SERVERS[name][0]
     with spawn_server([sys.executable, *argv, "--log-level", "WARNING"], timeout=120.0,
                       env=_env(), cwd=ROOT) as (endpoint, proc):
         c = SolverClient(endpoint, name, timeouts=Timeouts(
             step=7200.0, per_op={"configure": 600.0, "initialize": 600.0, "finalize": 60.0}))
         try:
-            return _drive(c, proc.pid, name, model_for(n_dofs, H, integrator), steps, H)
+            return _drive(c, proc.pid, name, model_for(name, n_dofs, H), steps, H)
         finally:
             c.close()
 
@@ -189,7 +209,7 @@ def _worker(name: str, n_dofs: float, steps: int, H: float) -> None:
         from railcosim.soil_server.solver import SoilSolver
 
         solver = SoilSolver()
-    model = model_for(n_dofs, H, SERVERS[name][1])
+    model = model_for(name, n_dofs, H)
     out = _drive(LocalEndpoint(solver, name), os.getpid(), name, model, steps, H)
     print(json.dumps(out, allow_nan=True))
 
@@ -199,18 +219,16 @@ def _worker(name: str, n_dofs: float, steps: int, H: float) -> None:
 ACCURACY_T = 0.06  # s: the load passes the 5 sleepers of the small box
 
 
-def _small_model(integrator: dict[str, Any]) -> dict[str, Any]:
+def _small_model(name: str, H: float) -> dict[str, Any]:
     """tests/opensees' small box: soft soil, 0.6 m elements, 5 sleepers, 2835 DOF."""
-    return {"material": "soft",
-            "mesh": {"element_size": H_ELEM, "margin_x": 2.4, "half_width": 4.8, "depth": 3.6},
-            "track": {"n_coupling": 5, "spacing": 0.6},
-            "receivers": {"distances": [0.0, 1.2, 2.4, 3.6]}, "integrator": integrator}
+    box = {"element_size": H_ELEM, "margin_x": 2.4, "half_width": 4.8, "depth": 3.6}
+    return soil_model(name, box, [0.0, 1.2, 2.4, 3.6], H)
 
 
-def _small_run(ep: Any, integrator: dict[str, Any], H: float) -> dict[str, np.ndarray]:
+def _small_run(ep: Any, name: str, H: float) -> dict[str, np.ndarray]:
     xs = (np.arange(5) - 2) * 0.6
     ep.hello()
-    ep.configure(_small_model(integrator), COUPLING)
+    ep.configure(_small_model(name, H), coupling(5))
     ep.initialize(0.0)
     gm, rv = [], []
     for k in range(round(ACCURACY_T / H)):
@@ -231,30 +249,28 @@ def accuracy_study() -> None:
     from railcosim.protocol.local import LocalEndpoint
     from railcosim.soil_server.solver import SoilSolver
 
-    def builtin(integrator: dict[str, Any], H: float) -> dict[str, np.ndarray]:
-        return _small_run(LocalEndpoint(SoilSolver(), "soil"), integrator, H)
+    def builtin(kind: str, H: float) -> dict[str, np.ndarray]:
+        return _small_run(LocalEndpoint(SoilSolver(), "soil"), f"builtin-{kind}", H)
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with spawn_server([sys.executable, "-m", "examples.opensees_soil", "--log-level", "WARNING"],
                       timeout=120.0, env=env, cwd=ROOT) as (endpoint, _):
         c = SolverClient(endpoint, "opensees", timeouts=Timeouts(step=600.0))
         try:
-            ops = _small_run(c, {"kind": "hht", "dt": 1e-3}, 1e-3)
+            ops = _small_run(c, "opensees", 1e-3)
         finally:
             c.close()
-    same = builtin({"kind": "hht", "dt": 1e-3}, 1e-3)
+    same = builtin("hht", 1e-3)
     log.info("accuracy (2835 DOF box, 50 kN load passing at 40 m/s, %g s):", ACCURACY_T)
     log.info("  OpenSees vs built-in HHT at dt = H = 1 ms: mid-sleeper velocity max rel. "
              "difference %.2g", np.max(np.abs(ops["v"] - same["v"])) / np.max(np.abs(same["v"])))
     Hf = 1.25e-4
-    refs = {"explicit": builtin({"kind": "explicit"}, Hf),
-            "hht": builtin({"kind": "hht", "dt": Hf}, Hf)}
+    refs = {"explicit": builtin("explicit", Hf), "hht": builtin("hht", Hf)}
     log.info("  %-26s %16s %14s %s", "run (error vs converged)", "mid-sleeper L2", "peak",
              "PPV at each receiver")
     for H in (1e-3, 5e-4):
         for kind in ("explicit", "hht"):
-            integ = {"kind": kind, **({"dt": H} if kind == "hht" else {})}
-            r = builtin(integ, H)
+            r = builtin(kind, H)
             ref = refs[kind]  # the two converged references differ by ~0.6 %
             vr = ref["v"][round(H / Hf) - 1 :: round(H / Hf)]
             l2 = np.linalg.norm(r["v"] - vr) / np.linalg.norm(vr)

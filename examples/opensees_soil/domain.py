@@ -21,7 +21,8 @@ old. The model, command by command (OpenSees command manual):
   ``uniaxialMaterial Elastic 0 c`` (a pure dashpot) in each direction;
 * rigid surfaces: ``equalDOF centre node 3`` for every other footprint
   node (vertical motion tied, horizontal free);
-* X-X: the soil's copy of the ballast element, a ``zeroLength`` with
+* X-X: the soil's copy of the ballast element (the interface's coupling
+  element), a ``zeroLength`` with
   ``uniaxialMaterial Elastic k_b d_b`` from the centre node to a far node
   held at rest; the sleeper's motion q_s reaches the soil through the
   element as the equivalent nodal force k_b q_s + d_b dq_s/dt on the centre
@@ -250,7 +251,7 @@ class OpenSeesDomain:
     # ---- analysis ----------------------------------------------------------------
 
     def _analysis(self, dt: float) -> None:
-        ops, integ = self.ops, self.params.integrator
+        ops, integ = self.ops, self.params.analysis
         ops.wipeAnalysis()
         ops.constraints(*self.constraint_handler(dt))
         ops.numberer("RCM")
@@ -267,10 +268,10 @@ class OpenSeesDomain:
         """``constraints`` arguments: Transformation (exact), or Penalty for the systems of
         :data:`PENALTY_SYSTEMS` with alpha = PENALTY_RATIO x the largest diagonal of the
         effective matrix, estimated as m_max / (beta_N dt^2) + E h_max."""
-        system = LINEAR_SOLVERS[self.params.integrator.linear_solver][0]
+        system = LINEAR_SOLVERS[self.params.analysis.linear_solver][0]
         if system not in PENALTY_SYSTEMS:
             return ("Transformation",)
-        a = self.params.integrator.alpha
+        a = self.params.analysis.alpha
         beta_n = 0.25 * (1.0 - a) ** 2
         m_max = float(self.box.lumped_mass(self.params.material.rho).max())
         diag = m_max / (beta_n * dt * dt) + self.params.material.E * max(self.box.h)
@@ -314,7 +315,7 @@ class OpenSeesDomain:
         return np.array([vel(t) for t in self.receiver_tags])
 
     def info(self) -> dict[str, object]:
-        integ = self.params.integrator
+        integ = self.params.analysis
         ops_alpha = 1.0 + integ.alpha
         return {
             "engine": "OpenSees (OpenSeesPy)",

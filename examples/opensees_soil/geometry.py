@@ -1,26 +1,36 @@
-"""The structured box, its boundary, rigid footprints and receivers, as plain arrays.
+"""The structured box under the coupling points, its faces, rigid footprints and receivers,
+as plain arrays.
 
 Nothing here calls OpenSees: :mod:`examples.opensees_soil.domain` turns these
-arrays into OpenSees commands. The geometry rules are those every railcosim
-soil server follows (the scenario documentation):
+arrays into OpenSees commands. The soil's side of the interface is built from
+the points the vehicle declared (configure's ``coupling.interface``), so the
+model never repeats the sleepers:
 
-* element size h: ``mesh.element_size`` (one number or [hx, hy, hz]); else from
-  ``mesh.f_max`` by h = c_s / (elements_per_wavelength * f_max), rounded down
-  so that the sleeper spacing is a whole number of elements; else 0.3 m;
-* box: x from -(n_hi * hx) to +(n_hi * hx) with n_hi = ceil(x_hi / hx),
-  x_hi = half the coupling zone + half a footprint + ``margin_x`` (from x = 0
-  in a quarter model, ``x_symmetry``), y in [0, ceil(half_width / hy) hy],
-  z in [-ceil(depth / hz) hz, 0]; node (i, j, k) at (x0 + i hx, j hy, z0 + k hz),
-  node number n = (k ny + j) nx + i (k = nz - 1 is the ground surface);
-* faces: y = 0 (and x = 0 in a quarter model) symmetry planes, the ground
-  free, the others ``mesh.boundary``: "absorbing" (Lysmer-Kuhlemeyer
-  dashpots rho c_p A normal, rho c_s A tangential, A the node's tributary
-  area), "free" or "fixed";
+* the coupling points must lie on the ground (z = 0) on the symmetry plane
+  y = 0 (the half model carries one rail line) and a whole number of
+  elements apart along x: each point is the mesh node its footprint is tied
+  to, and the soil's output for it is that node's motion;
+* box: element size (hx, hy, hz) = ``box.element_size``; x from
+  x_first - m hx to x_last + m hx with m = ceil((length_x / 2 + margin_x) / hx),
+  so that x_first + i hx are grid nodes (x_first, x_last: the smallest and
+  largest point x); y in [0, ny hy], ny = ceil(half_width / hy); z in
+  [-nz hz, 0], nz = ceil(depth / hz) (at least two elements each); node
+  (i, j, k) at (x0 + i hx, j hy, z0 + k hz), numbered (k ny + j) nx + i
+  (k = nz - 1 is the ground surface);
+* faces: y = 0 the symmetry plane, the ground free, the other four
+  ``box.boundary``: "absorbing" (Lysmer-Kuhlemeyer dashpots rho c_p A normal,
+  rho c_s A tangential, A the node's tributary area), "free" or "fixed";
 * footprint r: the surface nodes with |x - x_r| <= length_x / 2 and
-  y <= width_y, their vertical motion tied to one DOF;
-* receivers: the surface node nearest (receivers.x, d, 0) for each distance
-  d, then "mid_sleeper", the node nearest the mid sleeper's centre (x_mid, 0, 0);
+  y <= width_y, their vertical motion tied to the node at (x_r, 0, 0);
+* receivers: the surface node at (receivers.x, d, 0) for each distance d
+  (refused when there is none: a receiver is never moved silently), then
+  "mid_sleeper", the node of the middle coupling point (index (n - 1) // 2);
 * lumped mass: rho times the node's tributary volume (row-sum lumping).
+
+What cannot be represented is refused before anything is built: points off
+y = 0, z = 0 or off the grid (``coupling.interface.coordinates``), no
+interface at all (``coupling.interface``), footprints sharing nodes,
+a footprint wider than the box or on a fixed face, receivers off the mesh.
 """
 
 from __future__ import annotations
@@ -30,44 +40,97 @@ from dataclasses import dataclass
 
 import numpy as np
 from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.solver import CouplingSpec, Interface
 
 from .parameters import Material, OpenSeesSoilParameters
 
-__all__ = ["DEFAULT_ELEMENT_SIZE", "Box", "Footprints", "ReceiverSet", "achievable_frequency",
-           "build_box", "element_size"]
+__all__ = ["ELEMENTS_PER_WAVELENGTH", "Box", "Footprints", "ReceiverSet",
+           "achievable_frequency", "ballast_element", "build_box", "check_cross_section",
+           "coupling_points"]
 
-DEFAULT_ELEMENT_SIZE = 0.3
+#: Elements per shear wavelength behind the achievable frequency reported in configure.
+ELEMENTS_PER_WAVELENGTH = 10.0
 
 #: Face name -> (axis, side): side 0 is the face at the axis' first node.
 FACE_AXIS = {"x_min": (0, 0), "x_max": (0, 1), "y_min": (1, 0), "y_max": (1, 1),
              "z_min": (2, 0), "z_max": (2, 1)}
 
 
-def element_size(p: OpenSeesSoilParameters) -> tuple[float, float, float]:
-    """(hx, hy, hz) by the rule in the module docstring."""
-    m = p.mesh
-    if m.element_size is not None:
-        return m.element_size  # type: ignore[return-value]
-    if m.f_max is not None:
-        h = p.material.c_s / (m.elements_per_wavelength * m.f_max)
-        h = p.track.spacing / math.ceil(p.track.spacing / h - 1e-9)
-        return (h, h, h)
-    return (DEFAULT_ELEMENT_SIZE,) * 3
-
-
-def achievable_frequency(material: Material, h: tuple[float, float, float], n_wl: float) -> float:
-    """Highest frequency with ``n_wl`` elements per shear wavelength (Hz)."""
-    return material.c_s / (n_wl * max(h))
+def achievable_frequency(material: Material, h: tuple[float, float, float]) -> float:
+    """Highest frequency with :data:`ELEMENTS_PER_WAVELENGTH` elements per shear
+    wavelength (Hz)."""
+    return material.c_s / (ELEMENTS_PER_WAVELENGTH * max(h))
 
 
 def _count(length: float, h: float) -> int:
     return max(2, math.ceil(length / h - 1e-9))
 
 
+def _tolerance(h: tuple[float, float, float]) -> float:
+    return 1e-6 * min(h)
+
+
+def _interface(coupling: CouplingSpec) -> Interface:
+    if coupling.interface is None:
+        raise InvalidArgument(
+            "coupling.interface",
+            "the OpenSees soil builds its rigid footprints at the coupling points the upper "
+            "solver declares; configure received none (a master passes them from protocol "
+            "1.2 on)",
+        )
+    return coupling.interface
+
+
+def coupling_points(coupling: CouplingSpec, h: tuple[float, float, float]) -> np.ndarray:
+    """x of every coupling point (m), in the interface's order, refusing points the box
+    cannot carry (module docstring)."""
+    coords = _interface(coupling).coordinates
+    tol = _tolerance(h)
+    off = np.nonzero((np.abs(coords[:, 1]) > tol) | (np.abs(coords[:, 2]) > tol))[0]
+    if off.size:
+        r = int(off[0])
+        raise InvalidArgument(
+            "coupling.interface.coordinates",
+            f"point {r} at {coords[r].tolist()} m is not on the ground of the symmetry plane: "
+            "this half model takes points at y = 0, z = 0 only",
+            point=r,
+        )
+    xs = coords[:, 0].copy()
+    steps = (xs - xs.min()) / h[0]
+    bad = np.nonzero(np.abs(steps - np.round(steps)) * h[0] > tol)[0]
+    if bad.size:
+        r = int(bad[0])
+        raise InvalidArgument(
+            "coupling.interface.coordinates",
+            f"point {r} at x = {xs[r]:.6g} m is {xs[r] - xs.min():.6g} m from the first point, "
+            f"not a whole number of elements (hx = {h[0]:g} m): each point must be a mesh "
+            "node; choose box.element_size to divide the point spacing",
+            point=r,
+        )
+    return xs
+
+
+def ballast_element(coupling: CouplingSpec) -> tuple[float, float]:
+    """(k_b N/m, d_b N s/m) of the soil's own ballast copy in X-X: the interface's
+    coupling element."""
+    element = _interface(coupling).element
+    out = []
+    for key in ("stiffness", "damping"):
+        v = element.get(key)
+        if v is None or not v >= 0.0:
+            raise InvalidArgument(
+                f"coupling.interface.element.{key}",
+                f"in x-x the soil owns its copy of the coupling element: needs its {key} "
+                f">= 0, got {v!r}",
+            )
+        out.append(float(v))
+    return out[0], out[1]
+
+
 @dataclass(frozen=True)
 class Footprints:
-    """Footprint r owns mesh nodes ``nodes[ptr[r]:ptr[r+1]]``; ``centre[r]`` is the one
-    nearest the footprint's centre point (the DOF the others are tied to)."""
+    """Footprint r owns mesh nodes ``nodes[ptr[r]:ptr[r+1]]``; ``centre[r]`` is the node at
+    the coupling point (the DOF the others are tied to)."""
 
     positions: np.ndarray
     ptr: np.ndarray
@@ -120,9 +183,6 @@ class Box:
     def extent(self) -> list[list[float]]:
         return [[self.origin[d], self.origin[d] + self.h[d] * (self.n[d] - 1)] for d in range(3)]
 
-    def node(self, i: int, j: int, k: int) -> int:
-        return (k * self.n[1] + j) * self.n[0] + i
-
     def tributary(self, d: int) -> np.ndarray:
         """Tributary length of each node along axis d: h/2 at both ends, h inside."""
         w = np.full(self.n[d], self.h[d])
@@ -170,102 +230,97 @@ class Box:
         return c
 
 
-def _footprints(box_origin: tuple[float, float, float], h: tuple[float, float, float],
-                n: tuple[int, int, int], p: OpenSeesSoilParameters) -> Footprints:
-    nx, ny, nz = n
-    xa = box_origin[0] + h[0] * np.arange(nx)
-    ya = h[1] * np.arange(ny)
-    x_lo, x_hi, y_hi = xa[0], xa[-1], ya[-1]
-    b2, wy = 0.5 * p.track.footprint.length_x, p.track.footprint.width_y
-    tol = 1e-6 * min(h)
-    if wy > y_hi + tol:
+def check_cross_section(p: OpenSeesSoilParameters) -> tuple[int, int]:
+    """(ny, nz) node counts across and down the box, refusing a footprint wider than the
+    box and receivers off its surface nodes across the track (what the model alone
+    decides, without the coupling points)."""
+    _, hy, hz = h = p.box.element_size
+    ny = _count(p.box.half_width, hy) + 1
+    nz = _count(p.box.depth, hz) + 1
+    y_hi, tol = (ny - 1) * hy, _tolerance(h)
+    if p.footprint.width_y > y_hi + tol:
         raise InvalidArgument(
-            "model.track.footprint.width_y",
-            f"footprint reaches y = {wy} m, beyond the mesh half-width {y_hi} m",
+            "model.footprint.width_y",
+            f"footprint reaches y = {p.footprint.width_y:g} m, beyond the box's half width "
+            f"{y_hi:g} m",
         )
-    lo_limit = x_lo - b2 if p.mesh.x_symmetry else x_lo
-    k = nz - 1
+    for q, d in enumerate(p.receivers.distances):
+        j = round(d / hy)
+        if d > y_hi + tol or abs(j * hy - d) > tol:
+            where = (f"beyond the box's half width {y_hi:g} m" if d > y_hi + tol else
+                     f"between surface nodes (hy = {hy:g} m; nearest {j * hy:g} m)")
+            raise InvalidArgument(f"model.receivers.distances[{q}]", f"{d:g} m is {where}")
+    return ny, nz
+
+
+def _footprints(xa: np.ndarray, ya: np.ndarray, nz: int, p: OpenSeesSoilParameters,
+                xs: np.ndarray, tol: float) -> Footprints:
+    nx, ny = xa.size, ya.size
+    b2 = 0.5 * p.footprint.length_x
+    jj = np.nonzero(ya <= p.footprint.width_y + tol)[0]
+    top = (nz - 1) * ny * nx
     ptr, nodes, centre = [0], [], []
-    xs = np.asarray(p.track.positions())
-    for r, x in enumerate(xs):
-        if x - b2 < lo_limit - tol or x + b2 > x_hi + tol:
-            raise InvalidArgument(
-                "model.track.footprint",
-                f"footprint of coupling sleeper {r} spans x in [{x - b2:.6g}, {x + b2:.6g}] m, "
-                f"outside the mesh x in [{x_lo:.6g}, {x_hi:.6g}] m",
-            )
+    for x in xs:
         ii = np.nonzero(np.abs(xa - x) <= b2 + tol)[0]
-        jj = np.nonzero(ya <= wy + tol)[0]
-        if ii.size == 0 or jj.size == 0:
-            raise InvalidArgument(
-                "model.track.footprint",
-                f"footprint of sleeper {r} ({2 * b2:g} m x {wy:g} m) holds no mesh node at "
-                f"element size {h}; refine the mesh or enlarge the footprint",
-            )
-        sel = [(int(kk) * ny + int(j)) * nx + int(i) for kk in (k,) for j in jj for i in ii]
-        nodes.extend(sel)
+        nodes.extend(int(top + j * nx + i) for j in jj for i in ii)
         ptr.append(len(nodes))
-        i_c = int(ii[np.argmin(np.abs(xa[ii] - x))])
-        centre.append((k * ny + int(jj[0])) * nx + i_c)
+        centre.append(top + int(np.argmin(np.abs(xa - x))))
     arr = np.asarray(nodes, dtype=np.int64)
     if np.unique(arr).size != arr.size:
+        gap = float(np.min(np.diff(np.sort(xs))))
         raise InvalidArgument(
-            "model.track.footprint",
-            f"footprints of neighbouring sleepers share mesh nodes (length_x = {2 * b2:g} m, "
-            f"spacing {p.track.spacing:g} m, hx = {h[0]:g} m)",
+            "model.footprint.length_x",
+            f"footprints of neighbouring coupling points share mesh nodes (length_x = "
+            f"{2 * b2:g} m for points {gap:g} m apart, hx = {xa[1] - xa[0]:g} m)",
         )
     return Footprints(xs, np.asarray(ptr, dtype=np.int64), arr, np.asarray(centre, np.int64))
 
 
-def _receivers(origin: tuple[float, float, float], h: tuple[float, float, float],
-               n: tuple[int, int, int], p: OpenSeesSoilParameters, x_mid: float) -> ReceiverSet:
-    nx, ny, nz = n
-    x_lo, x_hi = origin[0], origin[0] + h[0] * (nx - 1)
-    y_hi = h[1] * (ny - 1)
-    tol = 1e-6 * min(h)
-    rp = p.receivers
-    if not x_lo - tol <= rp.x <= x_hi + tol:
-        raise InvalidArgument(
-            "model.receivers.x", f"x = {rp.x} m is outside the mesh x in [{x_lo}, {x_hi}] m"
-        )
-    far = [d for d in rp.distances if d > y_hi + tol]
-    if far:
-        raise InvalidArgument(
-            "model.receivers.distances", f"distances {far} m lie beyond the mesh half-width "
-            f"{y_hi} m",
-        )
-    pts = [(rp.x, d) for d in rp.distances] + [(x_mid, 0.0)]
-    names = (*(f"y={d:g}" for d in rp.distances), "mid_sleeper")
-    nodes, coords = [], []
-    for x, y in pts:
-        i = int(np.clip(round((x - origin[0]) / h[0]), 0, nx - 1))
-        j = int(np.clip(round(y / h[1]), 0, ny - 1))
-        nodes.append(((nz - 1) * ny + j) * nx + i)
-        coords.append([origin[0] + i * h[0], j * h[1], 0.0])
-    return ReceiverSet(names, np.asarray(nodes, dtype=np.int64), np.asarray(coords))
+def _receivers(xa: np.ndarray, ya: np.ndarray, nz: int, p: OpenSeesSoilParameters,
+               mid: int, tol: float) -> ReceiverSet:
+    """The receiver line's nodes (its distances checked by :func:`check_cross_section`)
+    and the mid-sleeper node ``mid``."""
+    nx, ny = xa.size, ya.size
+    x, hx = p.receivers.x, p.box.element_size[0]
+    i = int(np.argmin(np.abs(xa - x)))
+    if abs(xa[i] - x) > tol:
+        inside = xa[0] - tol <= x <= xa[-1] + tol
+        where = (f"between surface nodes (hx = {hx:g} m from x = {xa[0]:.6g} m)" if inside
+                 else f"outside the box x in [{xa[0]:.6g}, {xa[-1]:.6g}] m")
+        raise InvalidArgument("model.receivers.x", f"x = {x:g} m is {where}")
+    top = (nz - 1) * ny * nx
+    js = [int(np.argmin(np.abs(ya - d))) for d in p.receivers.distances]
+    arr = np.asarray([top + j * nx + i for j in js] + [mid], dtype=np.int64)
+    coords = np.column_stack([xa[arr % nx], ya[(arr // nx) % ny], np.zeros(arr.size)])
+    names = (*(f"y={d:g}" for d in p.receivers.distances), "mid_sleeper")
+    return ReceiverSet(names, arr, coords)
 
 
-def build_box(p: OpenSeesSoilParameters) -> Box:
-    """The box, faces, footprints and receivers of model ``p`` (refusing what does not fit)."""
-    hx, hy, hz = element_size(p)
-    half_zone = 0.5 * (p.track.n_coupling - 1) * p.track.spacing
-    n_hi = _count(half_zone + 0.5 * p.track.footprint.length_x + p.mesh.margin_x, hx)
-    x0, nx = (0.0, n_hi + 1) if p.mesh.x_symmetry else (-n_hi * hx, 2 * n_hi + 1)
-    ny = _count(p.mesh.half_width, hy) + 1
-    nz = _count(p.mesh.depth, hz) + 1
-    origin, h, n = (x0, 0.0, -(nz - 1) * hz), (hx, hy, hz), (nx, ny, nz)
-    far = p.mesh.boundary
-    faces = {"x_min": "symmetric" if p.mesh.x_symmetry else far, "x_max": far,
-             "y_min": "symmetric", "y_max": far, "z_min": far, "z_max": "free"}
-    fp = _footprints(origin, h, n, p)
-    rec = _receivers(origin, h, n, p, float(fp.positions[(fp.n - 1) // 2]))
-    box = Box(origin, h, n, faces, fp, rec)
+def build_box(p: OpenSeesSoilParameters, coupling: CouplingSpec) -> Box:
+    """The box, faces, footprints and receivers of model ``p`` under the coupling points
+    of ``coupling.interface``, refusing what does not fit (the model's own checks first)."""
+    ny, nz = check_cross_section(p)
+    hx, hy, hz = h = p.box.element_size
+    xs = coupling_points(coupling, h)
+    m = math.ceil((0.5 * p.footprint.length_x + p.box.margin_x) / hx - 1e-9)
+    x_first = float(xs.min())
+    nx = round((float(xs.max()) - x_first) / hx) + 2 * m + 1
+    origin = (x_first - m * hx, 0.0, -(nz - 1) * hz)
+    xa, ya = origin[0] + hx * np.arange(nx), hy * np.arange(ny)
+    tol = _tolerance(h)
+    fp = _footprints(xa, ya, nz, p, xs, tol)
+    rec = _receivers(xa, ya, nz, p, int(fp.centre[(fp.n - 1) // 2]), tol)
+    far = p.box.boundary
+    faces = {"x_min": far, "x_max": far, "y_min": "symmetric", "y_max": far,
+             "z_min": far, "z_max": "free"}
+    box = Box(origin, h, (nx, ny, nz), faces, fp, rec)
     # A footprint node held vertically by a fixed face cannot also follow its rigid DOF.
-    fixed_z = box.fixed_mask()[..., 2].ravel()
-    if fixed_z[fp.nodes].any():
+    fixed_z = box.fixed_mask()[..., 2].ravel()[fp.nodes]
+    if fixed_z.any():
+        on_x_face = np.isin(fp.nodes[fixed_z] % nx, (0, nx - 1)).any()
         raise InvalidArgument(
-            "model.mesh.margin_x",
+            "model.box.margin_x" if on_x_face else "model.footprint.width_y",
             "a footprint touches a fixed face (its nodes cannot be both fixed and tied to the "
-            "rigid surface); use margin_x > 0",
+            "rigid surface); keep the footprints inside the box's fixed faces",
         )
     return box

@@ -10,7 +10,7 @@ with /proc/self/status, soft soil, 0.6 m elements, SparseSPD):
   N^(4/3) (nested-dissection-like orderings); measured 23.3 and 23.7 x N^(4/3)
   12-byte entries at 4,374 and 14,850 DOF, so 25 x N^(4/3) x 12 bytes.
 
-The estimate is what ``configure`` checks against ``mesh.memory_limit``
+The estimate is what ``configure`` (and ``validate``) checks against ``memory_limit``
 (default 80 % of the available memory) before OpenSees allocates anything.
 """
 

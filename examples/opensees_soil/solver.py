@@ -1,7 +1,15 @@
 """OpenSeesSoilSolver: the lower subsystem (the soil) computed by OpenSees, as a protocol Solver.
 
 Written against the public SDK only (``railcosim.protocol.solver``, ``railcosim.protocol.signals``,
-``railcosim.protocol.errors``) and PROTOCOL.md, as a third party would.
+``railcosim.protocol.errors``, ``railcosim.protocol.schema``) and PROTOCOL.md, as a third party
+would.
+
+The model is this server's own (:mod:`examples.opensees_soil.parameters`), its
+JSON Schema published in hello (``capabilities.model_schema``). The coupling
+points are not in it: configure (and validate) receive the upper solver's
+declared points as ``coupling.interface``, and the soil puts one rigid
+footprint at each (:mod:`examples.opensees_soil.geometry`); point i of every
+coupling variable is interface point i.
 
 Coupling (role "lower", PROTOCOL.md §6):
 
@@ -9,13 +17,15 @@ Coupling (role "lower", PROTOCOL.md §6):
   downward, applied as a vertical nodal load on each rigid surface's centre
   node, updated every microstep; output ``ground_motion`` (n, 2).
 * X-X (UDISP analogue): input ``sleeper_motion`` (n, 2) [q_s, dq_s/dt]; the
-  soil holds its own ballast element k_b, d_b (``model.ballast``) whose
-  sleeper end follows the input; outputs ``ground_motion`` and
-  ``soil_ballast_force`` = k_b (q_g - q_s) + d_b (dq_g/dt - dq_s/dt).
+  soil holds its own copy of the interface's coupling element k_b, d_b
+  (``coupling.interface.element``: stiffness, damping) whose sleeper end
+  follows the input; outputs ``ground_motion`` and ``soil_ballast_force`` =
+  k_b (q_g - q_s) + d_b (dq_g/dt - dq_s/dt).
 
 Every step also returns ``receiver_velocity`` (n_samples, n_receivers, 3) and
 ``receiver_times`` (n_samples,), sampled every ``receivers.sample_every``
-microsteps at the microstep ends.
+microsteps at the microstep ends; configure's ``info.receiver_names`` says
+which receiver is which (one per distance, then ``mid_sleeper``).
 
 Time integration: HHT-alpha in OpenSees (``integrator HHT 1+alpha``,
 Newmark's average acceleration for alpha = 0), a constant microstep
@@ -23,6 +33,10 @@ dt = H / ceil(H / dt_target). OpenSees' HHT evaluates the loads at
 t_n + (1+alpha) dt; the force applied over microstep [t_n, t_n + dt] is the
 input interpolated there, f = (1+alpha) f(t_n + dt) - alpha f(t_n), which is
 HHT's (1+alpha) f_{n+1} - alpha f_n.
+
+``validate`` makes every check configure makes (model, coupling, interface,
+geometry, memory estimate) and answers what configure would, without loading
+OpenSees: a master checks a scenario with it before any session starts.
 
 Capabilities this server does not have, declared in hello: exact rollback
 (OpenSees' ``database``/``commit`` write a state to disk but offer no exact
@@ -36,6 +50,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,31 +60,49 @@ from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
+    Interface,
     OutputInfo,
     Solver,
     StepResult,
 )
 
 from .domain import OpenSeesDomain
-from .geometry import Box, achievable_frequency, build_box
+from .geometry import (
+    Box,
+    achievable_frequency,
+    ballast_element,
+    build_box,
+    check_cross_section,
+)
 from .memory import memory_estimate
-from .parameters import OpenSeesSoilParameters
+from .parameters import MODEL_SCHEMA, OpenSeesSoilParameters
 
-__all__ = ["CONFORMANCE_MODEL", "OpenSeesSoilSolver"]
+__all__ = ["CONFORMANCE_INTERFACE", "CONFORMANCE_MODEL", "OpenSeesSoilSolver"]
 
 log = logging.getLogger(__name__)
 
 _INPUTS = {"x-t": ("ballast_force",), "x-x": ("sleeper_motion",)}
 _OUTPUTS = {"x-t": ("ground_motion",), "x-x": ("ground_motion", "soil_ballast_force")}
 
-#: The small model advertised to the conformance kit (3 sleepers, ~1.3k DOF).
+#: The small model advertised to the conformance kit (3 points: 9 x 5 x 5 nodes, 675 DOF),
+#: every table written out so that the kit's counterexamples reach every key.
 CONFORMANCE_MODEL: dict[str, Any] = {
     "material": "medium",
-    "mesh": {"element_size": 0.6, "margin_x": 1.2, "half_width": 2.4, "depth": 2.4},
-    "track": {"n_coupling": 3, "spacing": 0.6, "footprint": {"length_x": 0.3, "width_y": 1.3}},
-    "receivers": {"distances": [0.0, 1.2, 2.4]},
-    "integrator": {"kind": "hht"},
+    "box": {"element_size": 0.6, "margin_x": 1.2, "half_width": 2.4, "depth": 2.4,
+            "boundary": "absorbing"},
+    "footprint": {"length_x": 0.3, "width_y": 1.3},
+    "analysis": {"alpha": -0.05, "linear_solver": "auto", "max_velocity": 100.0},
+    "receivers": {"distances": [0.0, 1.2, 2.4], "x": 0.0, "sample_every": 1},
 }
+
+#: The coupling points of the conformance payload: three sleepers 0.6 m apart with the
+#: paper's ballast element (Table 2), as a vehicle server declares them.
+CONFORMANCE_INTERFACE = Interface(
+    np.array([[-0.6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.6, 0.0, 0.0]]),
+    kind="sleeper",
+    spacing=0.6,
+    element={"stiffness": 25.5e6, "damping": 40e3},
+)
 
 STATIC_STATEMENT = (
     "soil starts at rest; inputs and outputs are the dynamic part relative to the "
@@ -77,23 +110,35 @@ STATIC_STATEMENT = (
 )
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What configure builds, decided before anything is built (validate stops here)."""
+
+    params: OpenSeesSoilParameters
+    box: Box
+    ballast: tuple[float, float] | None  # X-X: (k_b, d_b) of the soil's own element
+    memory: float
+    dt_target: float
+
+
 class OpenSeesSoilSolver(Solver):
     """The soil box (see :mod:`examples.opensees_soil.domain`) computed by OpenSees."""
 
     CAPABILITIES = Capabilities(
         name="opensees-soil",
-        version="0.1.0",
+        version="0.2.0",
         coupling={"x-t": ("lower",), "x-x": ("lower",)},
         input_orders=(0, 1, 2),
         rollback=False,
         description="3D soil half model in OpenSees (OpenSeesPy): stdBrick elements, "
-        "Lysmer dashpots (zeroLength), rigid sleeper footprints (equalDOF), HHT-alpha; "
-        "no exact save/restore",
+        "Lysmer dashpots (zeroLength), rigid footprints at the declared coupling points "
+        "(equalDOF), HHT-alpha; no exact save/restore",
         extra={
             "conformance": {
                 "model": CONFORMANCE_MODEL,
                 "coupling": CouplingSpec(
-                    "x-t", "lower", ("ballast_force",), ("ground_motion",)
+                    "x-t", "lower", ("ballast_force",), ("ground_motion",),
+                    interface=CONFORMANCE_INTERFACE,
                 ).to_wire(),
                 "H": 1e-3,
                 "t0": 0.0,
@@ -101,28 +146,27 @@ class OpenSeesSoilSolver(Solver):
             },
             "engine": "OpenSees",
         },
+        model_schema=MODEL_SCHEMA,
     )
 
-    def __init__(self, explicit: str = "hht") -> None:
-        """``explicit``: "hht" runs ``integrator.kind = "explicit"`` as HHT-alpha with a
-        warning, "refuse" answers it with UNSUPPORTED."""
+    def __init__(self) -> None:
         super().__init__()
-        if explicit not in ("hht", "refuse"):
-            raise ValueError(f"explicit must be 'hht' or 'refuse', got {explicit!r}")
-        self.explicit = explicit
         self.params: OpenSeesSoilParameters | None = None
         self.box: Box | None = None
         self.domain: OpenSeesDomain | None = None
         self._type = "x-t"
+        self._ballast = (0.0, 0.0)
         self._dt_target = 0.0
         self._count = 0  # microsteps since initialize (receiver sampling phase)
         self._stepped = False
         self._broken: str | None = None  # why the session cannot go on (a failed step)
         self._factor_seconds = 0.0
 
-    # ---- configure -------------------------------------------------------------------
+    # ---- configure and validate ------------------------------------------------------
 
-    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+    def _plan(self, model: Mapping[str, Any], coupling: CouplingSpec) -> _Plan:
+        """Every check configure makes, in order: coupling variables, model, coupling
+        points, box, memory. Builds arrays of the box's size, nothing of OpenSees."""
         ctype = coupling.type
         if tuple(coupling.inputs) != _INPUTS[ctype]:
             raise InvalidArgument(
@@ -137,49 +181,65 @@ class OpenSeesSoilSolver(Solver):
                 f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, not "
                 f"{sorted(extra)}",
             )
-        params = OpenSeesSoilParameters.from_mapping(model, explicit=self.explicit)
-        warnings = params.warnings()
-        for w in warnings:
-            log.warning("%s", w)
-        box = build_box(params)
+        params = OpenSeesSoilParameters.from_mapping(model)
+        box = build_box(params, coupling)
+        ballast = ballast_element(coupling) if ctype == "x-x" else None
         need = memory_estimate(box)
-        limit = params.mesh.memory_limit or 0.8 * _available_memory()
+        limit = params.memory_limit or 0.8 * _available_memory()
         if need > limit:
             raise InvalidArgument(
-                "model.mesh",
-                f"a mesh of {box.n_dofs} DOF needs about {need / 2**30:.3g} GiB in OpenSees, over "
+                "model.box",
+                f"a box of {box.n_dofs} DOF needs about {need / 2**30:.3g} GiB in OpenSees, over "
                 f"the limit of {limit / 2**30:.3g} GiB; coarsen the element size or shrink the box",
                 estimate_bytes=need,
                 limit_bytes=limit,
             )
+        dt_target = params.analysis.dt or 0.5 * max(box.h) / params.material.c_s
+        return _Plan(params, box, ballast, need, dt_target)
+
+    def _validate_impl(self, model: Mapping[str, Any],
+                       coupling: CouplingSpec | None) -> ConfigureResult:
+        if coupling is None:  # the model alone: no points, hence no box along the track
+            params = OpenSeesSoilParameters.from_mapping(model)
+            check_cross_section(params)
+            return ConfigureResult(n_points=0, outputs=_receiver_outputs(
+                len(params.receivers.distances) + 1), info={"material": _material(params)})
+        return self._result(self._plan(model, coupling), coupling.type, {})
+
+    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        plan = self._plan(model, coupling)
         self._release()
-        ballast = (params.ballast.k, params.ballast.d) if ctype == "x-x" else None
         t0 = time.perf_counter()
-        domain = OpenSeesDomain(params, box, ballast)
+        domain = OpenSeesDomain(plan.params, plan.box, plan.ballast)
         build_seconds = time.perf_counter() - t0
-        self.params, self.box, self.domain, self._type = params, box, domain, ctype
+        self.params, self.box, self.domain = plan.params, plan.box, domain
+        self._type = coupling.type
+        self._ballast = plan.ballast or (0.0, 0.0)
+        self._dt_target = plan.dt_target
         self._stepped = False
         self._broken = None
-        f_ach = achievable_frequency(params.material, box.h, params.mesh.elements_per_wavelength)
-        self._dt_target = params.integrator.dt or 1.0 / (20.0 * f_ach)
-        n, nrec = box.footprints.n, len(box.receivers.names)
+        log.info("OpenSees soil configured: %d DOF, %d elements, built in %.2f s",
+                 plan.box.n_dofs, plan.box.n_elements, build_seconds)
+        return self._result(plan, coupling.type,
+                            {**domain.info(), "build_seconds": build_seconds})
+
+    def _result(self, plan: _Plan, ctype: str, built: Mapping[str, Any]) -> ConfigureResult:
+        """What configure answers for ``plan`` (validate: the same, ``built`` empty)."""
+        box, params = plan.box, plan.params
+        n, fp = box.footprints.n, box.footprints
         outputs = {
             "ground_motion": OutputInfo(
                 (n, 2), "m, m/s", "[q_g, dq_g/dt] of each rigid surface, positive upward"
             ),
-            "receiver_velocity": OutputInfo(
-                (-1, nrec, 3), "m/s", "surface receiver velocities (vx, vy, vz) per sample"
-            ),
-            "receiver_times": OutputInfo((-1,), "s", "time of each receiver sample"),
+            **_receiver_outputs(len(box.receivers.names)),
         }
         if ctype == "x-x":
             outputs["soil_ballast_force"] = OutputInfo(
                 (n,), "N", "the soil's own ballast force on the soil, positive downward"
             )
-        fp = box.footprints
         rigid_mass = box.lumped_mass(params.material.rho).ravel()
         info: dict[str, Any] = {
-            **domain.info(),
+            **built,
             "n_nodes": box.n_nodes,
             "n_dofs": box.n_dofs,
             "mesh_nodes": list(box.n),
@@ -190,21 +250,15 @@ class OpenSeesSoilSolver(Solver):
             "rigid_mass": [float(rigid_mass[fp.nodes_of(r)].sum()) for r in range(fp.n)],
             "receiver_names": list(box.receivers.names),
             "receiver_positions": box.receivers.positions.tolist(),
-            "microstep": self._dt_target,
-            "achievable_frequency": f_ach,
-            "memory_estimate_bytes": need,
-            "build_seconds": build_seconds,
-            "material": {
-                "E": params.material.E, "nu": params.material.nu, "rho": params.material.rho,
-                "beta": params.material.beta, "c_s": params.material.c_s,
-                "c_p": params.material.c_p,
-            },
-            "ballast": {"k": params.ballast.k, "d": params.ballast.d, "owned": ctype == "x-x"},
+            "microstep": plan.dt_target,
+            "achievable_frequency": achievable_frequency(params.material, box.h),
+            "memory_estimate_bytes": plan.memory,
+            "material": _material(params),
             "static_equilibrium": STATIC_STATEMENT,
-            "warnings": warnings,
         }
-        log.info("OpenSees soil configured: %d DOF, %d elements, built in %.2f s",
-                 box.n_dofs, box.n_elements, build_seconds)
+        if plan.ballast is not None:
+            info["ballast"] = {"k": plan.ballast[0], "d": plan.ballast[1], "owned": True,
+                               "from": "coupling.interface.element"}
         return ConfigureResult(n_points=n, outputs=outputs,
                                point_positions=fp.positions.copy(), info=info)
 
@@ -245,10 +299,10 @@ class OpenSeesSoilSolver(Solver):
             sig.evaluate(tau, out)
             np.negative(out, out=out)
         else:
-            p = self.params
+            k, d = self._ballast
             sig.evaluate(tau, buf)
-            np.multiply(buf[:, 0], p.ballast.k, out=out)  # type: ignore[union-attr]
-            out += p.ballast.d * buf[:, 1]  # type: ignore[union-attr]
+            np.multiply(buf[:, 0], k, out=out)
+            out += d * buf[:, 1]
 
     def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
         domain, params = self._running()
@@ -270,14 +324,14 @@ class OpenSeesSoilSolver(Solver):
         sig = inputs["sleeper_motion" if self._type == "x-x" else "ballast_force"]
         n_micro = max(1, math.ceil(H / self._dt_target * (1.0 - 1e-12)))
         dt = H / n_micro
-        alpha = params.integrator.alpha
+        alpha = params.analysis.alpha
         n = domain.box.footprints.n
         f0, f1, buf = np.empty(n), np.empty(n), np.empty((n, 2))
         every = params.receivers.sample_every
         n_samples = (self._count + n_micro) // every - self._count // every
         times = np.empty(n_samples)
         vel = np.empty((n_samples, len(domain.box.receivers.names), 3))
-        vmax = params.integrator.max_velocity
+        vmax = params.analysis.max_velocity
         s = 0
         factor_s = 0.0
         for j in range(n_micro):
@@ -315,9 +369,8 @@ class OpenSeesSoilSolver(Solver):
         outputs = {"ground_motion": gm, "receiver_velocity": vel, "receiver_times": times}
         if self._type == "x-x":
             qs = sig.evaluate(t + H)
-            outputs["soil_ballast_force"] = params.ballast.k * (gm[:, 0] - qs[:, 0]) + (
-                params.ballast.d * (gm[:, 1] - qs[:, 1])
-            )
+            k, d = self._ballast
+            outputs["soil_ballast_force"] = k * (gm[:, 0] - qs[:, 0]) + d * (gm[:, 1] - qs[:, 1])
         stats: dict[str, Any] = {"microstep": dt, "dofs": domain.box.n_dofs}
         if factor_s:
             self._factor_seconds = factor_s
@@ -353,3 +406,17 @@ def _available_memory() -> float:
     except OSError:
         pass
     return 8.0 * 2**30
+
+
+def _receiver_outputs(n_receivers: int) -> dict[str, OutputInfo]:
+    return {
+        "receiver_velocity": OutputInfo(
+            (-1, n_receivers, 3), "m/s", "surface receiver velocities (vx, vy, vz) per sample"
+        ),
+        "receiver_times": OutputInfo((-1,), "s", "time of each receiver sample"),
+    }
+
+
+def _material(params: OpenSeesSoilParameters) -> dict[str, float]:
+    m = params.material
+    return {"E": m.E, "nu": m.nu, "rho": m.rho, "beta": m.beta, "c_s": m.c_s, "c_p": m.c_p}

@@ -56,16 +56,45 @@ def spawn_opensees(*extra: str, log_file: Path | None = None):  # type: ignore[n
     return spawn_server([*SERVER_ARGV, *extra], timeout=120.0, cwd=ROOT, log_file=log_file)
 
 
-def small_model(n_coupling: int = 5, **integrator: Any) -> dict[str, Any]:
-    """Soft soil (Table 3), 0.6 m elements as in scenarios/ci.toml, on a box small enough
-    for the CI budget: 5 sleepers -> 15 x 9 x 7 nodes, 2835 DOF."""
-    return {
-        "material": "soft",
-        "mesh": {"element_size": 0.6, "margin_x": 2.4, "half_width": 4.8, "depth": 3.6},
-        "track": {"n_coupling": n_coupling, "spacing": 0.6},
-        "receivers": {"distances": [0.0, 1.2, 2.4, 3.6]},
-        "integrator": integrator or {"kind": "hht"},
-    }
+#: The small box of these tests: soft soil (Table 3), 0.6 m elements as in the CI scenario,
+#: on a box small enough for the CI budget: 5 points -> 15 x 9 x 7 nodes, 2835 DOF.
+BOX = {"element_size": 0.6, "margin_x": 2.4, "half_width": 4.8, "depth": 3.6}
+RECEIVERS = {"distances": [0.0, 1.2, 2.4, 3.6]}
+BALLAST = {"stiffness": 25.5e6, "damping": 40e3}  # paper Table 2
+
+
+def small_model(**analysis: Any) -> dict[str, Any]:
+    """The small box in the OpenSees soil's own schema (``analysis``: its HHT-alpha)."""
+    model: dict[str, Any] = {"material": "soft", "box": dict(BOX),
+                             "receivers": dict(RECEIVERS)}
+    if analysis:
+        model["analysis"] = analysis
+    return model
+
+
+def builtin_model(model: Mapping[str, Any] | None = None, **integrator: Any) -> dict[str, Any]:
+    """An OpenSees-schema ``model`` (default: :func:`small_model`'s) translated to the
+    built-in soil's schema (a scenario's [soil] section for it, plus the receivers):
+    ``box`` is its ``mesh``, ``footprint`` the same key; ``integrator``
+    (default: its HHT-alpha) replaces ``analysis``."""
+    model = small_model() if model is None else model
+    out: dict[str, Any] = {k: v for k, v in model.items() if k in ("material", "receivers")}
+    if "box" in model:
+        out["mesh"] = dict(model["box"])
+    if "footprint" in model:
+        out["footprint"] = dict(model["footprint"])
+    out["integrator"] = integrator or {"kind": "hht"}
+    return out
+
+
+def interface(n: int, spacing: float = 0.6) -> Any:
+    """``n`` coupling sleepers ``spacing`` apart, x = 0 at the middle one, with the paper's
+    ballast element: what the vehicle server declares."""
+    from railcosim.protocol.solver import Interface
+
+    coords = np.zeros((n, 3))
+    coords[:, 0] = (np.arange(n) - (n - 1) / 2.0) * spacing
+    return Interface(coords, kind="sleeper", spacing=spacing, element=dict(BALLAST))
 
 
 def moving_load(positions: np.ndarray, *, speed: float = 40.0, width: float = 1.5,
@@ -81,18 +110,20 @@ def moving_load(positions: np.ndarray, *, speed: float = 40.0, width: float = 1.
     return at
 
 
-def coupling(spec: tuple) -> Any:
+def coupling(spec: tuple, n: int | None = None) -> Any:
+    """The CouplingSpec ``spec``, carrying the interface of ``n`` sleepers when given."""
     from railcosim.protocol.solver import CouplingSpec
 
-    return CouplingSpec(*spec)
+    return CouplingSpec(*spec, interface=None if n is None else interface(n))
 
 
 def run_endpoint(ep: Any, model: Mapping[str, Any], spec: tuple, inputs: Callable[[float], Any],
-                 n_steps: int, H: float) -> dict[str, np.ndarray]:
-    """configure, initialize, ``n_steps`` ZOH steps with ``inputs(t)``, finalize; the
-    outputs of every step stacked (receiver samples concatenated)."""
+                 n_steps: int, H: float, n: int = 5) -> dict[str, np.ndarray]:
+    """configure (with the interface of ``n`` sleepers), initialize, ``n_steps`` ZOH steps
+    with ``inputs(t)``, finalize; the outputs of every step stacked (receiver samples
+    concatenated)."""
     name = spec[2][0]
-    ep.configure(dict(model), coupling(spec))
+    ep.configure(dict(model), coupling(spec, n))
     ep.initialize(0.0)
     out: dict[str, list[np.ndarray]] = {}
     for k in range(n_steps):
@@ -106,14 +137,15 @@ def run_endpoint(ep: Any, model: Mapping[str, Any], spec: tuple, inputs: Callabl
 
 
 def builtin(model: Mapping[str, Any], spec: tuple, inputs: Callable[[float], Any],
-            n_steps: int, H: float) -> dict[str, np.ndarray]:
-    """The same run on the built-in soil, in this process (through the runtime)."""
+            n_steps: int, H: float, n: int = 5) -> dict[str, np.ndarray]:
+    """The same run on the built-in soil (``model`` in its schema), in this process
+    (through the runtime)."""
     from railcosim.protocol.local import LocalEndpoint
     from railcosim.soil_server.solver import SoilSolver
 
     ep = LocalEndpoint(SoilSolver(), "soil")
     ep.hello()
-    return run_endpoint(ep, model, spec, inputs, n_steps, H)
+    return run_endpoint(ep, model, spec, inputs, n_steps, H, n)
 
 
 def client(endpoint: str, step_timeout: float = 120.0) -> Any:

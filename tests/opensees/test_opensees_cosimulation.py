@@ -2,7 +2,9 @@
 
 A wheelset (10 t, the paper's track, 3 + 5 + 3 sleepers) passes at 40 m/s
 over the small soft-soil box of :mod:`opensees_cases`; X-T, Gauss-Seidel,
-H = 1 ms, 0.08 s (the wheel passes the mid sleeper at 0.06 s).
+H = 1 ms, 0.08 s (the wheel passes the mid sleeper at 0.06 s). Each soil gets
+the model in its own schema; the coupling points are the vehicle's, passed on
+by the master as ``coupling.interface``.
 
 * The same run with the built-in soil integrated by HHT-alpha at the same
   microstep must give the same co-simulation to 1e-5: the soils agree to
@@ -24,7 +26,15 @@ import logging
 
 import numpy as np
 import pytest
-from opensees_cases import client, needs_opensees, ppv, relative_error, small_model, spawn_opensees
+from opensees_cases import (
+    builtin_model,
+    client,
+    needs_opensees,
+    ppv,
+    relative_error,
+    small_model,
+    spawn_opensees,
+)
 from railcosim.master.config import CosimConfig
 from railcosim.master.cosimulation import Cosimulation
 from railcosim.protocol.errors import CapabilityMismatch
@@ -39,9 +49,9 @@ VEHICLE = {"sleeper": {"n_start": 3, "n_coupling": 5, "n_end": 3},
 MID = 2
 
 
-def _config(soil_integrator: dict, **kw) -> CosimConfig:
+def _config(soil_model: dict, **kw) -> CosimConfig:
     args = {"t_end": 0.08, "H": 1e-3, "coupling": "x-t", "scheme": "gauss-seidel", "order": 0,
-            "models": {"upper": VEHICLE, "lower": small_model(5, **soil_integrator)}, **kw}
+            "models": {"upper": VEHICLE, "lower": soil_model}, **kw}
     return CosimConfig(**args)
 
 
@@ -64,9 +74,9 @@ def opensees():
 
 
 def test_cosimulation_matches_the_builtin_soil(opensees):
-    res, gm, rv, bf = _run(_config({"kind": "hht", "dt": 1e-3}), opensees)
+    res, gm, rv, bf = _run(_config(small_model(dt=1e-3)), opensees)
     assert res.record.n_done == 80 and res.summaries["lower"]["engine"] == "OpenSees"
-    _, gm_h, rv_h, bf_h = _run(_config({"kind": "hht", "dt": 1e-3}),
+    _, gm_h, rv_h, bf_h = _run(_config(builtin_model(kind="hht", dt=1e-3)),
                                LocalEndpoint(SoilSolver(), "soil"))
     errs = {"ground_motion": relative_error(gm, gm_h), "ballast_force": relative_error(bf, bf_h),
             "receiver_velocity": relative_error(rv, rv_h)}
@@ -74,7 +84,8 @@ def test_cosimulation_matches_the_builtin_soil(opensees):
     assert max(errs.values()) < 1e-5, errs
     assert np.abs(bf_h).max() > 1e4  # the wheel's dynamic load reaches the soil
 
-    _, gm_e, rv_e, _ = _run(_config({"kind": "explicit"}), LocalEndpoint(SoilSolver(), "soil"))
+    _, gm_e, rv_e, _ = _run(_config(builtin_model(kind="explicit")),
+                            LocalEndpoint(SoilSolver(), "soil"))
     p, p_e = ppv(rv), ppv(rv_e)
     err = np.abs(p / p_e - 1.0)
     peak, peak_e = np.abs(gm[:, MID, 1]).max(), np.abs(gm_e[:, MID, 1]).max()
@@ -90,23 +101,21 @@ def test_cosimulation_matches_the_builtin_soil(opensees):
 
 def test_no_rollback_means_reduced_start_and_no_save(opensees, caplog):
     caplog.set_level(logging.WARNING, logger="railcosim.master.cosimulation")
-    cfg = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="auto")
+    cfg = _config(small_model(dt=1e-3), t_end=0.005, order=2, startup="auto")
     res, gm, _, _ = _run(cfg, opensees)
     assert list(res.record.passes) == [1] * 5  # no step repeated: nothing was saved/restored
     assert "needs rollback" in caplog.text and "reduced order" in caplog.text
     assert res.solvers["lower"].capabilities["rollback"] is False
     assert np.all(np.isfinite(gm))
     # Asking for the iteration explicitly is refused at set-up, naming the server.
-    strict = _config({"kind": "hht", "dt": 1e-3}, t_end=0.005, order=2, startup="iterate")
+    strict = _config(small_model(dt=1e-3), t_end=0.005, order=2, startup="iterate")
     with pytest.raises(CapabilityMismatch, match=r"rollback = false") as ei:
         _run(strict, opensees)
     assert opensees.address in str(ei.value)
 
 
 def test_undeclared_role_is_refused_before_configure(opensees):
-    cfg = _config({"kind": "hht"}, t_end=0.002)
-    cfg = CosimConfig(t_end=0.002, H=1e-3, models={"upper": cfg.models["lower"],
-                                                   "lower": VEHICLE})
+    cfg = CosimConfig(t_end=0.002, H=1e-3, models={"upper": small_model(), "lower": VEHICLE})
     eps = {"upper": opensees, "lower": LocalEndpoint(VehicleSolver(), "vehicle")}
     with pytest.raises(CapabilityMismatch) as ei:
         Cosimulation(cfg, eps, progress=False).run()

@@ -1,10 +1,11 @@
 """Side by side: the OpenSees soil (a third party's server) against the built-in soil.
 
-Both are driven as protocol endpoints with the same model (soft soil, 0.6 m
-elements: the CI scenario's soil on a smaller box), the same macro step and
-the same prescribed input history (a wheel load passing over 5 sleepers, no
-vehicle), and compared on the soil velocity under the mid sleeper and on PPV
-against distance (paper Eq. 6b).
+Both are driven as protocol endpoints with the same soil (soft, 0.6 m
+elements: the CI scenario's soil on a smaller box), each written in its own
+schema, the same coupling points (an interface of 5 sleepers, as the vehicle
+declares it), the same macro step and the same prescribed input history (a
+wheel load passing over the sleepers, no vehicle), and compared on the soil
+velocity under the mid sleeper and on PPV against distance (paper Eq. 6b).
 
 * Same integrator (built-in HHT-alpha at the same microstep): the two must
   agree to round-off. They integrate the same semi-discrete system (same
@@ -29,6 +30,7 @@ from opensees_cases import (
     XT,
     XX,
     builtin,
+    builtin_model,
     client,
     moving_load,
     needs_opensees,
@@ -64,11 +66,14 @@ def _xt(ep, kind: str, H: float, dt: float | None = None) -> dict[str, np.ndarra
     each run is made once per module (the OpenSees ones are the expensive part)."""
     key = (ep is None, kind, H, dt)
     if key not in _RUNS:
-        integ = {"kind": kind, **({"dt": dt} if dt is not None else {})}
-        model = small_model(N_C, **integ)
+        step = {} if dt is None else {"dt": dt}
         n = round(T_END / H)
-        run = builtin if ep is None else lambda *a: run_endpoint(ep, *a)
-        _RUNS[key] = run(model, XT, moving_load(POSITIONS), n, H)
+        if ep is None:
+            _RUNS[key] = builtin(builtin_model(kind=kind, **step), XT, moving_load(POSITIONS),
+                                 n, H, N_C)
+        else:  # OpenSees integrates by HHT-alpha only
+            _RUNS[key] = run_endpoint(ep, small_model(**step), XT, moving_load(POSITIONS), n, H,
+                                      N_C)
     return _RUNS[key]
 
 
@@ -107,7 +112,8 @@ def test_against_explicit_within_five_percent_and_converging(opensees):
 
 
 def test_xx_same_integrator_agrees_to_round_off(opensees):
-    """X-X: the soil owns the ballast element and receives the sleeper motion."""
+    """X-X: the soil owns its copy of the interface's ballast element and receives the
+    sleeper motion."""
     H = 1e-3
     omega = 2 * np.pi * 25.0
 
@@ -116,9 +122,8 @@ def test_xx_same_integrator_agrees_to_round_off(opensees):
         phase = omega * t - POSITIONS / 0.6
         return np.column_stack([-1e-4 * np.sin(phase), -1e-4 * omega * np.cos(phase)])
 
-    model = small_model(N_C, kind="hht", dt=H)
-    ops = run_endpoint(opensees, model, XX, sleeper, 30, H)
-    ref = builtin(model, XX, sleeper, 30, H)
+    ops = run_endpoint(opensees, small_model(dt=H), XX, sleeper, 30, H, N_C)
+    ref = builtin(builtin_model(kind="hht", dt=H), XX, sleeper, 30, H, N_C)
     for name in ("ground_motion", "soil_ballast_force", "receiver_velocity"):
         err = relative_error(ops[name], ref[name])
         print(f"X-X {name}: {err:.2e}")
