@@ -35,7 +35,7 @@ solver refuses it too, naming the same dotted path.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 __all__ = [
@@ -47,6 +47,7 @@ __all__ = [
     "number",
     "obj",
     "one_of",
+    "refusal_mismatches",
     "string",
     "violations",
 ]
@@ -324,3 +325,26 @@ def _wrong_types(kinds: set[str]) -> Iterator[tuple[Any, str]]:
         yield 1, "a number"
     if "null" not in kinds:
         yield None, "null"
+
+
+def refusal_mismatches(validate: Callable[[Mapping[str, Any]], Any], model: Mapping[str, Any],
+                       schema: Mapping[str, Any], path: str = "model") -> tuple[int, list[str]]:
+    """Hold an in-process solver's validation against its schema: call ``validate`` (e.g.
+    ``lambda m: solver.validate(m, coupling)``) on every counterexample of ``model``;
+    each must raise :class:`~railcosim.protocol.errors.InvalidArgument` naming exactly
+    its path. Returns (counterexamples tried, one line per mismatch) — what the
+    conformance kit's rule M1 checks over the wire, for a solver's own tests."""
+    from .errors import InvalidArgument
+
+    cases = list(counterexamples(model, schema, path))
+    wrong = []
+    for where, bad, why in cases:
+        try:
+            validate(bad)
+        except InvalidArgument as exc:
+            if type(exc) is not InvalidArgument or exc.field != where:
+                wrong.append(f"{where} ({why}): {type(exc).__name__} at {exc.field}")
+        else:
+            wrong.append(f"{where} ({why}): accepted")
+    return len(cases), wrong
+

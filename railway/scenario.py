@@ -7,20 +7,20 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  order 0..2 (input extrapolation; 0 = the paper's ZOH),
                  macro_step H (s), t_end (s), t0 (s, default 0),
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
-                 "auto" | "iterate" | "reduced" (order-2 start, railcosim.master.cosimulation)
+                 "auto" | "iterate" | "reduced" (order-2 start,
+                 railcosim.master.cosimulation)
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
                  locally), connect_timeout, step_timeout, heartbeat_timeout (s),
                  spin_wait (s the master may busy-wait for a fast solver's
                  reply before blocking, or for a slow one's around when it
                  is due; 0 = never; railcosim.protocol.spin)
-    [vehicle]    the vehicle server's configure ``model`` map, sections as in
-                 railcosim.vehicle_server.parameters: wheelset, contact, rail, railpad,
-                 sleeper, ballast, integrator (+ gravity, profile); paper
-                 Tables 1-2 defaults
-    [soil]       material: a preset "soft" | "medium" | "hard" (Table 3) or a
-                 table {E, nu, rho, beta}; mesh; footprint; integrator
-                 {kind "explicit" | "hht", ...}; snapshots
-                 (railcosim.soil_server.parameters)
+    [vehicle]    the vehicle server's configure ``model`` map, its own schema (the
+                 bundled vehicle's: wheelset, contact, rail, railpad, sleeper,
+                 ballast, integrator, gravity, profile; paper Tables 1-2 defaults)
+    [soil]       the soil server's ``model`` map, its own schema (the bundled soil's:
+                 material, a preset "soft" | "medium" | "hard" (Table 3) or a table
+                 {E, nu, rho, beta}; mesh; footprint; integrator {kind "explicit" |
+                 "hht", ...}; snapshots); each server publishes its schema in hello
     [outputs]    results (HDF5 path template), receiver_distances (m),
                  receiver_x (m), receiver_sample_every (soil microsteps),
                  ppv_csv, bands_csv, figures (optional paths)

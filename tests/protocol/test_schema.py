@@ -174,3 +174,28 @@ def test_array_length_counterexamples_keep_valid_items():
     bad = {why: b["x"] for p, b, why in js.counterexamples({"x": [1.0, 2.0]}, pair)
            if p == "model.x"}
     assert bad["minItems 2"] == [1.0] and bad["maxItems 2"] == [1.0, 2.0, 2.0]
+
+
+def test_refusal_mismatches_holds_a_validator_against_the_schema():
+    from railcosim.protocol.errors import InvalidArgument
+    from railcosim.protocol.schema import number, obj, refusal_mismatches, violations
+
+    schema = obj({"rate": number(exclusive_minimum=0.0), "gain": number(minimum=0.0)})
+    model = {"rate": 1.0, "gain": 2.0}
+
+    def strict(m):
+        problems = violations(m, schema)
+        if problems:
+            raise InvalidArgument(*problems[0])
+
+    def lax(m):  # accepts a rate of 0 and names the parent for the rest
+        problems = [p for p in violations(m, schema) if p[0] != "model.rate" or m["rate"] != 0]
+        if problems:
+            raise InvalidArgument("model", problems[0][1])
+
+    tried, wrong = refusal_mismatches(strict, model, schema)
+    assert tried >= 6 and wrong == []
+    tried_lax, wrong_lax = refusal_mismatches(lax, model, schema)
+    assert tried_lax == tried
+    assert any(w.startswith("model.rate (exclusiveMinimum 0.0): accepted") for w in wrong_lax)
+    assert any("InvalidArgument at model" in w for w in wrong_lax)

@@ -17,7 +17,7 @@ import dataclasses
 import numpy as np
 import pytest
 from railcosim.protocol.errors import InvalidArgument
-from railcosim.protocol.schema import counterexamples, violations
+from railcosim.protocol.schema import counterexamples, refusal_mismatches, violations
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import CouplingSpec, Interface
 from railcosim.soil_server.parameters import SoilParameters
@@ -101,18 +101,11 @@ def test_the_schema_defaults_are_the_parser_defaults():
 def test_every_counterexample_of_the_schema_is_refused_at_its_path(name, coupling):
     model = CONFORMANCE_MODEL if name == "example" else FULL
     solver = SoilSolver()
-    cases = list(counterexamples(model, MODEL_SCHEMA))
-    assert len(cases) > 150
-    wrong = []
-    for path, bad, why in cases:
-        try:
-            solver.validate(bad, coupling)
-        except InvalidArgument as exc:
-            if type(exc) is not InvalidArgument or exc.field != path:
-                wrong.append(f"{path} ({why}): {type(exc).__name__} at {exc.field}")
-        else:
-            wrong.append(f"{path} ({why}): accepted")
+    tried, wrong = refusal_mismatches(lambda m: solver.validate(m, coupling), model,
+                                      MODEL_SCHEMA)
+    assert tried > 150
     assert not wrong, "\n".join(wrong)
+    cases = list(counterexamples(model, MODEL_SCHEMA))
     covered = {path.split("[")[0] for path, _, _ in cases}
     for section, sub in MODEL_SCHEMA["properties"].items():
         if isinstance(model.get(section), dict) and "properties" in sub:

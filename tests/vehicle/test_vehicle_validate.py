@@ -17,7 +17,7 @@ import copy
 import numpy as np
 import pytest
 from railcosim.protocol.errors import InvalidArgument, Unsupported
-from railcosim.protocol.schema import counterexamples, violations
+from railcosim.protocol.schema import counterexamples, refusal_mismatches, violations
 from railcosim.protocol.solver import CouplingSpec
 from railcosim.vehicle_server.parameters import VehicleParams
 from railcosim.vehicle_server.schema import MODEL_SCHEMA
@@ -66,18 +66,11 @@ def test_the_schema_defaults_are_the_parser_defaults():
 def test_every_counterexample_of_the_schema_is_refused_at_its_path(name):
     model = EXAMPLE["model"] if name == "example" else FULL
     solver = VehicleSolver()
-    cases = list(counterexamples(model, MODEL_SCHEMA))
-    assert len(cases) > 150
-    wrong = []
-    for path, bad, why in cases:
-        try:
-            solver.validate(bad, XT)
-        except InvalidArgument as exc:
-            if type(exc) is not InvalidArgument or exc.field != path:
-                wrong.append(f"{path} ({why}): {type(exc).__name__} at {exc.field}")
-        else:
-            wrong.append(f"{path} ({why}): accepted")
+    tried, wrong = refusal_mismatches(lambda m: solver.validate(m, XT), model,
+                                      MODEL_SCHEMA)
+    assert tried > 150
     assert not wrong, "\n".join(wrong)
+    cases = list(counterexamples(model, MODEL_SCHEMA))
     covered = {path.split("[")[0] for path, _, _ in cases}
     for section, sub in MODEL_SCHEMA["properties"].items():
         if section in model and "properties" in sub:
