@@ -42,7 +42,7 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
-from railcosim.protocol.errors import InvalidArgument, Unsupported
+from railcosim.protocol.errors import InvalidArgument
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import (
     Capabilities,
@@ -52,6 +52,7 @@ from railcosim.protocol.solver import (
     OutputInfo,
     Solver,
     StepResult,
+    check_role_variables,
 )
 from railcosim.protocol.variables import VARIABLES
 from scipy.linalg import expm
@@ -94,19 +95,7 @@ def example_configure(coupling: str = "x-t", role: str = "upper", order: int = 1
 def _check_role(coupling: CouplingSpec) -> None:
     """The coupling's variables and interface for this solver (type/role: Solver checks)."""
     role = ROLES[(coupling.type, coupling.role)]
-    if tuple(coupling.inputs) != role.inputs:
-        raise InvalidArgument(
-            "coupling.inputs",
-            f"role {coupling.role!r} in {coupling.type!r} takes inputs {list(role.inputs)}, "
-            f"got {list(coupling.inputs)}",
-        )
-    extra = [n for n in coupling.outputs if n not in role.outputs]
-    if extra:
-        raise Unsupported(
-            "coupling.outputs",
-            f"role {coupling.role!r} in {coupling.type!r} provides {list(role.outputs)}, "
-            f"not {extra}",
-        )
+    check_role_variables(coupling, role.inputs, role.outputs, "the oscillator")
     iface = coupling.interface
     if iface is not None and iface.n_points != 1:
         raise InvalidArgument(

@@ -21,6 +21,13 @@ The kit expects a fresh server (state NEW) and leaves it FINALIZED. It
 sends an oversize message of ``max_message_bytes`` bytes; for servers that
 advertise more than 256 MiB that rule is skipped.
 
+A rule that fails may leave the server elsewhere than the next rules expect (a step
+it should have refused moved its time, a hello that should have changed nothing
+dropped its session): after every failure the kit reads the server's state and time
+again and, where it can, sets the session up again, so that one fault gives one
+FAIL. A server that does not answer the first ping is reported once, as
+:class:`~railcosim.protocol.errors.ServerUnreachable`, and no rule is run.
+
 Protocol 1.2 servers are also held to their ``validate`` op and their
 ``capabilities.model_schema``: validate must answer what configure answers and
 change nothing, for any peer; and every counterexample the schema implies
@@ -54,12 +61,21 @@ from .codec import (
     decode_reply,
     encode_request,
 )
-from .errors import ErrorCode, InvalidArgument
+from .errors import ErrorCode, InvalidArgument, ServerUnreachable
+from .signals import MAX_ORDER
 from .solver import COUPLING_ROLES, CouplingSpec, Interface
 from .transport import Heartbeat, make_dealer
 from .variables import VARIABLES, variable_shape
 
-__all__ = ["MAX_COUNTEREXAMPLES", "RULES", "RuleResult", "check_command", "report", "run_checks"]
+__all__ = [
+    "MAX_COUNTEREXAMPLES",
+    "RULES",
+    "RuleResult",
+    "check_command",
+    "model_schema",
+    "report",
+    "run_checks",
+]
 
 InputsFactory = Callable[[CouplingSpec, int, int], Mapping[str, np.ndarray]]
 
@@ -81,13 +97,23 @@ RULES: dict[str, str] = {
     "Q2": "validate refuses an unknown model key, naming model.no_such_key",
     "M1": "the example conforms to model_schema; validate refuses each counterexample, "
           "naming its path",
+    "E1": "configure refuses an unknown model key, naming model.no_such_key, and stays GREETED",
+    "E2": "configure refuses an input order outside capabilities.input_orders with UNSUPPORTED",
+    "E3": "configure refuses an unknown variable name at coupling.inputs[i] / "
+          "coupling.outputs[i]",
     "N1": "configure returns n_points and every coupling output",
     "S3": "ops that need initialize are refused in CONFIGURED",
+    "E4": "a failed configure returns to GREETED: the previous model cannot be initialized",
     "N2": "initialize returns every coupling output at t0",
     "S4": "configure and initialize are refused in RUNNING",
+    "H2": "hello in RUNNING, from the owner or another peer, changes neither state nor session",
+    "T1": "a step whose t is not the solver's time is refused; a t off by rounding is accepted",
     "A1": "non-finite input gets NON_FINITE and the solver does not advance",
     "A2": "input with the wrong per-sample shape gets BAD_SHAPE",
     "A3": "input that is not float64 gets INVALID_ARGUMENT",
+    "A4": "a macro step H <= 0 or not finite is refused and the solver does not advance",
+    "A5": "an input array beyond coupling.inputs, or one left out, gets INVALID_ARGUMENT",
+    "A6": "a step input order outside capabilities.input_orders gets UNSUPPORTED",
     "N3": "step returns t+H, statistics and every coupling output; outputs repeats them",
     "K2": "a 1.0 request gets an unpacked reply; a 1.1 request the same arrays",
     "I1": "a repeated request id gets the cached reply without a second step",
@@ -130,6 +156,10 @@ class RuleFailedError(Exception):
 
 class RuleSkippedError(Exception):
     """A rule cannot be checked against this server; the message says why."""
+
+
+class NoReplyError(RuleFailedError):
+    """The server did not answer within the timeout."""
 
 
 def expect(cond: bool, reason: str) -> None:
@@ -177,7 +207,7 @@ class _Peer:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0 or not self.sock.poll(max(1, int(remaining * 1000))):
-                raise RuleFailedError(f"no reply within {self.timeout:g} s")
+                raise NoReplyError(f"no reply within {self.timeout:g} s")
             raw = self.sock.recv_multipart()
             try:
                 rep = decode_reply(raw)
@@ -189,7 +219,7 @@ class _Peer:
     def receive_next(self) -> WireReply:
         """The next reply, whatever its id (pipelined requests)."""
         if not self.sock.poll(max(1, int(self.timeout * 1000))):
-            raise RuleFailedError(f"no reply within {self.timeout:g} s")
+            raise NoReplyError(f"no reply within {self.timeout:g} s")
         raw = self.sock.recv_multipart()
         try:
             return decode_reply(raw)
@@ -311,6 +341,8 @@ class _Kit:
         self.validate_reply: WireReply | None = None  # Q1's, to hold against configure's
         self.no_validate = ""  # why validate cannot be checked, once known
         self.restore_exact = False  # R1 passed: a restore puts the state back bit for bit
+        self.gone = ""  # why the server cannot be checked any further, once it stops answering
+        self.lost = ""  # why the session the next rules need could not be set up again
 
     # ---- helpers ----------------------------------------------------------------------
 
@@ -331,19 +363,22 @@ class _Kit:
         msg = rep.error.get("message")
         expect(isinstance(msg, str) and bool(msg), f"{what}: error reply without a message")
 
-    def inputs(self) -> dict[str, np.ndarray]:
+    def inputs(self, order: int | None = None) -> dict[str, np.ndarray]:
+        """The next step's inputs; ``order``: of another order than the configured one
+        (the kit's own pattern then, whatever ``inputs_factory`` says)."""
         cs = self.coupling
         if cs is None:
             raise RuleSkippedError("no coupling")
-        if self.inputs_factory is not None:
+        if self.inputs_factory is not None and order is None:
             return {
                 k: np.asarray(v)
                 for k, v in self.inputs_factory(cs, self.n_points, self.step_index).items()
             }
         scales = self.payload.get("input_scale", {})
         out = {}
+        k = cs.input_order if order is None else order
         for name in cs.inputs:
-            shape = (cs.input_order + 1, *variable_shape(name, self.n_points))
+            shape = (k + 1, *variable_shape(name, self.n_points))
             pattern = 1.0 + 0.25 * np.sin(np.arange(math.prod(shape)) + self.step_index)
             out[name] = float(scales.get(name, 1e-6)) * pattern.reshape(shape)
         return out
@@ -354,7 +389,80 @@ class _Kit:
 
     def need(self, flag: bool, what: str) -> None:
         if not flag:
-            raise RuleSkippedError(f"needs {what}, which did not succeed")
+            raise RuleSkippedError(self.lost or f"needs {what}, which did not succeed")
+
+    def need_payload(self) -> None:
+        if self.model is None or self.coupling is None:
+            raise RuleSkippedError("no configure payload")
+
+    def expect_time(self, what: str) -> None:
+        """The solver is still at the kit's ``t`` (a refused request did not advance it)."""
+        t = self.ping().get("t")
+        expect(t == self.t, f"after {what} the solver is at t = {t!r}, not {self.t!r}")
+
+    def undeclared_order(self) -> int:
+        """The lowest input order the server did not declare (MAX_ORDER + 1 if it declared
+        them all: an order no server can take)."""
+        caps = self.hello.get("capabilities")
+        declared = caps.get("input_orders") if isinstance(caps, dict) else None
+        declared = declared if isinstance(declared, list) else []
+        return next((k for k in range(MAX_ORDER + 1) if k not in declared), MAX_ORDER + 1)
+
+    def configure_refused(
+        self, args: Mapping[str, Any], code: ErrorCode, field: str, what: str
+    ) -> None:
+        """configure with ``args`` refused with ``code`` naming ``field``, leaving GREETED."""
+        rep = self.peer.call("configure", args)
+        self.expect_error(rep, code, what)
+        expect(_field(rep) == field, f"{what}: details.field is {_field(rep)!r}, not {field!r}")
+        state = self.ping().get("state")
+        expect(state == "GREETED", f"after the refused {what} the state is {state!r}, not GREETED")
+
+    # ---- after a failed rule -----------------------------------------------------------
+
+    def expected_state(self) -> str | None:
+        """The state the rules still to run expect, once a session was set up."""
+        if self.finalized:
+            return "FINALIZED"
+        if self.running:
+            return "RUNNING"
+        return "CONFIGURED" if self.configured else None
+
+    def resync(self, after: str) -> None:
+        """Read the server's time and state again after rule ``after`` failed, and set the
+        session the next rules expect up again where the failure changed it, so that they
+        check their own rule rather than fail for this one's."""
+        try:
+            now = self.ping()
+        except NoReplyError:
+            self.gone = f"the server stopped answering during rule {after}"
+            return
+        except RuleFailedError:
+            return  # ping itself misbehaves: C1 and the next rules say so
+        t = now.get("t")
+        if isinstance(t, int | float) and not isinstance(t, bool):
+            self.t = float(t)
+        want, state = self.expected_state(), now.get("state")
+        if want in (None, "FINALIZED", state):
+            return
+        try:
+            self._set_up(want, state)
+        except RuleFailedError as exc:
+            self.configured = self.running = False
+            self.lost = f"the session could not be set up again after {after} failed: {exc}"
+
+    def _set_up(self, want: str, state: Any) -> None:
+        """From ``state`` to ``want`` (CONFIGURED or RUNNING) with the example payload."""
+        if state == "RUNNING":
+            rep = self.peer.call("finalize")
+            expect(rep.ok, f"finalize refused: {_describe(rep)}")
+        args, _ = self.valid_request("configure")
+        rep = self.peer.call("configure", args)
+        expect(rep.ok, f"configure refused: {_describe(rep)}")
+        if want == "RUNNING":
+            rep = self.peer.call("initialize", {"t0": self.t0})
+            expect(rep.ok, f"initialize refused: {_describe(rep)}")
+            self.t = self.t0
 
     def wrong_state_ops(self, ops: Sequence[str], state: str) -> None:
         bad = []
@@ -553,7 +661,11 @@ class _Kit:
         if self.model is None and isinstance(self.payload.get("model"), dict):
             self.model = self.payload["model"]
         if self.coupling is None and isinstance(self.payload.get("coupling"), dict):
-            self.coupling = CouplingSpec.from_wire(self.payload["coupling"])
+            try:
+                self.coupling = CouplingSpec.from_wire(self.payload["coupling"])
+            except InvalidArgument as exc:
+                raise RuleFailedError(
+                    f"the configure payload is not valid: {exc.message}") from None
         self.H = float(self.payload.get("H", self.H))
         self.t0 = float(self.payload.get("t0", self.t0))
         self.t = self.t0
@@ -742,6 +854,35 @@ class _Kit:
             return f"details.field is {_field(rep)!r}"
         return ""
 
+    def rule_e1(self) -> str:
+        self.need_payload()
+        key = f"model.{schema.UNKNOWN_KEY}"
+        args, _ = self.valid_request("configure")
+        args["model"] = {**args["model"], schema.UNKNOWN_KEY: 1.0}
+        self.configure_refused(args, ErrorCode.INVALID_ARGUMENT, key, f"configure with {key}")
+        return ""
+
+    def rule_e2(self) -> str:
+        self.need_payload()
+        order = self.undeclared_order()
+        args, _ = self.valid_request("configure")
+        args["coupling"] = {**args["coupling"], "input_order": order}
+        self.configure_refused(args, ErrorCode.UNSUPPORTED, "coupling.input_order",
+                               f"configure with input_order {order}")
+        return f"input order {order}"
+
+    def rule_e3(self) -> str:
+        self.need_payload()
+        name = "kit_no_such_variable"
+        for key in ("inputs", "outputs"):
+            args, _ = self.valid_request("configure")
+            names = [*args["coupling"][key], name]
+            args["coupling"] = {**args["coupling"], key: names}
+            self.configure_refused(args, ErrorCode.INVALID_ARGUMENT,
+                                   f"coupling.{key}[{len(names) - 1}]",
+                                   f"configure naming {name!r} in coupling.{key}")
+        return ""
+
     def rule_n1(self) -> str:
         if self.model is None or self.coupling is None:
             raise RuleSkippedError(
@@ -787,6 +928,26 @@ class _Kit:
         self.wrong_state_ops(["step", "save", "restore", "outputs"], "CONFIGURED")
         return ""
 
+    def rule_e4(self) -> str:
+        self.need(self.configured, "configure (N1)")
+        # Any refusal will do; a coupling type nobody declares is one no other rule needs.
+        args, _ = self.valid_request("configure")
+        args["coupling"] = {**args["coupling"], "type": "kit-no-such-type"}
+        rep = self.peer.call("configure", args)
+        code = _code(rep)
+        expect(code is not None and code // 100 == 4,
+               f"configure with coupling.type 'kit-no-such-type' in CONFIGURED: expected a "
+               f"4xx refusal, got {_describe(rep)}")
+        state = self.ping().get("state")
+        expect(state == "GREETED", f"a failed configure in CONFIGURED left the state {state!r}, "
+               "not GREETED: the previous model is still in use")
+        rep = self.peer.call("initialize", {"t0": self.t0})
+        self.expect_error(rep, ErrorCode.WRONG_STATE, "initialize after a failed configure")
+        args, _ = self.valid_request("configure")
+        rep = self.peer.call("configure", args)
+        expect(rep.ok, f"configure after the failed one refused: {_describe(rep)}")
+        return ""
+
     def rule_n2(self) -> str:
         self.need(self.configured, "configure (N1)")
         rep = self.peer.call("initialize", {"t0": self.t0})
@@ -803,19 +964,75 @@ class _Kit:
         self.wrong_state_ops(["configure", "initialize"], "RUNNING")
         return ""
 
+    def rule_h2(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        before = self.ping()
+        outs_before = self.peer.call("outputs")
+        expect(outs_before.ok, f"outputs refused: {_describe(outs_before)}")
+        other = _Peer(self.endpoint, self.timeout, self.context)
+        try:
+            for who, peer in (("the owner", self.peer), ("a second peer", other)):
+                rep = peer.call("hello", {"protocol": list(PROTOCOL_VERSION),
+                                          "client": "railcosim-conformance"})
+                expect(rep.ok, f"hello from {who} in RUNNING refused: {_describe(rep)}")
+                got = rep.result.get("state")
+                expect(got == "RUNNING", f"hello from {who} in RUNNING answered state {got!r}")
+                after = self.ping()
+                expect(after == before, f"hello from {who} changed the server: ping answered "
+                       f"{before} before, {after} after")
+        finally:
+            other.close()
+        outs_after = self.peer.call("outputs")
+        expect(outs_after.ok, f"the owner's outputs after the hellos answered "
+               f"{_describe(outs_after)} (the session changed hands?)")
+        diff = _bitwise_differences(_bytes(outs_before.arrays), outs_after.arrays)
+        expect(not diff, f"the outputs op answers differently after the hellos in {diff}")
+        return ""
+
+    def rule_t1(self) -> str:
+        self.need(self.running and self.coupling is not None, "initialize (N2)")
+        tol = 1e-9 * max(1.0, abs(self.t))  # PROTOCOL.md §5.4
+        for t, what in ((self.t + self.H, "t + H (the next step's start)"),
+                        (self.t - 10.0 * tol, "t - 1e-8 max(1, |t|)")):
+            rep = self.peer.call("step", {**self.step_args(), "t": t}, self.inputs())
+            self.expect_error(rep, ErrorCode.INVALID_ARGUMENT, f"a step at {what}")
+            expect(_field(rep) in ("t", "args.t"),
+                   f"a step at {what}: details.field is {_field(rep)!r}, not 't'")
+            self.expect_time(f"a step at {what} was refused")
+        off = 1e-3 * tol  # rounding: a master's t0 + n H against the accumulated time
+        rep = self.peer.call("step", {**self.step_args(), "t": self.t + off}, self.inputs())
+        expect(rep.ok, f"a step whose t is off by {off:.3g} s (rounding, within the tolerance) "
+               f"refused: {_describe(rep)}")
+        t_new = self.t + self.H
+        got = rep.result.get("t")
+        if not (isinstance(got, float)
+                and math.isclose(got, t_new, rel_tol=1e-9, abs_tol=1e-12)):
+            raise RuleFailedError(f"that step answered t = {got!r}, expected {t_new!r}")
+        self.t = got
+        self.step_index += 1
+        return ""
+
     def _bad_step(
-        self, mutate: Callable[[dict[str, np.ndarray]], None], code: ErrorCode, what: str
+        self,
+        mutate: Callable[[dict[str, np.ndarray]], None],
+        code: ErrorCode,
+        what: str,
+        args: Mapping[str, Any] | None = None,
+        fields: tuple[str, ...] = (),
     ) -> None:
+        """A step with the inputs ``mutate`` spoils (and ``args`` over the valid ones) is
+        refused with ``code`` (naming one of ``fields`` when given); the time is unchanged."""
         self.need(
             self.running and bool(self.coupling and self.coupling.inputs),
             "a running session with inputs",
         )
         inputs = self.inputs()
         mutate(inputs)
-        rep = self.peer.call("step", self.step_args(), inputs)
+        rep = self.peer.call("step", {**self.step_args(), **(args or {})}, inputs)
         self.expect_error(rep, code, what)
-        t = self.ping().get("t")
-        expect(t == self.t, f"after a refused step the solver is at t = {t!r}, not {self.t!r}")
+        expect(not fields or _field(rep) in fields,
+               f"{what}: details.field is {_field(rep)!r}, not {fields[0] if fields else ''!r}")
+        self.expect_time(f"{what} was refused")
 
     def rule_a1(self) -> str:
         def nan(inputs: dict[str, np.ndarray]) -> None:
@@ -843,6 +1060,45 @@ class _Kit:
 
         self._bad_step(single, ErrorCode.INVALID_ARGUMENT, "float32 input")
         return ""
+
+    def rule_a4(self) -> str:
+        def unchanged(inputs: dict[str, np.ndarray]) -> None:
+            return None
+
+        for H, code in ((0.0, ErrorCode.INVALID_ARGUMENT), (-self.H, ErrorCode.INVALID_ARGUMENT),
+                        (math.inf, ErrorCode.NON_FINITE), (math.nan, ErrorCode.NON_FINITE)):
+            self._bad_step(unchanged, code, f"a step with H = {H!r}", {"H": H}, ("H", "args.H"))
+        return ""
+
+    def rule_a5(self) -> str:
+        cs = self.coupling
+        self.need(self.running and bool(cs and cs.inputs), "a running session with inputs")
+        configured = cs.inputs if cs is not None else ()
+        other = next((v for v in VARIABLES if v not in configured), "kit_extra_input")
+
+        def extra(inputs: dict[str, np.ndarray]) -> None:
+            k = next(iter(inputs.values())).shape[0]
+            per_point = VARIABLES[other].per_point if other in VARIABLES else ()
+            inputs[other] = np.full((k, self.n_points, *per_point), 1e-6)
+
+        def left_out(inputs: dict[str, np.ndarray]) -> None:
+            del inputs[next(iter(inputs))]
+
+        self._bad_step(extra, ErrorCode.INVALID_ARGUMENT, f"an array {other!r} beyond "
+                       f"coupling.inputs {list(configured)}")
+        self._bad_step(left_out, ErrorCode.INVALID_ARGUMENT,
+                       f"a step without the configured input {configured[0]!r}")
+        return f"extra array {other!r}"
+
+    def rule_a6(self) -> str:
+        order = self.undeclared_order()
+
+        def reorder(inputs: dict[str, np.ndarray]) -> None:
+            inputs.update(self.inputs(order))
+
+        self._bad_step(reorder, ErrorCode.UNSUPPORTED, f"a step of input order {order}",
+                       {"order": order})
+        return f"order {order}"
 
     def _step(self) -> tuple[WireReply, list[Any]]:
         frames = self.peer.frames("step", self.step_args(), self.inputs())
@@ -1118,20 +1374,34 @@ class _Kit:
 
     def run(self) -> Iterator[RuleResult]:
         for rule_id, title in RULES.items():
+            if self.gone:
+                yield RuleResult(rule_id, title, False, f"not run: {self.gone}")
+                continue
             method: Callable[[], str] = getattr(self, f"rule_{rule_id.lower()}")
             try:
                 reason = method()
                 yield RuleResult(rule_id, title, True, reason)
+                continue
             except RuleSkippedError as exc:
                 yield RuleResult(rule_id, title, True, str(exc), skipped=True)
+                continue
+            except NoReplyError as exc:
+                if rule_id == "C1":
+                    raise ServerUnreachable(
+                        f"no reply within {self.timeout:g} s: the server is down, the "
+                        "address is wrong, or CURVE authentication failed; no rule was checked",
+                        endpoint=self.endpoint, op="ping",
+                    ) from None
+                reason = str(exc)
             except RuleFailedError as exc:
-                yield RuleResult(rule_id, title, False, str(exc))
+                reason = str(exc)
             except Exception as exc:  # a broken server may send anything; report, go on
-                yield RuleResult(rule_id, title, False, f"{type(exc).__name__}: {exc}")
-            if rule_id == "C1" and not self.initial_state:
-                for rid, t in list(RULES.items())[1:]:
-                    yield RuleResult(rid, t, False, "not run: the server does not answer")
-                return
+                reason = f"{type(exc).__name__}: {exc}"
+            if rule_id == "C1":  # without a working ping nothing else can be judged
+                self.gone = "the server does not answer ping as PROTOCOL.md §5.8 says (C1)"
+            else:
+                self.resync(rule_id)
+            yield RuleResult(rule_id, title, False, reason)
 
 
 def run_checks(
@@ -1151,7 +1421,8 @@ def run_checks(
     a small deterministic pattern scaled by ``input_scale`` (default 1e-6).
     ``timeout`` bounds each reply. ``payload`` replaces the server's advertised
     ``capabilities.extra.conformance`` (same keys); ``model``/``coupling``
-    override both.
+    override both. Raises :class:`~railcosim.protocol.errors.ServerUnreachable` when the
+    server does not answer the first ping: nothing can be checked then.
     """
     kit = _Kit(
         endpoint_address,
@@ -1178,6 +1449,29 @@ def report(results: Sequence[RuleResult], echo: Callable[[str], Any] = click.ech
     return 1 if failed else 0
 
 
+def model_schema(
+    endpoint_address: str, *, timeout: float = 10.0, context: zmq.Context | None = None
+) -> dict[str, Any] | None:
+    """The ``capabilities.model_schema`` the server at ``endpoint_address`` publishes in
+    hello (PROTOCOL.md §5.1): every model parameter, its type, unit, range and default.
+    None when it publishes none; :class:`~railcosim.protocol.errors.ServerUnreachable`
+    when it does not answer."""
+    peer = _Peer(endpoint_address, timeout, context or zmq.Context.instance())
+    try:
+        rep = peer.call("hello", {"protocol": list(PROTOCOL_VERSION),
+                                  "client": "railcosim-check"})
+    except NoReplyError:
+        raise ServerUnreachable(
+            f"no reply within {timeout:g} s: the server is down, the address is "
+            "wrong, or CURVE authentication failed", endpoint=endpoint_address, op="hello",
+        ) from None
+    finally:
+        peer.close()
+    caps = rep.result.get("capabilities") if rep.ok else None
+    found = caps.get("model_schema") if isinstance(caps, dict) else None
+    return found if isinstance(found, dict) else None
+
+
 @click.command("check")
 @click.argument("endpoint")
 @click.option(
@@ -1194,12 +1488,35 @@ def report(results: Sequence[RuleResult], echo: Callable[[str], Any] = click.ech
     help="JSON file {model, coupling[, H, t0, input_scale]} for the configure "
     "rules (default: the server's capabilities.extra.conformance).",
 )
-def check_command(endpoint: str, timeout: float, payload: Any) -> None:
-    """Check the solver server at ENDPOINT against PROTOCOL.md, one line per rule."""
+@click.option(
+    "--schema",
+    "print_schema",
+    is_flag=True,
+    help="Print the server's model parameters (capabilities.model_schema, JSON Schema: "
+    "type, unit, range and default of each) instead of checking it.",
+)
+def check_command(endpoint: str, timeout: float, payload: Any, print_schema: bool) -> None:
+    """Check the solver server at ENDPOINT against PROTOCOL.md, one line per rule.
+
+    Exit status: 0 all rules passed, 1 a rule failed, 2 the server did not answer.
+    """
     import json
 
+    ctx = click.get_current_context()
     data = json.load(payload) if payload is not None else None
     if data is not None and not isinstance(data, dict):
         raise click.BadParameter("must hold a JSON object", param_hint="--payload")
-    results = run_checks(endpoint, timeout=timeout, payload=data)
-    click.get_current_context().exit(report(results))
+    try:
+        if print_schema:
+            found = model_schema(endpoint, timeout=timeout)
+            if found is None:
+                click.echo(f"railcosim check: {endpoint} publishes no "
+                           "capabilities.model_schema", err=True)
+                ctx.exit(1)
+            click.echo(json.dumps(found, indent=2))
+            return
+        results = run_checks(endpoint, timeout=timeout, payload=data)
+    except ServerUnreachable as exc:
+        click.echo(f"railcosim check: {exc}", err=True)
+        ctx.exit(2)
+    ctx.exit(report(results))

@@ -497,8 +497,8 @@ class SolverRuntime:
         return {"t": t0}, outputs
 
     def _step_inputs(self, req: Request, t: float, H: float, order: int) -> dict[str, InputSignal]:
-        if not H > 0.0:
-            raise InvalidArgument("args.H", f"macro step must be > 0, got {H!r}")
+        # H > 0 and t against the solver's time: Solver.step checks them, before any
+        # signal is evaluated.
         inputs = {}
         for name, a in req.arrays.items():
             if a.dtype != np.float64:

@@ -62,7 +62,8 @@ class InputSignal:
     @classmethod
     def _from_admitted(cls, t: float, H: float, samples: np.ndarray) -> InputSignal:
         """For the runtime: samples it has validated (float64, shape (order+1, ...) with
-        order <= MAX_ORDER, finite), t and H finite floats, H > 0. No check repeated."""
+        order <= MAX_ORDER, finite), t and H finite floats. No check repeated; H > 0 is
+        checked by ``Solver.step`` before the signal is evaluated."""
         sig = cls.__new__(cls)
         sig.t = t
         sig.H = H

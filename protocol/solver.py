@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -32,6 +32,7 @@ from .signals import MAX_ORDER, InputSignal
 from .variables import VARIABLES, variable_shape
 
 __all__ = [
+    "COUPLING_KEYS",
     "COUPLING_ROLES",
     "Capabilities",
     "ConfigureResult",
@@ -40,6 +41,7 @@ __all__ = [
     "OutputInfo",
     "Solver",
     "StepResult",
+    "check_role_variables",
 ]
 
 COUPLING_ROLES = ("upper", "lower")
@@ -168,7 +170,8 @@ class CouplingSpec:
     the polynomial order of the inputs (0 = ZOH). ``n_points`` is None when the
     solver derives the number of coupling points from its own model.
     ``interface``: the coupling points the other side declared (the lower solver
-    receives the upper's), None when there are none to pass on.
+    receives the upper's), None when there are none to pass on. The defaults are for
+    Python callers; on the wire every key but ``interface`` is required (:meth:`from_wire`).
     """
 
     type: str
@@ -194,40 +197,101 @@ class CouplingSpec:
 
     @classmethod
     def from_wire(cls, d: Mapping[str, Any]) -> CouplingSpec:
-        # Counts must be integers on the wire: int() would truncate 2.7 to 2, take True
-        # for 1 and overflow on infinity.
-        for key in ("input_order", "n_points"):
-            v = d.get(key)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int)):
-                raise InvalidArgument(f"coupling.{key}", f"must be an integer, got {v!r}")
-        for key in ("type", "role"):
-            if key in d and not isinstance(d[key], str):
-                raise InvalidArgument(f"coupling.{key}", f"must be a string, got {d[key]!r}")
-        for key in ("inputs", "outputs"):
-            if key not in d:
-                continue  # reported below as a malformed description
-            names = d[key]
-            # A coupling without inputs or outputs couples nothing; a string would be
-            # taken letter by letter; a repeated name is a master bug.
-            if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
-                raise InvalidArgument(
-                    f"coupling.{key}", f"must be a non-empty list of variable names, got {names!r}"
-                )
-            if len(set(names)) != len(names):
-                raise InvalidArgument(f"coupling.{key}", f"names a variable twice: {names!r}")
-        try:
-            return cls(
-                type=str(d["type"]),
-                role=str(d["role"]),
-                inputs=tuple(str(x) for x in d["inputs"]),
-                outputs=tuple(str(x) for x in d["outputs"]),
-                input_order=int(d.get("input_order", 0)),
-                n_points=None if d.get("n_points") is None else int(d["n_points"]),
-                interface=(None if d.get("interface") is None
-                           else Interface.from_wire(d["interface"])),
+        """Parse configure's (or validate's) ``coupling`` map (PROTOCOL.md §5.2).
+
+        Every key of :data:`COUPLING_KEYS` is required, ``n_points`` with nil allowed: a
+        default would let a master that forgot ``input_order`` run at order 0 without
+        anyone noticing. Keys of later minor versions are ignored (§12); ``interface``
+        is optional (1.2)."""
+        missing = [key for key in COUPLING_KEYS if key not in d]
+        if missing:
+            raise InvalidArgument(
+                f"coupling.{missing[0]}",
+                f"required; a coupling description holds {list(COUPLING_KEYS)} "
+                "(n_points may be nil)",
             )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise InvalidArgument("coupling", f"malformed coupling description: {exc!r}") from exc
+        return cls(
+            type=_wire_str(d, "type"),
+            role=_wire_str(d, "role"),
+            inputs=_wire_names(d, "inputs"),
+            outputs=_wire_names(d, "outputs"),
+            input_order=_wire_count(d, "input_order", 0),
+            n_points=None if d["n_points"] is None else _wire_count(d, "n_points", 1),
+            interface=(None if d.get("interface") is None
+                       else Interface.from_wire(d["interface"])),
+        )
+
+
+#: The keys every wire coupling description holds (PROTOCOL.md §5.2).
+COUPLING_KEYS = ("type", "role", "inputs", "outputs", "input_order", "n_points")
+
+
+def _wire_str(d: Mapping[str, Any], key: str) -> str:
+    v = d[key]
+    if not isinstance(v, str):
+        raise InvalidArgument(f"coupling.{key}", f"must be a string, got {v!r}")
+    return v
+
+
+def _wire_count(d: Mapping[str, Any], key: str, lowest: int) -> int:
+    # Counts must be integers on the wire: int() would truncate 2.7 to 2, take True for 1
+    # and overflow on infinity.
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InvalidArgument(f"coupling.{key}", f"must be an integer, got {v!r}")
+    if v < lowest:
+        raise InvalidArgument(f"coupling.{key}", f"must be >= {lowest}, got {v}")
+    return v
+
+
+def _wire_names(d: Mapping[str, Any], key: str) -> tuple[str, ...]:
+    # A coupling without inputs or outputs couples nothing; a string would be taken
+    # letter by letter; a repeated name is a master bug.
+    names = d[key]
+    if not (isinstance(names, list) and names and all(isinstance(x, str) for x in names)):
+        raise InvalidArgument(
+            f"coupling.{key}", f"must be a non-empty list of variable names, got {names!r}"
+        )
+    if len(set(names)) != len(names):
+        raise InvalidArgument(f"coupling.{key}", f"names a variable twice: {names!r}")
+    return tuple(names)
+
+
+def check_role_variables(
+    coupling: CouplingSpec,
+    takes: Collection[str],
+    provides: Collection[str],
+    solver: str,
+    *,
+    needs_every_input: bool = True,
+) -> None:
+    """What one role of a solver exchanges, refused by the rule of PROTOCOL.md §5.2.
+
+    ``takes``/``provides``: the catalogue variables the solver can take as inputs and
+    return as outputs in ``coupling``'s type and role. A variable outside them is
+    UNSUPPORTED (403) at its indexed field (``coupling.inputs[1]``), the same for an input
+    as for an output, so a master reads one answer for "this solver cannot do that";
+    names outside the catalogue never get here (:meth:`Solver._check_coupling` refuses
+    them with INVALID_ARGUMENT at the same field). With ``needs_every_input`` an input
+    of ``takes`` left out is INVALID_ARGUMENT naming ``coupling.inputs``: the solver
+    cannot run without it.
+    """
+    for key, names, allowed, verb in (("inputs", coupling.inputs, takes, "takes"),
+                                      ("outputs", coupling.outputs, provides, "provides")):
+        for i, name in enumerate(names):
+            if name not in allowed:
+                raise Unsupported(
+                    f"coupling.{key}[{i}]",
+                    f"{solver} as {coupling.role!r} in {coupling.type!r} {verb} "
+                    f"{sorted(allowed)}, not {name!r}",
+                )
+    left_out = [name for name in takes if name not in coupling.inputs]
+    if needs_every_input and left_out:
+        raise InvalidArgument(
+            "coupling.inputs",
+            f"{solver} as {coupling.role!r} in {coupling.type!r} needs inputs {left_out}, "
+            f"got {list(coupling.inputs)}",
+        )
 
 
 @dataclass(frozen=True)
@@ -294,16 +358,22 @@ class Solver(ABC):
        plain mapping of msgpack values, SI units) and a :class:`CouplingSpec`.
        Validate every parameter there and raise :class:`InvalidArgument`
        naming the parameter (dotted path, e.g. ``"model.rail.E"``) and its
-       allowed range. Allocate everything the hot loop needs. Return a
-       :class:`ConfigureResult` listing every output you will return.
+       allowed range. Refuse a catalogue variable your role cannot take or provide
+       with :func:`check_role_variables` (UNSUPPORTED at ``coupling.inputs[i]``;
+       unknown names never reach you). Allocate everything the hot loop needs. Return
+       a :class:`ConfigureResult` listing every output you will return.
     3. ``_initialize_impl(t0)`` puts the model in its initial state (for the
        railway: the static equilibrium of step 0) and returns the outputs at
-       ``t0``. Coupling outputs are relative to that state.
+       ``t0``. Coupling outputs are relative to that state. No input has arrived
+       yet: an output that depends on an input uses the input's value at ``t0``
+       as your model knows it (zero, relative to a static equilibrium).
     4. ``_step_impl(t, H, inputs)`` advances from ``t`` to exactly ``t + H``.
        ``inputs`` maps each input variable to an :class:`InputSignal`;
        evaluate it at your own microstep times (``signal.evaluate(tau, out)``).
        Return a :class:`StepResult` with every declared output at ``t + H``.
-       Microsteps must end exactly on ``t + H``.
+       Microsteps must end exactly on ``t + H``. An output that depends directly on
+       an input (the upper's ballast force on the ground motion) uses the input
+       polynomial's value at ``t + H``, ``signal.evaluate(t + H)``.
     5. Units are SI and signs are those of ``railcosim.protocol.variables``: motion
        positive upward, ballast force on the lower subsystem positive
        downward, both relative to the static state.
@@ -380,7 +450,13 @@ class Solver(ABC):
         return result
 
     def _check_coupling(self, coupling: CouplingSpec) -> None:
-        """The coupling against the declared capabilities and the variable catalogue."""
+        """The coupling against the declared capabilities and the variable catalogue, before
+        the solver sees it (PROTOCOL.md §5.2)."""
+        self._check_capabilities(coupling)
+        self._check_variable_names(coupling)
+
+    def _check_capabilities(self, coupling: CouplingSpec) -> None:
+        """Type, role and input order outside the capabilities: UNSUPPORTED (403)."""
         caps = self.capabilities
         roles = caps.coupling.get(coupling.type)
         if roles is None:
@@ -400,11 +476,19 @@ class Solver(ABC):
                 "coupling.input_order",
                 f"input order {coupling.input_order} not in declared {list(caps.input_orders)}",
             )
-        for name in (*coupling.inputs, *coupling.outputs):
-            if name not in VARIABLES:
-                raise InvalidArgument(
-                    "coupling", f"unknown coupling variable {name!r}; known: {sorted(VARIABLES)}"
-                )
+
+    @staticmethod
+    def _check_variable_names(coupling: CouplingSpec) -> None:
+        """A name outside the catalogue (PROTOCOL.md §6): INVALID_ARGUMENT at its indexed
+        field. What the role can take or provide is the solver's to say
+        (:func:`check_role_variables`: UNSUPPORTED at the same field)."""
+        for key, names in (("inputs", coupling.inputs), ("outputs", coupling.outputs)):
+            for i, name in enumerate(names):
+                if name not in VARIABLES:
+                    raise InvalidArgument(
+                        f"coupling.{key}[{i}]",
+                        f"unknown coupling variable {name!r}; known: {sorted(VARIABLES)}",
+                    )
 
     def _check_result(self, result: ConfigureResult, coupling: CouplingSpec) -> None:
         missing = [n for n in coupling.outputs if n not in result.outputs]
@@ -430,15 +514,7 @@ class Solver(ABC):
         coupling = self.coupling
         if coupling is None or self.config is None or self.time is None:
             coupling = self._require_running("step")  # raises, naming what is missing
-        if not (math.isfinite(t) and math.isfinite(H)):
-            raise NonFinite("t" if not math.isfinite(t) else "H", "must be finite")
-        if not H > 0.0:
-            raise InvalidArgument("H", f"macro step must be > 0, got {H!r}")
-        now = float(self.time)  # type: ignore[arg-type]  # _require_running checked it
-        if not _time_matches(t, now):
-            raise InvalidArgument(
-                "t", f"step starts at t = {t!r} but the solver is at t = {now!r}"
-            )
+        now = self._check_step_args(t, H)
         self._check_inputs(coupling, inputs, t, H)
         wall0 = time.perf_counter()
         result = self._step_impl(now, float(H), inputs)
@@ -531,28 +607,52 @@ class Solver(ABC):
             raise StateError(f"{op} before initialize")
         return coupling
 
+    def _check_step_args(self, t: float, H: float) -> float:
+        """``t`` and ``H`` of a step (PROTOCOL.md §5.4); the solver's time, which the step
+        starts from (never the request's ``t``: the time is accumulated, so a master's
+        rounding never enters it)."""
+        if not (math.isfinite(t) and math.isfinite(H)):
+            raise NonFinite("t" if not math.isfinite(t) else "H", "must be finite")
+        if not H > 0.0:
+            raise InvalidArgument("H", f"macro step must be > 0, got {H!r}")
+        now = float(self.time)  # type: ignore[arg-type]  # _require_running checked it
+        if not _time_matches(t, now):
+            raise InvalidArgument(
+                "t", f"step starts at t = {t!r} but the solver is at t = {now!r}"
+            )
+        return now
+
     def _check_inputs(
         self, coupling: CouplingSpec, inputs: Mapping[str, InputSignal], t: float, H: float
     ) -> None:
         shapes = self._input_shapes
         if inputs.keys() != shapes.keys():
+            # The first name out of place, so that the error names one array.
+            extra = [n for n in inputs if n not in shapes]
+            name = extra[0] if extra else next(n for n in shapes if n not in inputs)
+            why = "is not a configured input" if extra else "is missing"
             raise InvalidArgument(
-                "inputs",
-                f"expected inputs {sorted(shapes)}, got {sorted(inputs)}",
+                f"inputs.{name}",
+                f"{why}: every step carries exactly the inputs of coupling.inputs "
+                f"{list(coupling.inputs)}, got {list(inputs)}",
             )
-        orders = self.capabilities.input_orders
         for name, sig in inputs.items():
             want = shapes[name]
             if sig.shape != want:
                 raise BadShape(
                     f"inputs.{name}", f"expected shape {want} per sample, got {tuple(sig.shape)}"
                 )
-            if sig.order > MAX_ORDER or sig.order not in orders:
-                raise Unsupported(f"inputs.{name}", f"input order {sig.order} not supported")
+            self._check_order(sig.order)
             if not (sig.finite or all_finite(sig.samples)):
                 raise NonFinite(f"inputs.{name}", "contains NaN or infinity")
             if not (_time_matches(sig.t, t) and _time_matches(sig.H, H)):
                 raise InvalidArgument(f"inputs.{name}", "signal interval differs from the step")
+
+    def _check_order(self, order: int) -> None:
+        """A step's input order outside ``capabilities.input_orders``: UNSUPPORTED."""
+        orders = self.capabilities.input_orders
+        if order > MAX_ORDER or order not in orders:
+            raise Unsupported("order", f"input order {order} not in declared {list(orders)}")
 
     def _check_outputs(self, outputs: Mapping[str, np.ndarray], t: float) -> None:
         required = self.coupling.outputs if self.coupling is not None else ()

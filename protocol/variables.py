@@ -18,6 +18,14 @@ Conventions, for every variable:
 * ``n`` is the number of coupling points (coupling-zone sleepers / rigid
   surfaces), agreed between both solvers at ``configure``.
 
+Who computes what (PROTOCOL.md §6, the table of sign and ownership): the lower
+subsystem computes ``ground_motion``, the upper ``sleeper_motion``. The ballast
+element belongs to the upper in X-T: it computes ``ballast_force``
+f = k_b (q_g - q_s) + d_b (q_g' - q_s') with the ground motion it received and the
+lower applies f downward. In X-X each side owns a copy: the upper reports its f as
+``ballast_force``, the lower its own, computed with the sleeper motion it received,
+as ``soil_ballast_force``; both are monitored there.
+
 The two-mass oscillator uses the same vocabulary: mass 1 plays the sleeper
 (upper, owns the coupling spring in X-T), mass 2 plays the ground (lower).
 """

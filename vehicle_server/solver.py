@@ -29,7 +29,7 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
-from railcosim.protocol.errors import InvalidArgument, SolverFailure, Unsupported
+from railcosim.protocol.errors import InvalidArgument, SolverFailure
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import (
     Capabilities,
@@ -39,6 +39,7 @@ from railcosim.protocol.solver import (
     OutputInfo,
     Solver,
     StepResult,
+    check_role_variables,
 )
 from railcosim.protocol.variables import VARIABLES
 
@@ -115,18 +116,9 @@ def example_configure(coupling: str = "x-t", order: int = 1) -> dict[str, Any]:
 
 def _check_coupling(coupling: CouplingSpec, n: int) -> None:
     """What the vehicle takes and gives, and the number of points the master expects."""
-    bad_in = [name for name in coupling.inputs if name != "ground_motion"]
-    if bad_in:
-        raise InvalidArgument(
-            "coupling.inputs",
-            f"the vehicle (upper) subsystem takes only ground_motion, got {bad_in}",
-        )
-    provided = (*COUPLING_OUTPUTS, *MONITORED)
-    bad_out = [name for name in coupling.outputs if name not in provided]
-    if bad_out:
-        raise Unsupported(
-            "coupling.outputs", f"the vehicle provides {list(provided)}, not {bad_out}"
-        )
+    # Without inputs the vehicle runs on rigid ground (the monolithic tests use that).
+    check_role_variables(coupling, ("ground_motion",), (*COUPLING_OUTPUTS, *MONITORED),
+                         "the vehicle", needs_every_input=False)
     if coupling.n_points is not None and coupling.n_points != n:
         # checked here too, so a refused configure leaves the previous session intact
         raise InvalidArgument(

@@ -64,6 +64,7 @@ from railcosim.protocol.solver import (
     OutputInfo,
     Solver,
     StepResult,
+    check_role_variables,
 )
 
 from .domain import OpenSeesDomain
@@ -168,19 +169,7 @@ class OpenSeesSoilSolver(Solver):
         """Every check configure makes, in order: coupling variables, model, coupling
         points, box, memory. Builds arrays of the box's size, nothing of OpenSees."""
         ctype = coupling.type
-        if tuple(coupling.inputs) != _INPUTS[ctype]:
-            raise InvalidArgument(
-                "coupling.inputs",
-                f"the soil (lower) in {ctype} takes inputs {list(_INPUTS[ctype])}, "
-                f"got {list(coupling.inputs)}",
-            )
-        extra = set(coupling.outputs) - set(_OUTPUTS[ctype])
-        if extra:
-            raise InvalidArgument(
-                "coupling.outputs",
-                f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, not "
-                f"{sorted(extra)}",
-            )
+        check_role_variables(coupling, _INPUTS[ctype], _OUTPUTS[ctype], "the OpenSees soil (lower)")
         params = OpenSeesSoilParameters.from_mapping(model)
         box = build_box(params, coupling)
         ballast = ballast_element(coupling) if ctype == "x-x" else None

@@ -206,7 +206,7 @@ WEIGHTS = {
     "msgpack": (msgpack_cases, 1),
     "header": (header_cases, 3),
     "op": (op_cases, 3),
-    "advance": (advance_cases, 3),
+    "advance": (advance_cases, 5),
     "configure": (configure_cases, 2),
 }
 cases = st.sampled_from([k for k, (_, w) in WEIGHTS.items() for _ in range(w)]).flatmap(

@@ -147,16 +147,26 @@ def test_invalid_parameter_is_named(bad, field):
         OscillatorParams.from_mapping(bad)
 
 
-def test_wrong_inputs_for_role_are_refused():
-    s = OscillatorSolver()
-    spec = CouplingSpec("x-t", "lower", ("sleeper_motion",), ("ground_motion",), 0, 1)
-    with pytest.raises(InvalidArgument, match=r"coupling\.inputs"):
-        s.configure({}, spec)
-    spec = CouplingSpec(
-        "x-t", "lower", ("ballast_force",), ("ground_motion", "soil_ballast_force"), 0, 1
-    )
-    with pytest.raises(Unsupported, match=r"coupling\.outputs"):
-        s.configure({}, spec)
+@pytest.mark.parametrize(
+    ("inputs", "outputs", "code", "field"),
+    [
+        # a catalogue variable the role cannot take or provide: UNSUPPORTED, indexed
+        (("sleeper_motion",), ("ground_motion",), Unsupported, "coupling.inputs[0]"),
+        (("ballast_force",), ("ground_motion", "soil_ballast_force"), Unsupported,
+         "coupling.outputs[1]"),
+        # a name outside the catalogue: INVALID_ARGUMENT at the same kind of field
+        (("ballast_force", "no_such"), ("ground_motion",), InvalidArgument, "coupling.inputs[1]"),
+        (("ballast_force",), ("no_such",), InvalidArgument, "coupling.outputs[0]"),
+        # the one input the role needs, left out
+        ((), ("ground_motion",), InvalidArgument, "coupling.inputs"),
+    ],
+)
+def test_wrong_variables_for_role_are_refused(inputs, outputs, code, field):
+    spec = CouplingSpec("x-t", "lower", inputs, outputs, 0, 1)
+    for op in (OscillatorSolver().configure, OscillatorSolver().validate):
+        with pytest.raises(InvalidArgument) as info:
+            op({}, spec)
+        assert type(info.value) is code and info.value.field == field
 
 
 def test_conformance_example_is_a_valid_configure_payload():
@@ -164,3 +174,26 @@ def test_conformance_example_is_a_valid_configure_payload():
     s = OscillatorSolver()
     res = s.configure(ex["model"], CouplingSpec.from_wire(ex["coupling"]))
     assert res.n_points == 1
+
+
+def test_outputs_before_any_input_and_the_feedthrough_at_t_plus_h():
+    # PROTOCOL.md §5.3: at t0 the other mass's initial state (the model's x0, v0) stands in
+    # for the input; §5.4: after a step the ballast force uses the input polynomial at t + H.
+    r = ROLES[("x-t", "upper")]
+    s = OscillatorSolver()
+    s.configure({"dc": 2.0}, CouplingSpec("x-t", "upper", r.inputs, r.outputs, 1, 1))
+    out = s.initialize(0.0)
+    assert out["sleeper_motion"].tolist() == [[0.0, 100.0]]
+    assert out["ballast_force"].tolist() == [100.0 * (0.0 - 0.0) + 2.0 * (-100.0 - 100.0)]
+    samples = np.array([[[0.0, -100.0]], [[-0.99, -98.0]]])  # at t and at t + H
+    out = s.step(0.0, 0.01, {"ground_motion": InputSignal(0.0, 0.01, samples)}).outputs
+    x1, v1 = out["sleeper_motion"][0]
+    assert out["ballast_force"][0] == pytest.approx(100.0 * (-0.99 - x1) + 2.0 * (-98.0 - v1),
+                                                    rel=1e-12)
+    r = ROLES[("x-x", "lower")]
+    s = OscillatorSolver()
+    s.configure({"x0": [0.1, 0.3], "dc": 2.0},
+                CouplingSpec("x-x", "lower", r.inputs, r.outputs, 0, 1))
+    out = s.initialize(0.0)
+    assert out["ground_motion"].tolist() == [[0.3, -100.0]]
+    assert out["soil_ballast_force"][0] == pytest.approx(100.0 * (0.3 - 0.1) + 2.0 * -200.0)

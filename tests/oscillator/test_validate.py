@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from railcosim.oscillator_server.params import MODEL_SCHEMA, OscillatorParams
 from railcosim.oscillator_server.solver import ROLES, OscillatorSolver
 from railcosim.protocol import schema as js
-from railcosim.protocol.errors import InvalidArgument
+from railcosim.protocol.errors import InvalidArgument, Unsupported
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import ConfigureResult, CouplingSpec, Interface
 
@@ -110,9 +110,9 @@ def test_validate_of_the_model_alone_and_its_refusals():
         s.validate({**DEFAULT, "m2": 0.0}, _spec("x-t", "lower"))
     assert info.value.field == "model.m2"
     wrong = dataclasses.replace(_spec("x-t", "lower"), inputs=("sleeper_motion",))
-    with pytest.raises(InvalidArgument) as info:
+    with pytest.raises(Unsupported) as info:
         s.validate(DEFAULT, wrong)
-    assert info.value.field == "coupling.inputs"
+    assert info.value.field == "coupling.inputs[0]"
 
 
 def _steps(s: OscillatorSolver, n: int = 4) -> list[bytes]:

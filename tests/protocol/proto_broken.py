@@ -14,13 +14,14 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 import msgpack
-from proto_decay import DECAY_SCHEMA, DecayModel, DecaySolver
+from proto_decay import CONFORMANCE_COUPLING, DECAY_SCHEMA, DecayModel, DecaySolver
 from railcosim.protocol import schema
 from railcosim.protocol.codec import Limits, Request
 from railcosim.protocol.errors import InvalidArgument
 from railcosim.protocol.runtime import Outcome, SolverRuntime, State, _Session
 from railcosim.protocol.server import SolverServer
-from railcosim.protocol.solver import ConfigureResult, CouplingSpec, Solver
+from railcosim.protocol.signals import InputSignal
+from railcosim.protocol.solver import ConfigureResult, CouplingSpec, Solver, StepResult
 
 
 class NoStateCheckRuntime(SolverRuntime):
@@ -181,6 +182,99 @@ class StaleResaveSolver(DecaySolver):
 
     def _save_into(self, previous: Any) -> Any:
         return (previous[0], self.steps_taken)  # x of the first save, not the current one
+
+
+class ConfigureTakesUnknownKeysSolver(DecaySolver):
+    """Configure drops the model keys it does not know instead of refusing them (validate
+    still refuses them: only the configure side is broken)."""
+
+    def _configure_impl(self, model: Mapping[str, Any], coupling: CouplingSpec) -> ConfigureResult:
+        known = set(DECAY_SCHEMA["properties"])
+        return super()._configure_impl({k: v for k, v in model.items() if k in known}, coupling)
+
+
+class AnyInputOrderSolver(DecaySolver):
+    """Configures any coupling.input_order, declared or not."""
+
+    def _check_capabilities(self, coupling: CouplingSpec) -> None:
+        declared = self.capabilities.input_orders[0]
+        super()._check_capabilities(dataclasses.replace(coupling, input_order=declared))
+
+
+class CouplingFieldSolver(DecaySolver):
+    """Refuses an unknown variable name naming ``coupling``, not ``coupling.inputs[i]``."""
+
+    @staticmethod
+    def _check_variable_names(coupling: CouplingSpec) -> None:
+        try:
+            Solver._check_variable_names(coupling)
+        except InvalidArgument as exc:
+            raise InvalidArgument("coupling", exc.message) from None
+
+
+class KeepsFailedConfigureRuntime(SolverRuntime):
+    """A failed configure leaves the state as it was: the previous model stays in use."""
+
+    def _after_failure(self, op: str) -> None:
+        return None
+
+
+class HelloRestartsRuntime(SolverRuntime):
+    """Takes every hello for a new master: a running session is dropped, back to GREETED."""
+
+    def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        if self.state is not State.NEW:
+            self._drop_session()
+        return super()._op_hello(req, peer)
+
+
+class AnyTimeSolver(DecaySolver):
+    """Steps from its own time whatever ``t`` the request says."""
+
+    def _check_step_args(self, t: float, H: float) -> float:
+        return super()._check_step_args(float(self.time or 0.0), H)
+
+
+class AnyMacroStepSolver(DecaySolver):
+    """Takes a macro step H <= 0 as a step that changes nothing (non-finite ones the runtime
+    still refuses)."""
+
+    def _check_step_args(self, t: float, H: float) -> float:
+        return super()._check_step_args(t, H if H > 0.0 else 1.0)
+
+    def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
+        if H <= 0.0:
+            return StepResult(dict(self.last_outputs))
+        return super()._step_impl(t, H, inputs)
+
+
+class ExtraInputsSolver(DecaySolver):
+    """Ignores input arrays beyond coupling.inputs instead of refusing them."""
+
+    def _check_inputs(self, coupling: CouplingSpec, inputs: Mapping[str, InputSignal],
+                      t: float, H: float) -> None:
+        configured = {k: v for k, v in inputs.items() if k in coupling.inputs}
+        super()._check_inputs(coupling, configured, t, H)
+
+
+class LinearOnlySolver(DecaySolver):
+    """Not broken: declares input orders 0 and 1 only (its example configures order 1)."""
+
+    CAPABILITIES = dataclasses.replace(
+        DecaySolver.CAPABILITIES,
+        input_orders=(0, 1),
+        extra={"conformance": {
+            **DecaySolver.CAPABILITIES.extra["conformance"],
+            "coupling": dataclasses.replace(CONFORMANCE_COUPLING, input_order=1).to_wire(),
+        }},
+    )
+
+
+class LinearOnlyTakesOrder2Solver(LinearOnlySolver):
+    """Declares input orders 0 and 1, and steps order-2 inputs all the same."""
+
+    def _check_order(self, order: int) -> None:
+        return None
 
 
 class ReorderingServer(SolverServer):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import sys
 from pathlib import Path
 
@@ -10,8 +11,18 @@ import pytest
 from click.testing import CliRunner
 from proto_broken import (
     AlwaysPacksRuntime,
+    AnyInputOrderSolver,
+    AnyMacroStepSolver,
+    AnyTimeSolver,
     BusyValidateRuntime,
+    ConfigureTakesUnknownKeysSolver,
+    CouplingFieldSolver,
+    ExtraInputsSolver,
+    HelloRestartsRuntime,
     InexactRestoreSolver,
+    KeepsFailedConfigureRuntime,
+    LinearOnlySolver,
+    LinearOnlyTakesOrder2Solver,
     NoOwnershipRuntime,
     NoReplyCacheRuntime,
     NoStateCheckRuntime,
@@ -31,7 +42,14 @@ from proto_broken import (
 )
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DECAY_SCHEMA, DecaySolver
 from railcosim.protocol import conformance
-from railcosim.protocol.conformance import RULES, check_command, report, run_checks
+from railcosim.protocol.conformance import (
+    RULES,
+    check_command,
+    model_schema,
+    report,
+    run_checks,
+)
+from railcosim.protocol.errors import ServerUnreachable
 from railcosim.protocol.solver import Capabilities
 from railcosim.protocol.testing import spawn_server
 
@@ -155,13 +173,92 @@ def test_check_command_exit_codes(tmp_path):
     with threaded_server(_Silent()) as ep:
         res = runner.invoke(check_command, [ep, "--payload", str(payload), "--timeout", "2"])
     assert res.exit_code == 0 and "SKIP" not in res.output, res.output
-    assert "t = 0.02 s" in res.output  # H came from the payload file
+    assert "t = 0.04 s" in res.output  # H came from the payload file: T1 and N3 each step
 
 
-def test_unreachable_endpoint_fails_every_rule_quickly():
-    results = run_checks("tcp://127.0.0.1:9", timeout=0.3)
-    assert len(results) == len(RULES) and not any(r.passed for r in results)
-    assert "no reply" in results[0].reason and "not run" in results[1].reason
+def _closed_loopback_endpoint() -> str:
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens on it
+        s.bind(("127.0.0.1", 0))
+        return f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+def test_an_unreachable_endpoint_is_reported_once_and_no_rule_runs():
+    ep = _closed_loopback_endpoint()
+    with pytest.raises(ServerUnreachable) as info:
+        run_checks(ep, timeout=0.3)
+    assert ep in str(info.value) and "0.3 s" in str(info.value)
+    res = CliRunner().invoke(check_command, [ep, "--timeout", "0.3"])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and ep in lines[0] and "0.3 s" in lines[0], res.output
+    assert "FAIL" not in res.output and "PASS" not in res.output
+
+
+def test_check_prints_the_model_schema():
+    with threaded_server(DecaySolver()) as ep:
+        assert model_schema(ep, timeout=2) == DECAY_SCHEMA
+        res = CliRunner().invoke(check_command, [ep, "--schema", "--timeout", "2"])
+    assert res.exit_code == 0 and json.loads(res.output) == DECAY_SCHEMA, res.output
+    with threaded_server(NoValidateSolver()) as ep:  # publishes none
+        res = CliRunner().invoke(check_command, [ep, "--schema", "--timeout", "2"])
+    assert res.exit_code == 1 and "publishes no capabilities.model_schema" in res.output
+    res = CliRunner().invoke(check_command, [_closed_loopback_endpoint(), "--schema",
+                                             "--timeout", "0.3"])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+
+
+#: Each variant breaks one MUST of PROTOCOL.md that the kit once let pass; the kit must fail
+#: it on exactly that rule (one fault, one FAIL: nothing cascades, nothing is skipped).
+CONTRACT_CASES = [
+    (ConfigureTakesUnknownKeysSolver, None, "E1", "configure with model.no_such_key: expected"),
+    (AnyInputOrderSolver, None, "E2", "configure with input_order 3: expected UNSUPPORTED"),
+    (CouplingFieldSolver, None, "E3", "details.field is 'coupling', not 'coupling.inputs[1]'"),
+    (DecaySolver, KeepsFailedConfigureRuntime, "E4", "left the state 'CONFIGURED'"),
+    (DecaySolver, HelloRestartsRuntime, "H2", "hello from the owner in RUNNING answered state"),
+    (AnyTimeSolver, None, "T1", "a step at t + H (the next step's start): expected"),
+    (AnyMacroStepSolver, None, "A4", "a step with H = 0.0: expected INVALID_ARGUMENT"),
+    (ExtraInputsSolver, None, "A5", "an array 'ground_motion' beyond coupling.inputs"),
+    (LinearOnlyTakesOrder2Solver, None, "A6", "a step of input order 2: expected UNSUPPORTED"),
+]
+
+
+@pytest.mark.parametrize(("solver", "runtime", "rule", "because"), CONTRACT_CASES,
+                         ids=[case[2] for case in CONTRACT_CASES])
+def test_kit_fails_a_broken_contract_on_exactly_that_rule(solver, runtime, rule, because):
+    kw = {} if runtime is None else {"runtime": runtime}
+    with threaded_server(solver(), **kw) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    failed = {rid for rid, r in results.items() if not r.passed}
+    assert failed == {rule}, [results[rid].line() for rid in failed | {rule}]
+    assert because in results[rule].reason, results[rule].line()
+    assert not any(r.skipped for r in results.values())
+
+
+def test_a_server_declaring_fewer_input_orders_passes():
+    with threaded_server(LinearOnlySolver()) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert all(r.passed and not r.skipped for r in results.values()), [
+        r.line() for r in results.values() if not r.passed or r.skipped]
+    assert results["E2"].reason == "input order 2" and results["A6"].reason == "order 2"
+
+
+def test_after_a_failed_rule_the_kit_reads_the_time_again(monkeypatch):
+    # The server that steps from any t moved on in T1; with the time read again every later
+    # step is judged on its own, without it each one fails on the stale t.
+    with threaded_server(AnyTimeSolver()) as ep:
+        failed = [r.rule_id for r in run_checks(ep, timeout=2) if not r.passed]
+    assert failed == ["T1"]
+    monkeypatch.setattr(conformance._Kit, "resync", lambda self, after: None)
+    with threaded_server(AnyTimeSolver()) as ep:
+        cascade = [r.rule_id for r in run_checks(ep, timeout=2) if not r.passed]
+    assert cascade[0] == "T1" and len(cascade) >= 6, cascade
+
+
+def test_after_a_lost_session_the_kit_sets_it_up_again():
+    with threaded_server(DecaySolver(), runtime=HelloRestartsRuntime) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    for rid in ("T1", "A1", "N3", "I1", "R1", "Q3", "P1", "B1", "F1", "N4"):
+        assert results[rid].passed and not results[rid].skipped, results[rid].line()
 
 
 VALIDATE_RULES = ("Q1", "Q2", "M1", "Q3")
@@ -175,7 +272,8 @@ VALIDATE_RULES = ("Q1", "Q2", "M1", "Q3")
         (ValidateResetsSolver, None, {"Q3"}, "validate changed the solver's state"),
         (ZeroRateSolver, None, {"M1"}, "model.rate (exclusiveMinimum 0.0): accepted"),
         (ParentFieldSolver, None, {"M1"}, "details.field is 'model'"),
-        (UnknownKeyFieldSolver, None, {"Q2", "M1"}, "details.field is 'model'"),
+        # the same check refuses configure's unknown keys: E1 names them too
+        (UnknownKeyFieldSolver, None, {"Q2", "M1", "E1"}, "details.field is 'model'"),
         (SchemaRefusesExampleSolver, None, {"M1"}, "does not conform to model_schema"),
     ],
     ids=["validate-configures", "validate-busy", "validate-resets-solver", "schema-too-strict",

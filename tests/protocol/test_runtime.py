@@ -25,7 +25,7 @@ from railcosim.protocol.errors import (
 from railcosim.protocol.local import LocalEndpoint
 from railcosim.protocol.runtime import SolverRuntime, State
 from railcosim.protocol.signals import InputSignal
-from railcosim.protocol.solver import CouplingSpec, Interface
+from railcosim.protocol.solver import COUPLING_KEYS, CouplingSpec, Interface
 from scipy.integrate import solve_ivp
 
 N = CONFORMANCE_MODEL["n_points"]
@@ -314,7 +314,7 @@ def test_error_messages_name_the_field():
     assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT
     assert rep.error["details"]["field"] == "model.n_points"
     rep = raw("configure", {"model": {}, "coupling": {"type": "x-t"}})
-    assert rep.error["details"]["field"] == "coupling"
+    assert rep.error["details"]["field"] == "coupling.role"  # the first key missing
     rep = raw(
         "configure", {"model": {}, "coupling": {**CONFORMANCE_COUPLING.to_wire(), "type": "y-y"}}
     )
@@ -343,6 +343,84 @@ def test_malformed_coupling_description_is_refused_naming_the_field(over, field)
     assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT, rep.error
     assert rep.error["details"]["field"] == field
     assert raw("ping").result["state"] == State.GREETED.value
+
+
+def test_the_time_accumulates_and_a_master_s_t0_plus_n_h_is_accepted():
+    # PROTOCOL.md §5.4: the solver steps from its own time, so rounding accumulates; a master
+    # that sends t0 + n H (off by rounding only) is within the tolerance.
+    s = DecaySolver()
+    s.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
+    s.initialize(0.0)
+    for n in range(1000):
+        t = n * 0.01
+        s.step(t, 0.01, {"ballast_force": InputSignal(t, 0.01, np.zeros((3, N)))})
+    assert s.time == 9.999999999999831
+
+
+@pytest.mark.parametrize("key", COUPLING_KEYS)
+def test_every_coupling_key_is_required_naming_it(key):
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    coupling = CONFORMANCE_COUPLING.to_wire()
+    del coupling[key]
+    for op in ("validate", "configure"):
+        rep = raw(op, {"model": dict(CONFORMANCE_MODEL), "coupling": coupling}, version=V12)
+        assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT, rep.error
+        assert rep.error["details"]["field"] == f"coupling.{key}"
+        assert "required" in rep.error["message"]
+    assert raw("ping").result["state"] == State.GREETED.value
+
+
+def test_n_points_nil_lets_the_solver_decide_and_a_count_below_one_is_refused():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.GREETED)
+    coupling = {**CONFORMANCE_COUPLING.to_wire(), "n_points": None}
+    rep = raw("configure", {"model": dict(CONFORMANCE_MODEL), "coupling": coupling})
+    assert rep.ok and rep.result["n_points"] == CONFORMANCE_MODEL["n_points"]
+    rep = raw("configure", {"model": dict(CONFORMANCE_MODEL),
+                            "coupling": {**coupling, "n_points": 0}})
+    assert rep.error["code"] == ErrorCode.INVALID_ARGUMENT
+    assert rep.error["details"]["field"] == "coupling.n_points"
+
+
+@pytest.mark.parametrize(
+    ("over", "code", "field"),
+    [
+        ({"inputs": ["ballast_force", "no_such_variable"]}, ErrorCode.INVALID_ARGUMENT,
+         "coupling.inputs[1]"),
+        ({"outputs": ["no_such_variable"]}, ErrorCode.INVALID_ARGUMENT, "coupling.outputs[0]"),
+        ({"input_order": 3}, ErrorCode.UNSUPPORTED, "coupling.input_order"),
+    ],
+)
+def test_a_coupling_the_catalogue_or_the_capabilities_do_not_allow(over, code, field):
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.CONFIGURED)
+    rep = raw("configure", {"model": dict(CONFORMANCE_MODEL),
+                            "coupling": {**CONFORMANCE_COUPLING.to_wire(), **over}})
+    assert rep.error["code"] == code and rep.error["details"]["field"] == field, rep.error
+    assert raw("ping").result["state"] == State.GREETED.value  # the old session is gone
+    assert raw("initialize", {"t0": 0.0}).error["code"] == ErrorCode.WRONG_STATE
+
+
+def test_step_arguments_and_arrays_are_refused_naming_them():
+    raw = Raw(SolverRuntime(DecaySolver()))
+    _to_state(raw, State.RUNNING)
+    step = {"t": 0.0, "H": H, "order": 2}
+    extra = {**_inputs(), "ground_motion": np.zeros((3, N, 2))}
+    cases = [
+        ({**step, "H": 0.0}, _inputs(), ErrorCode.INVALID_ARGUMENT, "H"),
+        ({**step, "H": -H}, _inputs(), ErrorCode.INVALID_ARGUMENT, "H"),
+        ({**step, "H": float("inf")}, _inputs(), ErrorCode.NON_FINITE, "args.H"),
+        ({**step, "t": H}, _inputs(), ErrorCode.INVALID_ARGUMENT, "t"),
+        (step, extra, ErrorCode.INVALID_ARGUMENT, "inputs.ground_motion"),
+        (step, {}, ErrorCode.INVALID_ARGUMENT, "inputs.ballast_force"),
+    ]
+    for args, arrays, code, field in cases:
+        rep = raw("step", args, arrays)
+        assert rep.error["code"] == code and rep.error["details"]["field"] == field, rep.error
+        assert raw("ping").result == {"state": "RUNNING", "t": 0.0}
+    rep = raw("step", {**step, "t": 1e-12}, _inputs())  # off by rounding: accepted
+    assert rep.ok and rep.result["t"] == H  # stepped from the solver's own time
 
 
 def test_failed_configure_needs_a_new_configure():

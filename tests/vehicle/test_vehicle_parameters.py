@@ -102,7 +102,7 @@ def test_coupling_mismatches_are_refused():
     s = VehicleSolver()
     with pytest.raises(Unsupported, match="role"):
         s.configure({}, CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",)))
-    with pytest.raises(InvalidArgument, match="only ground_motion"):
+    with pytest.raises(Unsupported, match=r"takes \['ground_motion'\]"):
         s.configure(SHORT, CouplingSpec("x-x", "upper", ("sleeper_motion",), COUPLING_OUTPUTS))
     with pytest.raises(Unsupported, match="soil_ballast_force"):
         s.configure(SHORT, CouplingSpec("x-x", "upper", ("ground_motion",),

@@ -103,10 +103,10 @@ def test_validate_without_a_coupling_checks_the_model_alone():
 @pytest.mark.parametrize(
     ("coupling", "field", "kind"),
     [
-        (CouplingSpec("x-t", "upper", ("ballast_force",), COUPLING_OUTPUTS), "coupling.inputs",
-         InvalidArgument),
+        (CouplingSpec("x-t", "upper", ("ballast_force",), COUPLING_OUTPUTS),
+         "coupling.inputs[0]", Unsupported),
         (CouplingSpec("x-t", "upper", ("ground_motion",), ("ground_motion",)),
-         "coupling.outputs", Unsupported),
+         "coupling.outputs[0]", Unsupported),
         (CouplingSpec("x-t", "upper", ("ground_motion",), COUPLING_OUTPUTS, 0, 7),
          "coupling.n_points", InvalidArgument),
     ],
