@@ -19,6 +19,7 @@ from .config_error import ConfigError, known_keys_only
 from .couplings import COUPLING_TYPES
 from .extrapolation import EXTRAPOLATIONS
 from .iteration import IterationConfig
+from .mappings import MAPPINGS, NO_MAPPING
 from .schemes import SCHEMES
 
 __all__ = ["ConfigError", "CosimConfig", "known_keys_only"]
@@ -52,6 +53,11 @@ class CosimConfig:
       step) or a :class:`railcosim.master.iteration.IterationConfig` (or its map):
       every macro step iterated to convergence with save/restore and an
       acceleration; needs rollback on both solvers.
+    * ``mapping``: how coupling variables cross between the two sides when the lower
+      solver declares coupling points of its own that are not the upper's: a key of
+      :data:`railcosim.master.mappings.MAPPINGS` ("linear", default: consistent for
+      motions, conservative for forces, total force and moment exact) or "none" (such
+      points are refused at set-up). Matching points are never mapped.
     * ``models``: the configure ``model`` map sent to each role.
     """
 
@@ -64,6 +70,7 @@ class CosimConfig:
     first: str = "upper"
     startup: str = "auto"
     iteration: IterationConfig | None = None
+    mapping: str = "linear"
     models: Mapping[str, Mapping[str, Any]] = field(
         default_factory=lambda: _frozen_models({r: {} for r in COUPLING_ROLES})
     )
@@ -93,6 +100,7 @@ class CosimConfig:
             raise ConfigError(f"config.order: at most {MAX_ORDER}, got {self.order}")
         _choice("first", self.first, COUPLING_ROLES)
         _choice("startup", self.startup, STARTUP_POLICIES)
+        _choice("mapping", self.mapping, (*MAPPINGS, NO_MAPPING))
         self._check_iteration()
         if not isinstance(self.models, Mapping):
             raise ConfigError(f"config.models: must be a map role -> model, got {self.models!r}")

@@ -4,7 +4,8 @@
 
     hello both -> capability check (one CapabilityMismatch naming both sides)
     configure upper, then lower (CouplingSpec from the coupling type; the interface
-        the upper declares goes on to the lower) -> n_points / positions check
+        the upper declares goes on to the lower) -> n_points / positions check, or the
+        mapping between them when the lower declares points of its own
     initialize(t0) both -> history <- outputs at t0
     for n in 0..N-1:  t_n = t0 + n*H   (exact count, no drift)
         scheme.advance(step n)          Jacobi: both at once; Gauss-Seidel: in order
@@ -43,6 +44,23 @@ Every :class:`~railcosim.protocol.errors.CosimError` raised in the loop is compl
 with the macro step, the results file is closed with status
 ``"failed: <message>"`` holding every completed step, the other solver's
 session is finalized (best effort), and the error is re-raised.
+
+Non-matching points (:mod:`railcosim.master.mappings`). A lower solver may answer its
+configure (and validate) with an ``interface`` of its own: the coupling points it built.
+Points that match the upper's (count, and x to the coupling-point tolerance) are used as
+they are: nothing is mapped and the run is the one without the declaration, bit for bit.
+Otherwise, unless ``config.mapping`` is "none" (then the point check refuses them), the
+master builds the mapping between the two sides' points at set-up (refusing, with a
+:class:`~railcosim.master.mappings.MappingError` naming both sides and the point, points
+it cannot map) and every input is mapped onto its receiver's points as it is built
+(:class:`~railcosim.master.macro_step.MacroStep`): motions consistently, forces with the
+transpose. The history, the extrapolation and the coupling iteration stay on each
+producer's points; the record, the results file and the energy monitor hold what each
+solver received, on its own points. Each side's interface power is thus computed from
+one side's arrays only — its own output and the input as mapped onto its points — and
+with the force mapped by the transpose of the motion's interpolation, f . (W v) = (W^T
+f) . v: the mapping adds no term to the energy residual (X-T), which keeps measuring
+the coupling error alone.
 
 Iterative coupling (:mod:`railcosim.master.iteration`). With ``config.iteration``
 every macro step is saved, stepped, judged and, until the iterated coupling
@@ -95,6 +113,7 @@ from .extrapolation import EXTRAPOLATIONS
 from .history import OutputHistory
 from .iteration import CouplingIteration
 from .macro_step import MacroStep, gather, with_step_context
+from .mappings import MAPPINGS, NO_MAPPING, CouplingMap, MappingError, Points
 from .progress import ProgressBar
 from .record import RunRecord, StepRecord
 from .results import ResultsWriter
@@ -171,6 +190,7 @@ class Cosimulation:
         self._configure: dict[str, Reply] = {}
         self._rollback = False
         self.iteration: CouplingIteration | None = None  # made fresh by each run
+        self.mapping: CouplingMap | None = None  # set up when the points differ (module doc)
         self._left_over: Callable[[], None] | None = None  # the last step's bookkeeping
         self._stop_at: int | None = None  # the step the alarm stopped the run after
         # Solver time over every pass (repeated passes included) and its critical path
@@ -214,10 +234,13 @@ class Cosimulation:
             ep = self.endpoints[role]
             rep = ep.configure(cfg.models[role], self._spec(role, interface))
             self._configure[role] = rep
+            declared = self._declared_interface(role, rep)
             if role == "upper":
-                interface = self._declared_interface(ep, rep)
+                interface = declared
             n = rep.result.get("n_points")
             pos = rep.arrays.get("point_positions")
+            if pos is None and declared is not None:
+                pos = declared.positions
             self.solvers[role] = SolverInfo(
                 role,
                 ep.name,
@@ -227,8 +250,63 @@ class Cosimulation:
                 None if pos is None else np.asarray(pos),
             )
             log.info("configured %s as %s in %s (%s points)", ep.name, role, cfg.coupling, n)
-        self.coupling.check_points(self.solvers)
+        self.mapping = self._mapping_for(self._configure)
+        if self.mapping is None:
+            self.coupling.check_points(self.solvers, self._point_hint())
+        else:
+            log.info("coupling points differ: %s mapping between the upper's %d and the "
+                     "lower's %d points", cfg.mapping, self.mapping.points["upper"].n,
+                     self.mapping.points["lower"].n)
         return dict(self.solvers)
+
+    def _mapping_for(self, replies: Mapping[str, Reply]) -> CouplingMap | None:
+        """The mapping between the two sides' points (module doc) from their configure (or
+        validate) replies; None when the lower declares no points of its own, when they
+        are the upper's, or when ``config.mapping`` is "none" (the point check judges)."""
+        own = self._declared_interface("lower", replies["lower"])
+        if own is None:
+            return None
+        ep = self.endpoints["lower"]
+        n = replies["lower"].result.get("n_points")
+        if n != own.n_points:
+            raise protocol_failure(
+                replies["lower"].op, f"{replies['lower'].op} reply: interface declares "
+                f"{own.n_points} point(s), n_points is {n!r}", server=ep.name,
+                endpoint=ep.address)
+        upper = self._positions("upper", replies["upper"])
+        if upper is not None and self.coupling.position_mismatch(upper, own.positions) is None:
+            return None
+        if self.config.mapping == NO_MAPPING:
+            return None
+        sides = {r: f"{self.solvers[r].describe()} ({r})" for r in COUPLING_ROLES}
+        if upper is None:
+            if replies["upper"].result.get("n_points") == own.n_points:
+                return None  # nothing to compare positions with: the point check, as before
+            raise CapabilityMismatch(
+                f"coupling {self.coupling.NAME!r}: {sides['lower']} declares {own.n_points} "
+                f"coupling points of its own, but {sides['upper']} gives no positions to map "
+                f"them onto (neither an interface nor point_positions)", op=replies["lower"].op)
+        points = {"upper": Points(upper, sides["upper"]),
+                  "lower": Points(own.positions, sides["lower"])}
+        try:
+            return CouplingMap(MAPPINGS[self.config.mapping], self.coupling.LINKS, points)
+        except MappingError as exc:
+            raise exc.with_context(op=replies["lower"].op) from None
+
+    def _positions(self, role: str, rep: Reply) -> np.ndarray | None:
+        """x of the role's coupling points from its reply: its interface, else point_positions."""
+        declared = self._declared_interface(role, rep)
+        if declared is not None:
+            return np.asarray(declared.positions, dtype=np.float64)
+        pos = rep.arrays.get("point_positions")
+        return None if pos is None else np.asarray(pos, dtype=np.float64).reshape(-1)
+
+    def _point_hint(self) -> str:
+        """What to do about mismatched points when the lower declared its own."""
+        if self._declared_interface("lower", self._configure["lower"]) is None:
+            return ""
+        return (f"the lower declares its own coupling points and config.mapping is "
+                f"{NO_MAPPING!r}: choose one of {sorted(MAPPINGS)} to map between them")
 
     def _spec(self, role: str, interface: Interface | None) -> CouplingSpec:
         """The role's CouplingSpec; the lower one carries the upper's interface when it
@@ -245,6 +323,7 @@ class Cosimulation:
         session, and a slow configure never starts for nothing. A solver that cannot
         validate (older protocol, or UNSUPPORTED) is checked by its configure instead."""
         interface: Interface | None = None
+        replies: dict[str, Reply] = {}
         for role in COUPLING_ROLES:
             ep = self.endpoints[role]
             if not self._speaks(role, VALIDATE_MINOR):
@@ -257,25 +336,29 @@ class Cosimulation:
                         and exc.details.get("field") == "validate"):
                     continue
                 raise
+            replies[role] = rep
             if role == "upper":
-                interface = self._declared_interface(ep, rep)
+                interface = self._declared_interface(role, rep)
+        if len(replies) == len(COUPLING_ROLES):  # points that cannot be mapped: refused now
+            self._mapping_for(replies)
 
     def _speaks(self, role: str, minor: int) -> bool:
         """True when the protocol negotiated with ``role`` is at least 1.``minor``."""
         proto = self._hello[role].get("protocol")
         return isinstance(proto, list) and len(proto) == 2 and proto[1] >= minor
 
-    def _declared_interface(self, ep: Endpoint, rep: Reply) -> Interface | None:
-        """The coupling points the upper solver declared in its configure (or validate)
-        reply, if any."""
+    def _declared_interface(self, role: str, rep: Reply) -> Interface | None:
+        """The coupling points ``role`` declared in its configure (or validate) reply, if
+        any: the upper's go on to the lower, the lower's are its own (module doc)."""
         wire = rep.result.get("interface")
         if wire is None:
             return None
         try:
             return Interface.from_wire(wire, "interface")
-        except InvalidArgument as exc:  # the upper's reply, not the user's input, is wrong
+        except InvalidArgument as exc:  # the solver's reply, not the user's input, is wrong
+            ep = self.endpoints[role]
             raise protocol_failure(
-                "configure", f"configure reply: {exc.field}: {exc.message}",
+                rep.op, f"{rep.op} reply: {exc.field}: {exc.message}",
                 server=ep.name, endpoint=ep.address) from None
 
     def _send_all(self, n: int, op: str, tag: str) -> dict[str, int]:
@@ -360,6 +443,8 @@ class Cosimulation:
             }
         if verdict is not None:
             summary["verdict"] = verdict.to_mapping()
+        if self.mapping is not None:
+            summary["mapping"] = self.mapping.describe()
         self.results.close(status, summary=summary, solver_summaries=summaries)
 
     def _run_loop(self) -> tuple[RunRecord, dict[str, Any]]:
@@ -368,7 +453,7 @@ class Cosimulation:
         initial: dict[str, Mapping[str, np.ndarray]] = {}
         for role in COUPLING_ROLES:
             rep = self.endpoints[role].initialize(cfg.t0)
-            problem = self.coupling.check_outputs(role, rep.arrays, self._n_points)
+            problem = self.coupling.check_outputs(role, rep.arrays, self._n_points[role])
             if problem is not None:
                 ep = self.endpoints[role]
                 raise SetupError(
@@ -541,6 +626,7 @@ class Cosimulation:
                 endpoints=self.endpoints,
                 n_points=self._n_points,
                 idle=self._run_left_over,
+                mapping=self.mapping,
             )
             self.scheme.advance(ms)
             walls = [ms.replies[r].stats.wall_time for r in COUPLING_ROLES]
@@ -552,7 +638,7 @@ class Cosimulation:
                 pending = {}
             if it is None:
                 continue
-            verdict = it.judge(n, ms.inputs_sent, {r: ms.replies[r].arrays
+            verdict = it.judge(n, ms.inputs_built, {r: ms.replies[r].arrays
                                                    for r in COUPLING_ROLES})
             residual = verdict.residual
             if verdict.converged:
@@ -567,9 +653,12 @@ class Cosimulation:
     # ---- helpers ----------------------------------------------------------------------
 
     @property
-    def _n_points(self) -> int:
-        n = self.solvers["upper"].n_points
-        return 0 if n is None else n
+    def _n_points(self) -> dict[str, int]:
+        """role -> its number of coupling points (the upper's for both unless mapped)."""
+        up = self.solvers["upper"].n_points or 0
+        if self.mapping is None:
+            return dict.fromkeys(COUPLING_ROLES, up)
+        return {r: self.mapping.points[r].n for r in COUPLING_ROLES}
 
     def _finalize_survivors(self, exc: CosimError) -> None:
         """Best effort: end the session of every solver but the one that failed,

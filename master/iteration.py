@@ -213,9 +213,11 @@ class CouplingIteration:
               outputs: Mapping[str, Mapping[str, np.ndarray]]) -> PassVerdict:
         """Residual of the pass just done; the relaxed provisional outputs if not converged.
 
-        ``inputs_sent[role][var]``: the samples each solver received (their
-        last sample is the value at t_{n+1} the pass used); ``outputs[role]``:
-        the pass's outputs at t_{n+1}. Raises RunError when the iteration diverges.
+        ``inputs_sent[role][var]``: the samples built for each solver, on the points
+        of the solver that produced them (what it received, before any mapping onto its
+        own points: :attr:`railcosim.master.macro_step.MacroStep.inputs_built`; their last
+        sample is the value at t_{n+1} the pass used); ``outputs[role]``: the pass's
+        outputs at t_{n+1}. Raises RunError when the iteration diverges.
         """
         cfg = self.config
         self.passes += 1

@@ -12,6 +12,15 @@ step (its record, energy monitor, results file, alarm: see
 step first waits for a reply, i.e. after the first request of the step is
 sent: the master does it while the solvers compute instead of keeping them
 waiting for it.
+
+Non-matching points. With a :class:`~railcosim.master.mappings.CouplingMap` (the lower
+solver declared coupling points of its own) every input is built from the history on
+its producer's points, as always, then mapped onto the receiver's points
+(:meth:`MacroStep.inputs`): the mapping is linear, so mapping the k+1 samples is mapping
+the polynomial. :attr:`MacroStep.inputs_sent` holds what each solver received, on its own
+points (the record, the energy monitor); :attr:`MacroStep.inputs_built` the same samples
+on the producer's points, before the mapping (the coupling iteration compares them with
+the producer's outputs). Without a mapping the two are the same arrays.
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ from railcosim.protocol.errors import CosimError, RunError
 from .couplings import CouplingType
 from .extrapolation import Extrapolation
 from .history import OutputHistory
+from .mappings import CouplingMap
 
 __all__ = ["MacroStep", "gather"]
 
@@ -59,8 +69,9 @@ class MacroStep:
         extrapolation: Extrapolation,
         history: OutputHistory,
         endpoints: Mapping[str, Endpoint],
-        n_points: int,
+        n_points: Mapping[str, int],
         idle: Callable[[], None] | None = None,
+        mapping: CouplingMap | None = None,
     ):
         self.n = n
         self.t = t
@@ -71,20 +82,27 @@ class MacroStep:
         self.extrapolation = extrapolation
         self.history = history
         self.endpoints = endpoints
-        self.n_points = n_points
+        self.n_points = n_points  # role -> its number of coupling points
         self.idle = idle
+        self.mapping = mapping
         self.inputs_sent: dict[str, dict[str, np.ndarray]] = {}
+        self.inputs_built: dict[str, dict[str, np.ndarray]] = {}
         self.replies: dict[str, Reply] = {}
 
     # ---- building blocks for schemes ---------------------------------------------
 
     def inputs(self, role: str) -> dict[str, np.ndarray]:
-        """Input samples (order+1, *shape) of ``role`` from the history (+ provisional)."""
-        out = {}
+        """Input samples (order+1, *shape) of ``role`` from the history (+ provisional),
+        on ``role``'s points (module doc)."""
+        built = {}
         for var, source in self.coupling.sources(role).items():
             times, values = self.history.points(source, var)
-            out[var] = self.extrapolation.samples(times, values, self.t, self.H)
-        return out
+            built[var] = self.extrapolation.samples(times, values, self.t, self.H)
+        self.inputs_built[role] = built
+        if self.mapping is None:
+            return dict(built)
+        return {var: self.mapping.apply(source, var, built[var], axis=1)
+                for var, source in self.coupling.sources(role).items()}
 
     def send(self, role: str, inputs: Mapping[str, np.ndarray]) -> int:
         self.inputs_sent[role] = dict(inputs)
@@ -129,7 +147,7 @@ class MacroStep:
         ):
             problem = f"step reply says t = {t_reply!r}, expected {self.t_next!r}"
         else:
-            problem = self.coupling.check_outputs(role, reply.arrays, self.n_points)
+            problem = self.coupling.check_outputs(role, reply.arrays, self.n_points[role])
         if problem is not None:
             raise RunError(
                 f"protocol violation: {problem}",

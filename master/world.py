@@ -60,9 +60,10 @@ class World:
     The keyword arguments are those of :class:`~railcosim.master.config.CosimConfig`
     (``macro_step`` is its ``H``): ``coupling`` "x-t" | "x-x", ``scheme`` "jacobi" |
     "gauss-seidel", ``order`` 0..2, ``first`` the role Gauss-Seidel steps first,
-    ``startup``, and ``iteration`` (None, an :class:`IterationConfig` or its map) for
-    implicit coupling. ``alarm``: None for no instability alarm, else its criteria
-    (:class:`AlarmCriteria` or its map; ``{}`` = the defaults).
+    ``startup``, ``iteration`` (None, an :class:`IterationConfig` or its map) for
+    implicit coupling, and ``mapping`` ("linear", "nearest" or "none") for a lower solver
+    whose coupling points are not the upper's. ``alarm``: None for no instability alarm,
+    else its criteria (:class:`AlarmCriteria` or its map; ``{}`` = the defaults).
     """
 
     t_end: float
@@ -74,6 +75,7 @@ class World:
     first: str = "upper"
     startup: str = "auto"
     iteration: IterationConfig | Mapping[str, Any] | None = None
+    mapping: str = "linear"
     alarm: AlarmCriteria | Mapping[str, Any] | None = None
     step_timeout: float = 600.0
     connect_timeout: float = 10.0
@@ -119,7 +121,7 @@ class World:
             t_end=self.t_end, H=self.macro_step, t0=self.t0, coupling=self.coupling,
             scheme=self.scheme, order=self.order, first=self.first, startup=self.startup,
             iteration=self.iteration,  # type: ignore[arg-type]  # a map is parsed there
-            models={r: p.model for r, p in self._participants.items()},
+            mapping=self.mapping, models={r: p.model for r, p in self._participants.items()},
         )
 
     def _alarm(self) -> InstabilityAlarm | None:

@@ -8,7 +8,8 @@ A scenario names everything one run (or one study) needs; SI units throughout
                  macro_step H (s), t_end (s), t0 (s, default 0),
                  first "vehicle" | "soil" (Gauss-Seidel order), startup
                  "auto" | "iterate" | "reduced" (order-2 start,
-                 railcosim.master.cosimulation)
+                 railcosim.master.cosimulation), mapping "linear" | "nearest" |
+                 "none" (coupling points of the soil's own, railcosim.master.mappings)
     [endpoints]  optional: vehicle, soil ("tcp://host:port"; absent = spawn
                  locally), connect_timeout, step_timeout, heartbeat_timeout (s),
                  spin_wait (s the master may busy-wait for a fast solver's
@@ -40,7 +41,11 @@ rule: the soil's ``receivers`` come from ``[outputs]`` (receiver_distances,
 receiver_x, receiver_sample_every). What both solvers share is said once and
 negotiated at configure: the vehicle declares its coupling points (the
 coupling-zone sleepers and their ballast element) and the soil builds its
-interface from them, so ``[soil]`` never repeats the sleepers or the ballast.
+interface from them, so ``[soil]`` does not repeat the sleepers or the ballast. A
+soil may instead declare coupling points of its own (the bundled soil: a
+``[soil.track]`` with n_coupling and spacing, X-T only); the engine then maps the
+coupling variables between the two point sets (``[run] mapping``: "linear" along
+the track by default, "nearest", or "none" to refuse points that differ).
 
 Every error is a :class:`ScenarioError` (a :class:`railcosim.master.config.ConfigError`,
 hence a :class:`railcosim.protocol.errors.SetupError`) that names the key in the
@@ -73,6 +78,7 @@ from typing import Any, ClassVar
 
 from railcosim.master.config import ConfigError, CosimConfig
 from railcosim.master.couplings import COUPLING_TYPES
+from railcosim.master.mappings import MAPPINGS, NO_MAPPING
 from railcosim.protocol.errors import CosimError, InvalidArgument
 from railcosim.protocol.solver import ConfigureResult, Interface, Solver
 from railcosim.protocol.spin import DEFAULT_SPIN_BUDGET, MAX_SPIN_BUDGET
@@ -98,6 +104,8 @@ SCHEMES = ("jacobi", "gauss-seidel")
 ORDERS = (0, 1, 2)
 FIRST = {"vehicle": "upper", "soil": "lower"}
 STARTUP = ("auto", "iterate", "reduced")
+#: How coupling variables cross between non-matching interface points (master.mappings).
+MAPPING_CHOICES = (*MAPPINGS, NO_MAPPING)
 SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; railcosim.soil_server.parameters.PRESETS
 
 # Placeholders allowed in output path templates.
@@ -331,9 +339,11 @@ class RunSection:
     t0: float = 0.0
     first: str = "vehicle"
     startup: str = "auto"
+    mapping: str = "linear"
 
     def __post_init__(self) -> None:
         _choice("run.coupling", self.coupling, COUPLINGS)
+        _choice("run.mapping", self.mapping, MAPPING_CHOICES)
         _choice("run.scheme", self.scheme, SCHEMES)
         _choice("run.order", self.order, ORDERS)
         _check(self.macro_step > 0.0, "run.macro_step", f"must be > 0 s, got {self.macro_step!r}")
@@ -706,7 +716,7 @@ class Scenario:
         r = self.run
         return CosimConfig(
             t_end=r.t_end, H=r.macro_step, t0=r.t0, coupling=r.coupling, scheme=r.scheme,
-            order=r.order, first=FIRST[r.first], startup=r.startup,
+            order=r.order, first=FIRST[r.first], startup=r.startup, mapping=r.mapping,
             iteration=None if self.iteration is None else self.iteration.config(),
             models={"upper": _thaw(self.vehicle_model), "lower": _thaw(self.soil_model)},
         )

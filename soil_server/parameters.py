@@ -6,7 +6,7 @@ The configure ``model`` mapping of the soil server (SI units)::
      "mesh":       {"element_size", "f_max", "elements_per_wavelength", "margin_x",
                     "half_width", "depth", "x_symmetry", "boundary", "memory_limit"},
      "footprint":  {"length_x", "width_y"},
-     "track":      {"n_coupling", "spacing"}   (without a coupling interface only),
+     "track":      {"n_coupling", "spacing"}   (with a coupling interface: the soil's own points),
      "ballast":    {"k", "d"},
      "receivers":  {"distances", "x", "sample_every"},
      "integrator": {"kind": "explicit" | "hht", "safety", "alpha", "dt",
@@ -23,8 +23,19 @@ The coupling-zone sleepers and the X-X ballast copy are shared with the upper so
 An upper that declares its coupling points (``coupling.interface``) says them once:
 :meth:`SoilParameters.from_mapping` then takes ``track.n_coupling`` and
 ``track.spacing`` from the interface's points and ``ballast`` from its element, and
-refuses the model keys that would repeat them; without an interface (a master that
-does not pass one) the model keys say them, as before.
+refuses ``ballast``, which would repeat it; without an interface (a master that does not
+pass one) the model keys say them, as before.
+
+Own points. A model that sets ``track`` (both ``n_coupling`` and ``spacing``) while an
+interface is given keeps its own coupling points: one rigid surface at each x_i = (i -
+(n-1)/2) spacing, which the solver declares as its interface, and the master maps
+between them and the sleepers (railcosim.master.mappings). This is for X-T only
+(:func:`own_points` and the solver's check): in X-X the soil holds a copy of the ballast
+element per coupling point, and the element belongs to the sleepers — a copy per soil
+point would put another number of ballast springs, elsewhere, between the soil and the
+sleepers' motion (twice the stiffness for points twice as dense), which is not the
+track's ballast; in X-T the element stays the upper's alone and only its force and the
+ground motion are mapped.
 """
 
 from __future__ import annotations
@@ -53,6 +64,7 @@ __all__ = [
     "SnapshotParameters",
     "SoilParameters",
     "TrackParameters",
+    "own_points",
 ]
 
 
@@ -421,24 +433,43 @@ class SoilParameters:
 #: How far (m) an interface point may lie from where this soil puts its sleeper.
 INTERFACE_TOLERANCE = 1e-9
 _REPEATED = "given by the coupling interface; do not repeat it"
+#: The model keys that give the soil its own coupling points beside an interface.
+_OWN_POINT_KEYS = ("n_coupling", "spacing")
 _SUPPORTED = ("this soil takes equally spaced points on y = 0, z = 0, centred on x = 0: "
               "x_i = (i - (n - 1)/2) * spacing")
 
 
+def own_points(model: Mapping[str, Any] | None, interface: Interface | None) -> bool:
+    """True when ``model`` sets the soil's own coupling points beside an ``interface``
+    (module doc): its ``track`` gives ``n_coupling`` or ``spacing``."""
+    if interface is None or not isinstance(model, Mapping):
+        return False
+    track = model.get("track")
+    return isinstance(track, Mapping) and any(k in track for k in _OWN_POINT_KEYS)
+
+
 def _with_interface(params: SoilParameters, model: Mapping[str, Any], interface: Interface,
                     owns_ballast: bool) -> SoilParameters:
-    """``params`` with the sleepers and the ballast of ``interface``; the model keys that
-    would say them again are refused. The track keeps the model's footprint (the soil's
-    own modelling choice) and holds exactly the interface's count and spacing, so the
-    mesh and the rigid surfaces are those of the same sleepers given by the model."""
-    track = model.get("track") or {}
-    for key in ("n_coupling", "spacing"):
-        if key in track:
-            raise InvalidArgument(f"model.track.{key}", _REPEATED)
+    """``params`` with the sleepers and the ballast of ``interface``; ``model.ballast``,
+    which would say it again, is refused. The track keeps the model's footprint (the
+    soil's own modelling choice) and holds exactly the interface's count and spacing, so
+    the mesh and the rigid surfaces are those of the same sleepers given by the model;
+    unless the model gives its own points (:func:`own_points`), which it then keeps."""
     if "ballast" in model:
         raise InvalidArgument("model.ballast", _REPEATED)
-    n, spacing = _interface_points(interface)
     ballast = _interface_ballast(interface.element, owns_ballast)
+    if own_points(model, interface):
+        track = model["track"]
+        for key, other in zip(_OWN_POINT_KEYS, _OWN_POINT_KEYS[::-1], strict=True):
+            if key not in track:
+                raise InvalidArgument(
+                    f"model.track.{key}", f"required with model.track.{other} beside a "
+                    "coupling interface: the soil's own coupling points are "
+                    "x_i = (i - (n_coupling - 1)/2) * spacing, which the master maps onto "
+                    "the interface's; give both, or neither to build on the interface's "
+                    "points")
+        return dataclasses.replace(params, ballast=ballast)
+    n, spacing = _interface_points(interface)
     return dataclasses.replace(
         params,
         track=TrackParameters(n_coupling=n, spacing=spacing, footprint=params.track.footprint),

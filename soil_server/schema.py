@@ -7,8 +7,9 @@ same dotted path, which is what the conformance kit holds the two to. What depen
 more than one value is the solver's alone, and said in the descriptions: the grading
 keys need ``mesh.grade_below`` (< ``mesh.depth``), the footprints and the receivers
 must fit the mesh (a receiver on a surface node), the mesh the memory; and with a
-coupling interface from the upper solver, ``track.n_coupling``, ``track.spacing`` and
-``ballast`` are the interface's and must not be given.
+coupling interface from the upper solver, ``ballast`` is the interface's and must not be
+given, while ``track.n_coupling`` and ``track.spacing``, given together, are the soil's
+own coupling points, which the master maps onto the interface's (X-T only).
 """
 
 from __future__ import annotations
@@ -104,13 +105,20 @@ def _footprint() -> dict[str, Any]:
     }, "half-sleeper footprint of each rigid surface")
 
 
+_OWN_POINTS = ("; beside a coupling interface from the upper solver (absent: the "
+               "interface's points) the soil's own points, given with the other key, which "
+               "the master maps onto the interface's (x-t only)")
+
+
 def _track() -> dict[str, Any]:
     t = TrackParameters()
     return obj({
-        "n_coupling": integer("coupling-zone sleepers, sleeper i at x_i = (i - (n - 1)/2) "
-                              "spacing" + _FROM_INTERFACE, default=t.n_coupling, minimum=1),
-        "spacing": _positive("sleeper spacing" + _FROM_INTERFACE, "m", t.spacing),
-    }, "the coupling-zone sleepers" + _FROM_INTERFACE)
+        "n_coupling": integer("coupling points (rigid surfaces), point i at x_i = "
+                              "(i - (n - 1)/2) spacing: the coupling-zone sleepers"
+                              + _OWN_POINTS, default=t.n_coupling, minimum=1),
+        "spacing": _positive("coupling point spacing" + _OWN_POINTS, "m", t.spacing),
+    }, "the soil's coupling points, one rigid surface each: without a coupling interface "
+       "the coupling-zone sleepers" + _OWN_POINTS)
 
 
 def _ballast() -> dict[str, Any]:

@@ -19,9 +19,14 @@ quantities are the dynamic part relative to the static equilibrium of step 0.
 The coupling points: when the master passes the upper solver's ``coupling.interface``
 (configure and validate), the coupling-zone sleepers are its points and, in X-X, the
 soil's ballast copy its element (:mod:`railcosim.soil_server.parameters`); otherwise
-``model.track`` and ``model.ballast`` say them. ``validate`` checks a model as configure
-does, its geometry included (mesh, memory, footprints, receivers on surface nodes), and
-assembles nothing.
+``model.track`` and ``model.ballast`` say them. In X-T a model may set ``track`` beside
+an interface: the soil then keeps its own points and the master maps between them and
+the sleepers (refused in X-X: the soil's ballast copy belongs to the sleepers, see
+:mod:`railcosim.soil_server.parameters`). Either way configure and validate declare the
+points built, the rigid surfaces' centres (x_i, 0, 0), as the reply's ``interface``
+(kind "rigid_surface"; in X-X with the ballast copy as its element). ``validate``
+checks a model as configure does, its geometry included (mesh, memory, footprints,
+receivers on surface nodes), and assembles nothing.
 """
 
 from __future__ import annotations
@@ -37,16 +42,18 @@ from railcosim.protocol.solver import (
     Capabilities,
     ConfigureResult,
     CouplingSpec,
+    Interface,
     OutputInfo,
     Solver,
     StepResult,
+    check_role_variables,
 )
 
 from .explicit import ExplicitIntegrator
 from .hht import HHTIntegrator
 from .integrator import Integrator
 from .mesh import achievable_frequency
-from .parameters import SoilParameters
+from .parameters import SoilParameters, own_points
 from .receivers import check_on_nodes
 from .schema import MODEL_SCHEMA
 from .snapshots import SurfaceSnapshots
@@ -117,20 +124,25 @@ def _parse(model: Mapping[str, Any], coupling: CouplingSpec | None) -> SoilParam
     if coupling is None:
         return SoilParameters.from_mapping(model)
     ctype = coupling.type
-    if tuple(coupling.inputs) != _INPUTS[ctype]:
+    check_role_variables(coupling, _INPUTS[ctype], _OUTPUTS[ctype], "the soil (lower)")
+    if ctype == "x-x" and own_points(model, coupling.interface):
         raise InvalidArgument(
-            "coupling.inputs",
-            f"the soil (lower) in {ctype} takes inputs {list(_INPUTS[ctype])}, "
-            f"got {list(coupling.inputs)}",
-        )
-    extra_out = set(coupling.outputs) - set(_OUTPUTS[ctype])
-    if extra_out:
-        raise InvalidArgument(
-            "coupling.outputs",
-            f"the soil (lower) in {ctype} provides {list(_OUTPUTS[ctype])}, "
-            f"not {sorted(extra_out)}",
-        )
+            "model.track",
+            "x-x: the soil holds a copy of the ballast element per coupling point, and the "
+            "element belongs to the sleepers of coupling.interface; on points of its own it "
+            "would be another ballast, so the soil's own points are for x-t only: drop "
+            "model.track to build on the interface's sleepers, or couple x-t")
     return SoilParameters.from_mapping(model, coupling.interface, owns_ballast=ctype == "x-x")
+
+
+def _declared(params: SoilParameters, positions: np.ndarray, ctype: str | None) -> Interface:
+    """The coupling points this soil built, as its reply's ``interface``: the rigid
+    surfaces' centre points (x_i, 0, 0); in X-X with its ballast copy as the element."""
+    x = np.asarray(positions, dtype=np.float64)
+    element = ({"stiffness": params.ballast.k, "damping": params.ballast.d}
+               if ctype == "x-x" else {})
+    return Interface(np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]),
+                     "rigid_surface", params.track.spacing, element)
 
 
 def _geometry(params: SoilParameters) -> SoilGeometry:
@@ -262,6 +274,7 @@ class SoilSolver(Solver):
             outputs=_outputs(n, system.receivers.n, ctype),
             point_positions=system.rigid.positions.copy(),
             info={**system.info(), **integrator.info(), **info},
+            interface=_declared(params, system.rigid.positions, ctype),
         )
 
     def _validate_impl(
@@ -282,6 +295,7 @@ class SoilSolver(Solver):
             outputs=_outputs(n, geometry.receivers.n, ctype),
             point_positions=geometry.rigid.positions.copy(),
             info={**geometry.info(), **_info(params, geometry, ctype)},
+            interface=_declared(params, geometry.rigid.positions, ctype),
         )
 
     # ---- run -----------------------------------------------------------------------------

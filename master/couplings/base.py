@@ -139,29 +139,40 @@ class CouplingType:
                 op="configure",
             )
 
-    def check_points(self, solvers: Mapping[str, SolverInfo]) -> None:
-        """Both sides must have the same coupling points (count; positions if both give them)."""
+    def check_points(self, solvers: Mapping[str, SolverInfo], hint: str = "") -> None:
+        """Both sides must have the same coupling points (count; positions if both give them).
+
+        ``hint``: what to do about a mismatch, added to the message."""
         up, lo = solvers["upper"], solvers["lower"]
+        tail = f"; {hint}" if hint else ""
         if up.n_points != lo.n_points:
             raise CapabilityMismatch(
                 f"coupling {self.NAME!r}: {up.describe()} (upper) has {up.n_points} coupling "
-                f"points but {lo.describe()} (lower) has {lo.n_points}",
+                f"points but {lo.describe()} (lower) has {lo.n_points}{tail}",
                 op="configure",
             )
         if up.point_positions is not None and lo.point_positions is not None:
-            a = np.asarray(up.point_positions, dtype=float).ravel()
-            b = np.asarray(lo.point_positions, dtype=float).ravel()
-            scale = max(1.0, float(np.max(np.abs(a), initial=0.0)))
-            if a.shape != b.shape or not np.allclose(
-                a, b, rtol=0.0, atol=self.POSITION_TOL * scale
-            ):
-                worst = float(np.max(np.abs(a - b))) if a.shape == b.shape else math.inf
+            worst = self.position_mismatch(up.point_positions, lo.point_positions)
+            if worst is not None:
+                a = np.asarray(up.point_positions, dtype=float).ravel()
+                scale = max(1.0, float(np.max(np.abs(a), initial=0.0)))
                 raise CapabilityMismatch(
                     f"coupling {self.NAME!r}: coupling point positions differ between "
                     f"{up.describe()} (upper) and {lo.describe()} (lower) by up to {worst:.3g} m "
-                    f"(tolerance {self.POSITION_TOL * scale:.3g} m)",
+                    f"(tolerance {self.POSITION_TOL * scale:.3g} m){tail}",
                     op="configure",
                 )
+
+    def position_mismatch(self, upper: np.ndarray, lower: np.ndarray) -> float | None:
+        """None when the two sides' point positions agree to :attr:`POSITION_TOL` (relative
+        to the upper's largest |x|, at least 1 m), else the largest difference (m; inf for
+        another number of points)."""
+        a = np.asarray(upper, dtype=float).ravel()
+        b = np.asarray(lower, dtype=float).ravel()
+        scale = max(1.0, float(np.max(np.abs(a), initial=0.0)))
+        if a.shape == b.shape and np.allclose(a, b, rtol=0.0, atol=self.POSITION_TOL * scale):
+            return None
+        return float(np.max(np.abs(a - b))) if a.shape == b.shape else math.inf
 
     def check_outputs(
         self, role: str, arrays: Mapping[str, np.ndarray], n_points: int

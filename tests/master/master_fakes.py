@@ -110,11 +110,14 @@ class DirectEndpoint:
         if op == "configure":
             res = s.configure(args["model"], CouplingSpec.from_wire(args["coupling"]))
             out = {} if res.point_positions is None else {"point_positions": res.point_positions}
-            return {
+            result = {
                 "n_points": res.n_points,
                 "outputs": {k: v.to_wire() for k, v in res.outputs.items()},
                 "info": dict(res.info),
-            }, out
+            }
+            if res.interface is not None:
+                result["interface"] = res.interface.to_wire()
+            return result, out
         if op == "initialize":
             return {"t": args["t0"]}, s.initialize(args["t0"])
         if op == "step":
@@ -155,6 +158,7 @@ def is_setup(op: str) -> bool:
 from railcosim.protocol.solver import (  # noqa: E402
     Capabilities,
     ConfigureResult,
+    Interface,
     OutputInfo,
     StepResult,
 )
@@ -175,7 +179,10 @@ def value_at(role: str, var: str, t: float, n_points: int) -> np.ndarray:
 
 
 class ScriptedSolver(Solver):
-    """Outputs :func:`value_at` (role's required outputs), ignores its inputs but keeps them."""
+    """Outputs :func:`value_at` (role's required outputs), ignores its inputs but keeps them.
+
+    ``positions``: the x of its points, reported as ``point_positions`` and, with
+    ``declare``, as the ``interface`` of its configure reply (its own points)."""
 
     def __init__(
         self,
@@ -185,10 +192,12 @@ class ScriptedSolver(Solver):
         rollback: bool = True,
         positions=None,
         input_orders=(0, 1, 2),
+        declare: bool = False,
     ):
         super().__init__()
         self.n_points = n_points
         self.positions = positions
+        self.declare = declare
         self._caps = Capabilities(
             name="scripted",
             version="0",
@@ -209,7 +218,11 @@ class ScriptedSolver(Solver):
             for v in coupling.outputs
         }
         pos = None if self.positions is None else np.asarray(self.positions, float)
-        return ConfigureResult(n_points=self.n_points, outputs=outs, point_positions=pos)
+        iface = None
+        if self.declare:
+            iface = Interface(np.column_stack([pos, np.zeros_like(pos), np.zeros_like(pos)]))
+        return ConfigureResult(n_points=self.n_points, outputs=outs, point_positions=pos,
+                               interface=iface)
 
     def _outputs_at(self, t: float) -> dict[str, np.ndarray]:
         return {v: value_at(self.role, v, t, self.n_points) for v in self.coupling.outputs}

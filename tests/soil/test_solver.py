@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from railcosim.protocol.errors import BadShape, Divergence, InvalidArgument, NonFinite
+from railcosim.protocol.errors import BadShape, Divergence, InvalidArgument, NonFinite, Unsupported
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import CouplingSpec
 from railcosim.soil_server.parameters import SoilParameters
@@ -130,9 +130,9 @@ def test_f_max_derives_element_size():
 
 def test_wrong_coupling_inputs_refused():
     bad = CouplingSpec("x-t", "lower", ("sleeper_motion",), ("ground_motion",))
-    with pytest.raises(InvalidArgument) as info:
+    with pytest.raises(Unsupported) as info:  # a catalogue variable it cannot take
         SoilSolver().configure(model(), bad)
-    assert info.value.field == "coupling.inputs"
+    assert info.value.field == "coupling.inputs[0]"
 
 
 def test_bad_inputs_refused_without_advancing():

@@ -29,6 +29,7 @@ XT = CouplingSpec("x-t", "lower", ("ballast_force",), ("ground_motion",))
 XX = CouplingSpec("x-x", "lower", ("sleeper_motion",), ("ground_motion", "soil_ballast_force"))
 H = 1e-3
 REPEATED = "given by the coupling interface; do not repeat it"
+OWN_XX = "the soil's own points are for x-t only"
 
 #: Every key of the schema given, the grading and a material table included.
 FULL = {
@@ -119,7 +120,9 @@ def _same_answer(checked, configured):
     assert checked.n_points == configured.n_points
     assert checked.outputs == configured.outputs
     assert checked.point_positions.tobytes() == configured.point_positions.tobytes()
-    assert checked.interface is None and configured.interface is None
+    assert checked.interface == configured.interface  # the points built, declared
+    assert checked.interface.kind == "rigid_surface"
+    assert checked.interface.positions.tobytes() == checked.point_positions.tobytes()
     missing = {k for k in checked.info if k not in configured.info}
     assert not missing
     assert {k: configured.info[k] for k in checked.info} == checked.info
@@ -295,8 +298,13 @@ def _shifted(dx=0.0, dy=0.0, i=None):
          "required"),
         ({}, _interface(element={"stiffness": 1e7, "damping": 0.0, "mass": 1.0}), XX,
          "coupling.interface.element.mass", "spring-damper"),
-        ({"track": {"n_coupling": 3}}, _interface(), XX, "model.track.n_coupling", REPEATED),
-        ({"track": {"spacing": 0.6}}, _interface(), XT, "model.track.spacing", REPEATED),
+        ({"track": {"n_coupling": 3}}, _interface(), XX, "model.track", OWN_XX),
+        ({"track": {"n_coupling": 5, "spacing": 0.3}}, _interface(), XX, "model.track",
+         OWN_XX),
+        ({"track": {"n_coupling": 3}}, _interface(), XT, "model.track.spacing",
+         "required with model.track.n_coupling"),
+        ({"track": {"spacing": 0.3}}, _interface(), XT, "model.track.n_coupling",
+         "required with model.track.spacing"),
         ({"ballast": {"k": 25.5e6}}, _interface(), XX, "model.ballast", REPEATED),
         ({"ballast": {}}, _interface(), XT, "model.ballast", REPEATED),
     ],
