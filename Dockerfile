@@ -1,8 +1,11 @@
 # One image for all three roles of a railcosim deployment (docker-compose.yml):
-#   railcosim serve vehicle --bind tcp://*:5601     the vehicle/track solver server
-#   railcosim serve soil --bind tcp://*:5602        the FE soil solver server
+#   railcosim serve vehicle --bind tcp://*:5601 ... the vehicle/track solver server
+#   railcosim serve soil --bind tcp://*:5602 ...    the FE soil solver server
 #   railcosim run SCENARIO --vehicle ... --soil ... the master
 # The entrypoint is the railcosim command line; the service's command picks the role.
+# A server binds loopback by default; bound to every interface (as a container must,
+# to be reached) it needs CURVE keys (--curve-secret-key, --curve-clients-dir) or
+# --insecure for a network whose every host is trusted (docs/security.md).
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \

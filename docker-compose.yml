@@ -16,6 +16,14 @@
 # blocks until both servers answer hello (or fails after WAIT_TIMEOUT s), then
 # the run. Each server serves one session and exits, so `up` ends with the run.
 #
+# Listening: inside its container a server must bind every interface
+# (tcp://*:PORT) for the master's container to reach it. `serve` refuses such a
+# bind without CURVE unless `--insecure` says that every host that can reach
+# the port is trusted (docs/security.md). The plain commands pass it: the ports
+# are only `expose`d, on this project's own compose network, never published
+# on the host. Publishing them (`ports:`), or any network shared with hosts you
+# do not trust, calls for the CURVE commands, which need no --insecure.
+#
 # CurveZMQ (README "Security"): generate the keys once into ./keys,
 #   railcosim keys generate vehicle --dir keys/vehicle
 #   railcosim keys generate soil --dir keys/soil
@@ -30,7 +38,7 @@ services:
   vehicle:
     build: .
     image: railcosim:latest
-    command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
+    command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--insecure", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
     # CURVE command: ["serve", "vehicle", "--bind", "tcp://*:${VEHICLE_PORT:-5601}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}", "--curve-secret-key", "/keys/vehicle/vehicle.key_secret", "--curve-clients-dir", "/keys/clients"]
     # volumes: ["./keys:/keys:ro"]
     expose:
@@ -39,7 +47,7 @@ services:
   soil:
     build: .
     image: railcosim:latest
-    command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
+    command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--insecure", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}"]
     # CURVE command: ["serve", "soil", "--bind", "tcp://*:${SOIL_PORT:-5602}", "--exit-after-session", "--heartbeat-timeout", "${HEARTBEAT_TIMEOUT:-2.0}", "--curve-secret-key", "/keys/soil/soil.key_secret", "--curve-clients-dir", "/keys/clients"]
     # volumes: ["./keys:/keys:ro"]
     expose:

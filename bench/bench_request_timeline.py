@@ -145,7 +145,7 @@ def serve(kind: str, out: str) -> None:
     solver.step = timed_step  # type: ignore[method-assign]
     _time_sends()
     _time_codec()
-    server = _TimedServer(solver, "tcp://127.0.0.1:*")
+    server = _TimedServer(solver, "tcp://127.0.0.1:*", allow_remote_shutdown=True)
     signal.signal(signal.SIGTERM, lambda *_: server.close())  # stop, and save the logs
     Path(out + ".tmp").write_text(server.endpoint)
     os.replace(out + ".tmp", out + ".ep")

@@ -1,4 +1,7 @@
-"""``python -m railcosim.oscillator_server --bind tcp://*:5601``."""
+"""``python -m railcosim.oscillator_server --bind tcp://127.0.0.1:5601``
+
+Beyond loopback: CURVE keys, or --insecure.
+"""
 
 from .cli import serve_command
 

@@ -13,7 +13,15 @@ Guarantees (PROTOCOL.md §11):
   heartbeats turn a silent network loss into the same event; a handshake
   that fails (CURVE: wrong server key, this client's key refused, CURVE on
   one side only) fails hello at once with :class:`ServerUnreachable`
-  "authentication failed or server unreachable";
+  "authentication failed or server unreachable". The monitor is attached
+  before the socket connects, so it sees every event of the connection: a
+  handshake that succeeded is never taken for a failed one when the
+  connection later drops (a frozen or killed server is "connection ...
+  closed", not "authentication failed"), and a refused key is reported as
+  such even when the refusal came before the first request was sent;
+* the session token a 1.3 server issues at configure travels back in every
+  later request (header ``session``, PROTOCOL.md §9) without the caller
+  doing anything: a master drives a 1.3 server as it drove a 1.2 one;
 * replies whose id is not pending (late replies to calls that timed out)
   are dropped;
 * error replies re-raise through :func:`railcosim.protocol.errors.remote_error`,
@@ -52,6 +60,7 @@ from .errors import (
     ServerUnreachable,
     remote_error,
 )
+from .logsafe import printable
 from .ops import EndpointMethods, protocol_failure
 from .spin import LatencyEstimate, SpinWait, spin
 from .transport import Heartbeat, SocketSecurity, make_dealer, recv_frames, send_frames
@@ -59,6 +68,9 @@ from .transport import Heartbeat, SocketSecurity, make_dealer, recv_frames, send
 __all__ = ["SolverClient", "Timeouts", "gather"]
 
 log = logging.getLogger(__name__)
+
+#: s: how long a send that found no connection waits for the monitor to say why.
+_CAUSE_WAIT = 0.25
 
 _MONITOR_EVENTS = (
     zmq.EVENT_CONNECTED
@@ -127,9 +139,19 @@ class SolverClient(EndpointMethods):
         self._reply_limits = reply_limits
         self._context = context or zmq.Context.instance()
         self._socket = make_dealer(
-            self._context, endpoint, heartbeat=heartbeat or Heartbeat(), security=security
+            self._context, endpoint, heartbeat=heartbeat or Heartbeat(), security=security,
+            connect=False,
         )
+        # The monitor first, then the connection: on loopback the handshake (or its
+        # refusal) can be over before a monitor attached afterwards would exist, and a
+        # missed "handshake succeeded" would label a later disconnect a failed handshake.
         self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
+        try:
+            self._socket.connect(endpoint)
+        except zmq.ZMQError:
+            self._monitor.close(0)
+            self._socket.close(0)
+            raise
         self._poller = zmq.Poller()  # reused by every receive (gather builds its own)
         self._poller.register(self._socket, zmq.POLLIN)
         self._poller.register(self._monitor, zmq.POLLIN)
@@ -162,19 +184,18 @@ class SolverClient(EndpointMethods):
         # A disconnect not yet seen is caught while waiting for the reply (monitor socket),
         # and a send with no connection left fails at once (NOBLOCK below).
         if self._lost is not None:
-            raise ServerLost(self._lost, **self._context_kw(op))
+            raise self._lost_error(op, self._lost)
         rid = self._next_id
         self._next_id += 1
-        frames = encode_request(rid, op, args, arrays, pack=self.pack_arrays)
+        frames = encode_request(rid, op, args, arrays, pack=self.pack_arrays,
+                                session=self.session_token)
         self._check_size(op, frames)
         try:
             # copy=False: large arrays go out without a copy; the caller must not mutate
             # them before the reply arrives (codec docstring). Small frames are copied.
             send_frames(self._socket, frames, zmq.NOBLOCK)
         except zmq.Again:
-            raise ServerLost(
-                "no connection to the server (send would block)", **self._context_kw(op)
-            ) from None
+            raise self._unsendable(op) from None
         self._pending[rid] = op
         self._sent_at[rid] = time.monotonic()
         return rid
@@ -216,6 +237,28 @@ class SolverClient(EndpointMethods):
         self.close()
 
     # ---- internals ---------------------------------------------------------------
+
+    def _unsendable(self, op: str) -> CosimError:
+        """Why a request cannot be queued: ZeroMQ dropped the connection's pipe. Its cause
+        is in the monitor's events, which nothing has read yet (they are read while
+        waiting for replies): read them, briefly, so that a refused key is reported as
+        one rather than as a lost connection of unknown cause."""
+        deadline = time.monotonic() + _CAUSE_WAIT
+        while self._lost is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._monitor.poll(max(1, math.ceil(left * 1000))):
+                break
+            self._on_monitor()
+        why = self._lost or (
+            "no connection to the server (send would block): server unreachable, or it "
+            "dropped the connection without saying why")
+        return self._lost_error(op, why)
+
+    def _lost_error(self, op: str, why: str) -> CosimError:
+        """The error for ``op`` on a connection that is gone: the handshake's family for
+        hello (a setup error), the run's for every other op."""
+        cls = ServerUnreachable if op == "hello" else ServerLost
+        return cls(why, **self._context_kw(op))
 
     def _context_kw(self, op: str) -> dict[str, Any]:
         return {
@@ -304,8 +347,7 @@ class SolverClient(EndpointMethods):
             log.log(level, "%s at %s: %s", self.name, self.address, why)
             self._lost = why
         for rid, op in list(self._pending.items()):
-            cls = ServerUnreachable if op == "hello" else ServerLost
-            self._done[rid] = cls(why, **self._context_kw(op))
+            self._done[rid] = self._lost_error(op, why)
             del self._pending[rid]
             self._sent_at.pop(rid, None)
 
@@ -317,15 +359,20 @@ class SolverClient(EndpointMethods):
         except Exception as exc:
             # An undecodable reply cannot be matched to a request: nothing to wake up.
             log.error(
-                "%s at %s sent an undecodable reply (dropped): %s", self.name, self.address, exc
+                "%s at %s sent an undecodable reply (dropped): %s", self.name, self.address,
+                printable(str(exc)),
             )
             return
+        # A reply came through: the handshake succeeded, whatever the monitor said so far.
+        self._handshaken = True
         op = self._pending.pop(msg.id, None)
         if op is None:
-            log.info("%s: dropped stale reply id %d (%s)", self.name, msg.id, msg.op)
+            log.info("%s: dropped stale reply id %d (%s)", self.name, msg.id,
+                     printable(msg.op))
             return
         self.latency.observe(now - self._sent_at.pop(msg.id, now))
         if msg.ok:
+            self._note_session(op, msg.session)
             self._done[msg.id] = Reply(op=op, id=msg.id, result=msg.result, arrays=msg.arrays)
         else:
             self._done[msg.id] = remote_error(

@@ -16,7 +16,9 @@ C-contiguous, exactly ``prod(shape) * itemsize`` long, with a dtype from
 header ``"packed": true`` and all arrays in one frame, each starting at a
 multiple of 8 bytes. The encoders pack only when told the peer reads 1.1
 (``pack=True``) and only when it pays (:func:`packs`); the decoders accept
-both layouts.
+both layouts. Protocol 1.3 adds the header key ``session``: the token the
+reply to a configure carries and every later request of that session
+carries back (PROTOCOL.md §9).
 
 Decoding treats every byte as untrusted: msgpack is unpacked with explicit
 limits, the header's shape and types are validated, and each array frame's
@@ -49,7 +51,9 @@ from .finite import all_finite
 
 __all__ = [
     "DTYPES",
+    "MAX_SESSION_LEN",
     "PROTOCOL_VERSION",
+    "SESSION_MINOR",
     "BadArraysError",
     "BadHeaderError",
     "DecodeError",
@@ -87,7 +91,7 @@ _F8 = np.dtype(np.float64) if np.dtype(np.float64) == DTYPES["float64"] else Non
 _BOOL = DTYPES["bool"]
 
 #: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
-PROTOCOL_VERSION: tuple[int, int] = (1, 2)
+PROTOCOL_VERSION: tuple[int, int] = (1, 3)
 
 #: The first minor version with packed arrays (PROTOCOL.md §4.1): a peer may be sent packed
 #: messages only if it speaks at least (1, PACKED_MINOR).
@@ -97,6 +101,13 @@ PACKED_MINOR = 1
 #: §5.2, §5.10): a client sends ``validate`` or ``coupling.interface`` only to a server that
 #: negotiated at least (1, VALIDATE_MINOR); an older one answers UNKNOWN_OP to the op.
 VALIDATE_MINOR = 2
+
+#: The first minor version with session tokens (PROTOCOL.md §9): a configure whose ``v`` is
+#: at least (1, SESSION_MINOR) starts a session whose token every later session op carries.
+SESSION_MINOR = 3
+
+#: Longest ``session`` header value a receiver takes (the Python server issues 32 characters).
+MAX_SESSION_LEN = 128
 
 #: Largest array payload the encoder packs into one frame. Packing copies the arrays (the
 #: copy of 64 KiB: 1.7 us, hot) and saves the receiver a frame per array (about 3 us each,
@@ -214,6 +225,8 @@ class Request(NamedTuple):
     op: str
     args: dict[str, Any]
     arrays: dict[str, np.ndarray]
+    #: 1.3: the session token the request carries (header ``session``), None without one.
+    session: str | None = None
 
 
 class WireReply(NamedTuple):
@@ -224,6 +237,8 @@ class WireReply(NamedTuple):
     result: dict[str, Any]
     error: dict[str, Any]
     arrays: dict[str, np.ndarray]
+    #: 1.3: the token of the session a configure started (header ``session``), else None.
+    session: str | None = None
 
 
 # ---- encoding -----------------------------------------------------------------
@@ -344,14 +359,16 @@ def encode_request(
     *,
     version: Sequence[int] = PROTOCOL_VERSION,
     pack: bool = False,
+    session: str | None = None,
 ) -> list[Frame]:
     """Frames ``[b"", header, *array_frames]`` of one request.
 
     ``pack``: the server speaks 1.1 or later (its hello said so), so the arrays may go
-    packed in one frame; they are when :func:`packs` says it pays.
+    packed in one frame; they are when :func:`packs` says it pays. ``session``: the token
+    the server issued at configure (1.3), sent back as header ``session``.
     """
     descs, frames, packed = _layout(arrays, pack)
-    header = {
+    header: dict[str, Any] = {
         "v": _version(version),
         "id": int(request_id),
         "op": op,
@@ -360,6 +377,8 @@ def encode_request(
     }
     if packed:
         header["packed"] = True
+    if session is not None:
+        header["session"] = session
     return [b"", _pack(header), *frames]
 
 
@@ -371,10 +390,12 @@ def encode_reply(
     *,
     version: Sequence[int] = PROTOCOL_VERSION,
     pack: bool = False,
+    session: str | None = None,
 ) -> list[Frame]:
-    """Frames of a successful reply (``pack``: the request came from a 1.1 client)."""
+    """Frames of a successful reply (``pack``: the request came from a 1.1 client;
+    ``session``: the token of the session this configure started, 1.3)."""
     descs, frames, packed = _layout(arrays, pack)
-    header = {
+    header: dict[str, Any] = {
         "v": _version(version),
         "id": int(request_id),
         "op": op,
@@ -384,6 +405,8 @@ def encode_reply(
     }
     if packed:
         header["packed"] = True
+    if session is not None:
+        header["session"] = session
     return [b"", _pack(header), *frames]
 
 
@@ -749,7 +772,10 @@ def decode_request(frames: Sequence[Any], limits: Limits) -> Request:
     if not _depth_ok(args, limits.max_depth):
         raise BadHeaderError(f"header.args nests deeper than max_depth = {limits.max_depth}", **ctx)
     arrays = _arrays(frames, header, limits, ctx)
-    return Request(version=version, id=rid, op=op, args=args, arrays=arrays)
+    session = header.get("session")
+    if session is not None:
+        _check_session(session, ctx)
+    return Request(version, rid, op, args, arrays, session)
 
 
 def decode_reply(frames: Sequence[Any], limits: Limits = REPLY_LIMITS) -> WireReply:
@@ -778,9 +804,20 @@ def decode_reply(frames: Sequence[Any], limits: Limits = REPLY_LIMITS) -> WireRe
                 "reply header.error must be a map {code: int, message: str, details: map}", **ctx
             )
     arrays = _arrays(frames, header, limits, ctx)
-    return WireReply(
-        version=version, id=rid, op=op, ok=ok, result=result, error=error, arrays=arrays
-    )
+    session = header.get("session")
+    if session is not None:
+        _check_session(session, ctx)
+    return WireReply(version, rid, op, ok, result, error, arrays, session)
+
+
+def _check_session(session: Any, ctx: dict[str, Any]) -> None:
+    # The value is a secret: an error names its type and length, never the value.
+    if not (type(session) is str and 1 <= len(session) <= MAX_SESSION_LEN):
+        what = f"a string of {len(session)} chars" if type(session) is str else (
+            type(session).__name__)
+        raise BadHeaderError(
+            f"header.session must be a string of 1..{MAX_SESSION_LEN} chars, got {what}", **ctx
+        )
 
 
 def check_finite(arrays: Mapping[str, np.ndarray]) -> None:

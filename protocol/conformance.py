@@ -36,6 +36,15 @@ change nothing, for any peer; and every counterexample the schema implies
 a schema that says more or less than the solver checks fails. Those rules are
 skipped for older servers and for solvers without validate (UNSUPPORTED) or
 without a schema.
+
+Protocol 1.3 servers are held to their session tokens (rule O1): the kit keeps
+the token its configure got and sends it with every request, as a master does,
+and checks that session ops without it, or with a wrong one, are refused BUSY
+(also from the owner's own connection), and that the token alone makes a
+request the owner's, on a second connection too. Rule I3 holds every server
+to the owner's reply cache, which no crowd of other peers may push out.
+Everything the server says is shown escaped and truncated
+(:func:`railcosim.protocol.logsafe.printable`): a report line is the kit's.
 """
 
 from __future__ import annotations
@@ -56,12 +65,14 @@ from . import schema
 from .codec import (
     PACKED_MINOR,
     PROTOCOL_VERSION,
+    SESSION_MINOR,
     VALIDATE_MINOR,
     WireReply,
     decode_reply,
     encode_request,
 )
 from .errors import ErrorCode, InvalidArgument, ServerUnreachable
+from .logsafe import printable
 from .signals import MAX_ORDER
 from .solver import COUPLING_ROLES, CouplingSpec, Interface
 from .transport import Heartbeat, make_dealer
@@ -107,6 +118,8 @@ RULES: dict[str, str] = {
     "N2": "initialize returns every coupling output at t0",
     "S4": "configure and initialize are refused in RUNNING",
     "H2": "hello in RUNNING, from the owner or another peer, changes neither state nor session",
+    "O1": "session ops without the session token (1.3), or with a wrong one, get BUSY; the "
+          "token makes a request the owner's on any connection",
     "T1": "a step whose t is not the solver's time is refused; a t off by rounding is accepted",
     "A1": "non-finite input gets NON_FINITE and the solver does not advance",
     "A2": "input with the wrong per-sample shape gets BAD_SHAPE",
@@ -118,6 +131,7 @@ RULES: dict[str, str] = {
     "K2": "a 1.0 request gets an unpacked reply; a 1.1 request the same arrays",
     "I1": "a repeated request id gets the cached reply without a second step",
     "I2": "an older request id gets STALE_ID",
+    "I3": "the owner's last reply and id survive requests from many other peers",
     "R1": "save -> step -> restore -> step is bit-identical, also after the tag is saved "
           "again; unknown tag gets UNKNOWN_TAG",
     "Q3": "validate by the owner and by a second peer answers as configure did and leaves "
@@ -126,13 +140,25 @@ RULES: dict[str, str] = {
     "B1": "another peer is refused with BUSY while the session is owned",
     "F1": "finalize returns a summary and moves to FINALIZED",
     "S5": "ops of a finished session are refused in FINALIZED",
-    "N4": "configure from FINALIZED starts a new session",
+    "N4": "configure from FINALIZED starts a new session (with a new token, 1.3)",
 }
 
 _OVERSIZE_CAP = 256 * 2**20
 
 #: At most this many schema counterexamples are sent (rule M1), in their fixed order.
 MAX_COUNTEREXAMPLES = 200
+
+#: Other peers that ping between the owner's requests in rule I3: far more than the 16
+#: peers a server must remember (PROTOCOL.md §9), so a table that evicts the owner does.
+CROWD = 100
+
+#: Ops that need the session's token while a session is owned (PROTOCOL.md §9), in the
+#: order rule O1 sends them without it; shutdown last (a server that obeys it is gone).
+TOKEN_OPS = ("step", "save", "restore", "outputs", "finalize", "shutdown")
+
+_OWN = object()  # _Peer.frames: the peer's own session token
+
+_REASON_LIMIT = 1000  # characters of a rule's reason in its report line
 
 
 @dataclass(frozen=True)
@@ -145,8 +171,9 @@ class RuleResult:
 
     def line(self) -> str:
         tag = "SKIP" if self.skipped else ("PASS" if self.passed else "FAIL")
+        # A reason quotes the server: one line, so that a server cannot print "PASS" lines.
         return f"{tag} {self.rule_id:<3} {self.title}" + (
-            f" -- {self.reason}" if self.reason else ""
+            f" -- {printable(self.reason, _REASON_LIMIT)}" if self.reason else ""
         )
 
 
@@ -177,6 +204,9 @@ class _Peer:
         self.sock = make_dealer(context, endpoint, heartbeat=Heartbeat())
         self.timeout = timeout
         self.next_id = 1
+        #: The token of the session this peer's last configure started (1.3), sent with
+        #: every request as a master sends it; None before, or from an older server.
+        self.session: str | None = None
 
     def new_id(self) -> int:
         rid, self.next_id = self.next_id, self.next_id + 1
@@ -190,9 +220,12 @@ class _Peer:
         *,
         rid: int | None = None,
         version: Sequence[int] = PROTOCOL_VERSION,
+        session: Any = _OWN,
     ) -> list[Any]:
+        """Request frames; ``session``: a token other than the peer's own (None: none)."""
         return encode_request(
-            self.new_id() if rid is None else rid, op, args, arrays, version=version
+            self.new_id() if rid is None else rid, op, args, arrays, version=version,
+            session=self.session if session is _OWN else session,
         )
 
     def send_raw(self, frames: Sequence[Any], expect_id: int | None = None) -> WireReply:
@@ -214,6 +247,8 @@ class _Peer:
             except Exception as exc:
                 raise RuleFailedError(f"reply does not decode: {exc}") from exc
             if expect_id is None or rep.id == expect_id:
+                if rep.ok and rep.op == "configure":
+                    self.session = rep.session
                 return raw, rep
 
     def receive_next(self) -> WireReply:
@@ -248,7 +283,7 @@ def _describe(rep: WireReply) -> str:
     if rep.ok:
         return "ok"
     e = rep.error
-    return f"error {e.get('code')} {e.get('name', '')}: {e.get('message', '')}"[:200]
+    return printable(f"error {e.get('code')} {e.get('name', '')}: {e.get('message', '')}")
 
 
 def _field(rep: WireReply) -> Any:
@@ -989,6 +1024,56 @@ class _Kit:
         expect(not diff, f"the outputs op answers differently after the hellos in {diff}")
         return ""
 
+    def rule_o1(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        minor = self.negotiated_minor()
+        if minor < SESSION_MINOR:
+            raise RuleSkippedError(f"hello negotiated protocol 1.{minor}: no session token")
+        token = self.peer.session
+        expect(isinstance(token, str) and len(token) >= 32,
+               "the 1.3 configure (N1) answered no header.session of at least 32 characters")
+        assert token is not None
+        before = self.ping()
+        outs = self.peer.call("outputs")
+        expect(outs.ok, f"outputs with the token refused: {_describe(outs)}")
+        wrong = token[:-1] + ("0" if token[-1] != "0" else "1")
+        other = _Peer(self.endpoint, self.timeout, self.context)
+        try:
+            bad = self._tokenless_refusals(wrong, other)
+            expect(not bad, "served without the session token: " + "; ".join(bad[:4]))
+            # The token, not the connection, makes the owner (a master that reconnects).
+            other.session = token
+            for who, peer in (("a second peer holding the token", other),
+                              ("the owner again", self.peer)):
+                rep = peer.call("outputs")
+                expect(rep.ok, f"outputs from {who} refused: {_describe(rep)}")
+                diff = _bitwise_differences(_bytes(outs.arrays), rep.arrays)
+                expect(not diff, f"outputs from {who} differ in {diff}")
+        finally:
+            other.close()
+        after = self.ping()
+        expect(after == before, f"the refused requests changed the server: ping answered "
+               f"{before} before, {after} after")
+        return f"{len(TOKEN_OPS)} ops refused without the token and with a wrong one"
+
+    def _tokenless_refusals(self, wrong: str, other: _Peer) -> list[str]:
+        """What rule O1 saw served that BUSY should have refused: each session op from the
+        owner's connection without a token and with ``wrong``, then from ``other``
+        without one. shutdown goes only once every other op was refused (a server that
+        obeys it cannot be checked further)."""
+        bad: list[str] = []
+        for peer, session, what in ((self.peer, None, "without the token"),
+                                    (self.peer, wrong, "with a wrong token"),
+                                    (other, None, "from a second peer")):
+            for op in TOKEN_OPS:
+                if op == "shutdown" and bad:
+                    continue
+                args, arrays = self.valid_request(op)
+                rep = peer.call(op, args, arrays, session=session)
+                if _code(rep) != ErrorCode.BUSY:
+                    bad.append(f"{op} {what} -> {_describe(rep)}")
+        return bad
+
     def rule_t1(self) -> str:
         self.need(self.running and self.coupling is not None, "initialize (N2)")
         tol = 1e-9 * max(1.0, abs(self.t))  # PROTOCOL.md §5.4
@@ -1197,6 +1282,32 @@ class _Kit:
         self.expect_error(rep, ErrorCode.STALE_ID, "ping with id 1 after later ids")
         return ""
 
+    def rule_i3(self) -> str:
+        self.need(self.running and self.last_step is not None, "a step (N3)")
+        rep, frames = self._step()
+        expect(rep.ok, f"step refused: {_describe(rep)}")
+        self.t = float(rep.result["t"])
+        self.step_index += 1
+        crowd = []
+        try:
+            for _ in range(CROWD):
+                crowd.append(_Peer(self.endpoint, self.timeout, self.context))
+                expect(crowd[-1].call("ping").ok, "a ping from another peer was refused")
+        finally:
+            for peer in crowd:
+                peer.close()
+        stale = self.peer.call("ping", rid=1)
+        self.expect_error(stale, ErrorCode.STALE_ID,
+                          f"the owner's ping with id 1 after {CROWD} other peers pinged")
+        again = self.peer.send_raw(frames, msgpack.unpackb(frames[1])["id"])
+        expect(again.ok and again.result == rep.result,
+               f"the owner's step sent again after {CROWD} other peers pinged answered "
+               f"{_describe(again)}, not the cached reply (stepped again?)")
+        t = self.ping().get("t")
+        expect(isinstance(t, float) and math.isclose(t, self.t, rel_tol=1e-12),
+               f"solver at t = {t!r}, expected {self.t!r} (the repeated step ran again)")
+        return f"{CROWD} other peers"
+
     def rule_r1(self) -> str:
         self.need(self.running, "initialize (N2)")
         if not self.hello.get("capabilities", {}).get("rollback", False):
@@ -1366,8 +1477,11 @@ class _Kit:
     def rule_n4(self) -> str:
         self.need(self.finalized, "finalize (F1)")
         args, _ = self.valid_request("configure")
+        previous = self.peer.session
         rep = self.peer.call("configure", args)
         expect(rep.ok, f"configure from FINALIZED refused: {_describe(rep)}")
+        expect(previous is None or rep.session != previous,
+               "the new session has the token of the previous one")
         rep = self.peer.call("finalize")
         expect(rep.ok, f"finalize of the new session refused: {_describe(rep)}")
         return ""

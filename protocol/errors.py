@@ -31,12 +31,15 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import Any
 
+from .logsafe import printable
+
 __all__ = [
     "CapabilityMismatch",
     "CosimError",
     "DeadlineExceeded",
     "Divergence",
     "ErrorCode",
+    "Interrupted",
     "InvalidArgument",
     "RemoteError",
     "RunError",
@@ -68,6 +71,7 @@ class ErrorCode(IntEnum):
     SOLVER_FAILURE = 500
     DIVERGENCE = 501
     NO_CONVERGENCE = 502
+    INTERRUPTED = 503  # 1.3: the server was told to stop during the op; it exits after the reply
     INTERNAL = 900
 
     @property
@@ -150,6 +154,14 @@ class Divergence(SolverFailure):
 
 class NoConvergence(SolverFailure):
     code = ErrorCode.NO_CONVERGENCE
+
+
+class Interrupted(SolverFailure):
+    """The server process was told to stop (SIGTERM, SIGINT) while the solver worked:
+    raised by :meth:`railcosim.protocol.solver.Solver.check_interrupted`, answered, and then
+    the server exits (PROTOCOL.md §5.9). The solver's state does not matter any more."""
+
+    code = ErrorCode.INTERRUPTED
 
 
 # --- raised on the master side ------------------------------------------------
@@ -254,14 +266,23 @@ class ServerUnreachable(SetupError):  # noqa: N818 (public contract name)
 
 SETUP_OPS = frozenset({"hello", "validate", "configure", "initialize"})
 
+#: Characters of a server's error message kept in the master's exception (the messages that
+#: list every known key of a large model run to a few hundred).
+REMOTE_MESSAGE_LIMIT = 2000
+
 
 def remote_error(
     wire: dict[str, Any], *, server: str, endpoint: str, op: str, macro_step: int | None
 ) -> CosimError:
-    """The master-side exception for an error reply ``wire`` to ``op``."""
+    """The master-side exception for an error reply ``wire`` to ``op``.
+
+    The message is the server's text, and the master logs and prints it: it is made one
+    printable line of bounded length (:func:`railcosim.protocol.logsafe.printable`) like
+    everything else a peer sends.
+    """
     cls: type[CosimError] = RemoteSetupError if op in SETUP_OPS else RemoteRunError
     return cls(
-        str(wire.get("message", "")),
+        printable(str(wire.get("message", "")), REMOTE_MESSAGE_LIMIT),
         server=server,
         endpoint=endpoint,
         op=op,

@@ -8,6 +8,10 @@ and :func:`railcosim.protocol.errors.remote_error`. Only the sockets are missing
 master tested against LocalEndpoints behaves the same against servers.
 
 ``send`` runs the request at once and keeps the reply; ``receive`` returns it.
+The session token of a configure is taken at ``send`` (the reply exists then),
+so even a request sent before the configure's reply is received carries it.
+The runtime takes ``shutdown`` from this endpoint at any time: whoever holds
+an in-process solver owns it.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .codec import REPLY_LIMITS, Limits, decode_reply, encode_request
+from .codec import REPLY_LIMITS, Limits, WireReply, decode_reply, encode_request
 from .endpoint import Reply
 from .errors import remote_error
 from .ops import EndpointMethods, protocol_failure
@@ -42,8 +46,10 @@ class LocalEndpoint(EndpointMethods):
         self.name = name
         self.address = f"local:{type(solver).__name__}"
         self.macro_step: int | None = None
-        # Nothing else can connect to an in-process runtime: no idle timeout needed.
-        self.runtime = SolverRuntime(solver, limits=limits, idle_timeout=math.inf)
+        # Nothing else can connect to an in-process runtime: no idle timeout needed, and
+        # the one caller may stop it.
+        self.runtime = SolverRuntime(solver, limits=limits, idle_timeout=math.inf,
+                                     allow_remote_shutdown=True)
         self._next_id = 1
         self._replies: dict[int, tuple[str, list[bytes]]] = {}
         self._closed = False
@@ -59,9 +65,13 @@ class LocalEndpoint(EndpointMethods):
             )
         rid = self._next_id
         self._next_id += 1
-        request = _as_wire(encode_request(rid, op, args, arrays, pack=self.pack_arrays))
+        request = _as_wire(encode_request(rid, op, args, arrays, pack=self.pack_arrays,
+                                          session=self.session_token))
         outcome = self.runtime.handle(request, _PEER)
-        self._replies[rid] = (op, _as_wire(outcome.frames))
+        reply = _as_wire(outcome.frames)
+        self._replies[rid] = (op, reply)
+        if op == "configure" and outcome.ok:
+            self._note_session(op, self._decode(op, reply).session)
         if outcome.shutdown:
             self._closed = True
         return rid
@@ -75,16 +85,7 @@ class LocalEndpoint(EndpointMethods):
             op, frames = self._replies.pop(request_id)
         except KeyError:
             raise LookupError(f"no request {request_id} pending on {self.address}") from None
-        try:
-            msg = decode_reply(frames, REPLY_LIMITS)
-        except Exception as exc:
-            raise protocol_failure(
-                op,
-                f"undecodable reply: {exc}",
-                server=self.name,
-                endpoint=self.address,
-                macro_step=self.macro_step,
-            ) from exc
+        msg = self._decode(op, frames)
         if not msg.ok:
             raise remote_error(
                 msg.error,
@@ -94,6 +95,18 @@ class LocalEndpoint(EndpointMethods):
                 macro_step=self.macro_step,
             )
         return Reply(op=op, id=request_id, result=msg.result, arrays=msg.arrays)
+
+    def _decode(self, op: str, frames: list[bytes]) -> WireReply:
+        try:
+            return decode_reply(frames, REPLY_LIMITS)
+        except Exception as exc:
+            raise protocol_failure(
+                op,
+                f"undecodable reply: {exc}",
+                server=self.name,
+                endpoint=self.address,
+                macro_step=self.macro_step,
+            ) from exc
 
     def shutdown(self) -> None:
         self.call("shutdown")

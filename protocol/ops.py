@@ -3,7 +3,11 @@
 :class:`EndpointMethods` builds the arguments of each op (PROTOCOL.md §5)
 and calls ``self.send`` / ``self.receive``; an Endpoint implementation
 (:class:`~railcosim.protocol.client.SolverClient`, :class:`~railcosim.protocol.local.LocalEndpoint`)
-only provides transport: ``send``, ``receive``, ``close``.
+only provides transport: ``send``, ``receive``, ``close``. The transport also
+keeps the session token (:attr:`EndpointMethods.session_token`): it takes it
+from the header of every successful configure reply, whoever sent that
+configure (a master may ``send`` any op itself), and puts it in the header of
+every request after it, so no caller handles it.
 """
 
 from __future__ import annotations
@@ -54,6 +58,10 @@ class EndpointMethods:
     pack_arrays: bool = False
     #: Whether the server takes ``validate``: set by :meth:`hello` (negotiated minor >= 2).
     validates: bool = False
+    #: The token of the session this endpoint's last configure started (protocol 1.3), sent
+    #: with every later request; None before, and with a server that issues none. A secret:
+    #: never logged, never in a Reply.
+    session_token: str | None = None
     client_name = "railcosim-master"
 
     # Provided by the transport class.
@@ -65,6 +73,12 @@ class EndpointMethods:
 
     def close(self) -> None:
         raise NotImplementedError
+
+    def _note_session(self, op: str, token: str | None) -> None:
+        """A successful configure started a new session: its token (None from a server
+        older than 1.3) replaces the last one."""
+        if op == "configure":
+            self.session_token = token
 
     def call(
         self,

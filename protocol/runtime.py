@@ -7,12 +7,21 @@ protocol promises independently of the transport (PROTOCOL.md §7-10):
 * decoding and validation through :mod:`railcosim.protocol.codec` (typed 1xx errors);
 * version check (200), unknown op (104: also an op newer than the request's
   minor version, :data:`OP_MINOR`), non-finite input arrays (402);
-* session ownership: the peer that configured owns the session; another
-  peer gets BUSY (302) unless the owner has been idle past ``idle_timeout``,
-  in which case the session is logged, finalized and dropped; hello, ping and
-  validate are answered to anyone (they change nothing);
+* session ownership: a configure starts a session; one of protocol 1.3 gets
+  a token (``secrets.token_hex(16)``, in the configure reply's header) that
+  every later session op must carry, from whatever connection; a session of
+  an older client belongs to the routing id that configured. Anyone else gets
+  BUSY (302) unless the owner has sent no session op for ``idle_timeout``, in
+  which case the session is logged, finalized and dropped; hello, ping and
+  validate are answered to anyone and change nothing (the owner's idle clock
+  included: a peer that only pings holds no server);
 * request ids: a repeated id gets the cached reply (the solver is not called
-  again), an older id gets STALE_ID (105);
+  again), an older id gets STALE_ID (105); the owner's record is kept for as
+  long as its session lasts, however many other peers send (they cannot push
+  it out of the table to replay or re-run the owner's requests);
+* shutdown: from the session's owner, or from anyone while no session is
+  owned when the server allows it (``allow_remote_shutdown``), else
+  UNSUPPORTED naming ``shutdown``;
 * the state machine (:data:`ALLOWED`), enforced here and not by each solver,
   with WRONG_STATE (300) naming the state and the allowed ones;
 * every :class:`~railcosim.protocol.errors.SolverError` becomes an error reply with its
@@ -22,12 +31,18 @@ protocol promises independently of the transport (PROTOCOL.md §7-10):
 The ZeroMQ server (:mod:`railcosim.protocol.server`) and the in-process
 :class:`~railcosim.protocol.local.LocalEndpoint` both call :meth:`SolverRuntime.handle`,
 so both paths behave identically.
+
+Nothing a peer chose is logged as it came (:mod:`railcosim.protocol.logsafe`): op
+names, client strings and error messages are escaped and truncated, peers are
+named by a label and never by routing id, and the session token is not logged.
 """
 
 from __future__ import annotations
 
+import hmac
 import logging
 import math
+import secrets
 import time
 import traceback
 from collections import OrderedDict
@@ -41,6 +56,7 @@ import numpy as np
 from .codec import (
     PACKED_MINOR,
     PROTOCOL_VERSION,
+    SESSION_MINOR,
     VALIDATE_MINOR,
     DecodeError,
     Frame,
@@ -63,6 +79,7 @@ from .errors import (
     UnknownTag,
     Unsupported,
 )
+from .logsafe import peer_label, printable
 from .signals import MAX_ORDER, InputSignal
 from .solver import ConfigureResult, CouplingSpec, Solver
 
@@ -154,9 +171,24 @@ class _PeerRecord:
 
 @dataclass
 class _Session:
-    owner: bytes | None = None
-    last_seen: float = 0.0
+    owner: bytes | None = None  # the routing id the owner's requests come from
+    last_seen: float = 0.0  # clock time of the owner's last session op
     saved: dict[str, Any] = field(default_factory=dict)
+    #: 1.3: what every session op must carry; None for a session of an older client, which
+    #: belongs to its routing id.
+    token: str | None = None
+
+    def owned_by(self, req: Request, peer: bytes) -> bool:
+        if self.token is None:
+            return self.owner == peer
+        # Constant time: how much of a guess matched must not show in the reply's latency.
+        return req.session is not None and hmac.compare_digest(
+            req.session.encode(), self.token.encode())
+
+
+def new_token() -> str:
+    """A session token: 128 bits from the OS's CSPRNG, as 32 hex digits (PROTOCOL.md §9)."""
+    return secrets.token_hex(16)
 
 
 def _float_arg(args: Mapping[str, Any], name: str) -> float:
@@ -211,6 +243,9 @@ class SolverRuntime:
     ``clock`` (monotonic seconds) is injectable so the idle timeout can be
     tested without sleeping. ``advertised`` is merged into hello's
     ``limits`` (the server adds its heartbeat settings).
+    ``allow_remote_shutdown``: a peer may stop the server with ``shutdown``
+    while no session is owned (the owner of a session always may); without it
+    only a signal stops an idle server.
     """
 
     max_saved_states = 64
@@ -224,12 +259,14 @@ class SolverRuntime:
         idle_timeout: float = 300.0,
         clock: Callable[[], float] = time.monotonic,
         advertised: Mapping[str, Any] | None = None,
+        allow_remote_shutdown: bool = False,
     ):
         if not idle_timeout > 0:
             raise ValueError(f"idle_timeout must be > 0, got {idle_timeout!r}")
         self.solver = solver
         self.limits = limits or Limits()
         self.idle_timeout = float(idle_timeout)
+        self.allow_remote_shutdown = bool(allow_remote_shutdown)
         self.state = State.NEW
         self._clock = clock
         self._advertised = dict(advertised or {})
@@ -257,6 +294,10 @@ class SolverRuntime:
         """Identity of the peer holding the session (None when free)."""
         return self._session.owner
 
+    def interrupt(self) -> None:
+        """The process must stop: the solver's next check raises (Solver rule 11)."""
+        self.solver.interrupt()
+
     # ---- the one entry point -------------------------------------------------
 
     def handle(self, frames: Sequence[Any], peer: bytes) -> Outcome:
@@ -271,18 +312,23 @@ class SolverRuntime:
         try:
             req = decode_request(frames, self.limits)
         except DecodeError as exc:
-            log.info("rejected request from %s: %s", peer.hex(), exc.message)
+            log.info("rejected request from peer %s: %s", peer_label(peer),
+                     printable(exc.message))
             return self._error(exc.request_id, exc.op, exc)
         try:
             self._admit(req, peer)
         except SolverError as exc:
-            log.info("rejected %s #%d from %s: %s", req.op, req.id, peer.hex(), exc.message)
+            log.info("rejected %s #%d from peer %s: %s", printable(req.op), req.id,
+                     peer_label(peer), printable(exc.message))
             return self._error(req.id, req.op, exc)
         cached = self._cached(req, peer)
         if cached is not None:
             return cached
         outcome = self._dispatch(req, peer)
         self._remember(peer, req.id, outcome.frames)
+        if self._session.owner == peer and req.op not in _READ_ONLY_OPS:
+            # Idle means "no session op served since": a step of ten minutes is activity.
+            self._session.last_seen = self._clock()
         return outcome
 
     def _cached(self, req: Request, peer: bytes) -> Outcome | None:
@@ -291,7 +337,8 @@ class SolverRuntime:
         if record is None or req.id > record.last_id:
             return None
         if req.id == record.last_id:
-            log.info("repeated request id %d (%s): replaying cached reply", req.id, req.op)
+            log.info("repeated request id %d (%s): replaying cached reply", req.id,
+                     printable(req.op))
             return Outcome(list(record.frames), req.op, req.id, replayed=True)
         stale = StaleIdError(
             f"request id {req.id} is older than the last answered id {record.last_id}",
@@ -310,47 +357,66 @@ class SolverRuntime:
                 client=list(req.version),
             )
         if req.op not in self._handlers:
-            raise UnknownOpError(f"unknown op {req.op!r}; known: {sorted(self._handlers)}")
+            raise UnknownOpError(
+                f"unknown op {printable(req.op)!r}; known: {sorted(self._handlers)}")
         if req.version[1] < OP_MINOR.get(req.op, 0):
             raise UnknownOpError(
                 f"op {req.op!r} is protocol {PROTOCOL_VERSION[0]}.{OP_MINOR[req.op]}; the "
                 f"request speaks {req.version[0]}.{req.version[1]}"
             )
         check_finite(req.arrays)
-        self._check_owner(req.op, peer)
+        self._check_owner(req, peer)
 
-    def _check_owner(self, op: str, peer: bytes) -> None:
+    def _check_owner(self, req: Request, peer: bytes) -> None:
+        """Session ops of an owned session from its owner only (PROTOCOL.md §9): the holder
+        of its token (1.3), on whatever connection, or the routing id that configured it
+        (older clients). Looking (hello, ping, validate) is anyone's and changes nothing,
+        not even the owner's idle clock."""
         s = self._session
-        now = self._clock()
-        if s.owner is None or s.owner == peer:
-            if s.owner == peer:
-                s.last_seen = now
+        if s.owner is None or req.op in _READ_ONLY_OPS:
             return
-        if op in _READ_ONLY_OPS:  # anyone may look; looking never takes a session over
+        if s.owned_by(req, peer):
+            if s.owner != peer:
+                log.info("session of peer %s resumed by peer %s (it holds the token)",
+                         peer_label(s.owner), peer_label(peer))
+                s.owner = peer
+            s.last_seen = self._clock()
             return
-        idle = now - s.last_seen
+        idle = self._clock() - s.last_seen
         if idle > self.idle_timeout:
             log.warning(
                 "session of peer %s idle for %.1f s (> idle_timeout %.1f s) in state %s: "
                 "dropped so that peer %s can connect",
-                s.owner.hex(),
+                peer_label(s.owner),
                 idle,
                 self.idle_timeout,
                 self.state.value,
-                peer.hex(),
+                peer_label(peer),
             )
             self._drop_session()
             return
-        raise BusyError(
-            f"another master holds the session (state {self.state.value}, idle {idle:.1f} s; "
-            f"it is dropped after idle_timeout = {self.idle_timeout:.1f} s)",
-            state=self.state.value,
-            idle=idle,
-            idle_timeout=self.idle_timeout,
+        raise self._busy(req, peer, idle)
+
+    def _busy(self, req: Request, peer: bytes, idle: float) -> BusyError:
+        s = self._session
+        details: dict[str, Any] = {
+            "state": self.state.value, "idle": idle, "idle_timeout": self.idle_timeout}
+        if s.token is not None:
+            details["token"] = "missing" if req.session is None else "wrong"
+        if s.token is not None and req.session is not None:
+            who = "the request's session token is not that of the session"
+        elif s.token is not None and peer == s.owner:
+            who = "the request carries no session token, and this session requires one"
+        else:
+            who = "another master holds the session"
+        return BusyError(
+            f"{who} (state {self.state.value}, idle {idle:.1f} s; it is dropped after "
+            f"idle_timeout = {self.idle_timeout:.1f} s without a session op)",
+            **details,
         )
 
     def idle_time(self) -> float | None:
-        """Seconds since the session owner's last request; None when no session is owned."""
+        """Seconds since the session owner's last session op; None when no session is owned."""
         if self._session.owner is None:
             return None
         return self._clock() - self._session.last_seen
@@ -363,7 +429,7 @@ class SolverRuntime:
         log.warning(
             "session of peer %s abandoned (%s) after %.1f s without a request in state %s: "
             "finalized; ready for a new master",
-            s.owner.hex(),
+            peer_label(s.owner),
             why,
             self._clock() - s.last_seen,
             self.state.value,
@@ -380,10 +446,19 @@ class SolverRuntime:
         self.state = State.GREETED
 
     def _remember(self, peer: bytes, request_id: int, frames: list[Frame]) -> None:
-        self._peers[peer] = _PeerRecord(request_id, frames)
-        self._peers.move_to_end(peer)
-        while len(self._peers) > self.max_peers:
-            self._peers.popitem(last=False)
+        """Record ``peer``'s last id and reply; the table holds ``max_peers`` records, the
+        least recent going first, but never the session owner's: any number of other peers
+        must not make a retried step run twice or a stale id run at all."""
+        peers = self._peers
+        peers[peer] = _PeerRecord(request_id, frames)
+        peers.move_to_end(peer)
+        owner = self._session.owner
+        while len(peers) > self.max_peers:  # len >= 2 here: one record besides the owner's
+            oldest = next(iter(peers))
+            if oldest == owner:
+                peers.move_to_end(oldest)
+            else:
+                del peers[oldest]
 
     # ---- dispatch -------------------------------------------------------------
 
@@ -404,9 +479,14 @@ class SolverRuntime:
             return self._error(req.id, req.op, exc)
         try:
             result, arrays = self._handlers[req.op](req, peer)
-            frames = encode_reply(req.id, req.op, result, arrays, pack=self._may_pack(req))
+            # The token travels in the configure reply's header, never in its result: a
+            # master keeps results (in its results file), and a token must not outlive its use.
+            session = self._session.token if req.op == "configure" else None
+            frames = encode_reply(req.id, req.op, result, arrays, pack=self._may_pack(req),
+                                  session=session)
         except SolverError as exc:
-            log.info("%s #%d failed: [%s] %s", req.op, req.id, exc.code.name, exc.message)
+            log.info("%s #%d failed: [%s] %s", req.op, req.id, exc.code.name,
+                     printable(exc.message))
             self._after_failure(req.op)
             return self._error(req.id, req.op, exc)
         except Exception as exc:
@@ -459,7 +539,8 @@ class SolverRuntime:
             )
         if self.state is State.NEW:
             self.state = State.GREETED
-        log.info("hello from %s (%s)", peer.hex(), req.args.get("client", "?"))
+        log.info("hello from peer %s (%s)", peer_label(peer),
+                 printable(req.args.get("client", "?")))
         limits = {
             **self.limits.to_wire(),
             "max_saved_states": self.max_saved_states,
@@ -478,7 +559,14 @@ class SolverRuntime:
         coupling = CouplingSpec.from_wire(_map_arg(req.args, "coupling"))
         res = self.solver.configure(model, coupling)
         self.state = State.CONFIGURED
-        self._session = _Session(owner=peer, last_seen=self._clock())
+        # A 1.3 client gets a token; an older one, which would not send it back, a session
+        # of its routing id (PROTOCOL.md §12). Decided by this request's v, once: later
+        # requests cannot shed the token by claiming an older version.
+        token = new_token() if req.version[1] >= SESSION_MINOR else None
+        self._session = _Session(owner=peer, last_seen=self._clock(), token=token)
+        log.info("session started by peer %s (%s)", peer_label(peer),
+                 "token issued" if token else "no token: the client speaks "
+                 f"{req.version[0]}.{req.version[1]}")
         return _configure_reply(res)
 
     def _op_validate(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -573,5 +661,14 @@ class SolverRuntime:
         return {"state": self.state.value, "t": self.solver.time}, {}
 
     def _op_shutdown(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
-        log.info("shutdown requested by %s", peer.hex())
+        # An owned session's owner passed _check_owner; with none, the server's operator
+        # decides whether the network may stop it (PROTOCOL.md §5.9).
+        if self._session.owner is None and not self.allow_remote_shutdown:
+            raise Unsupported(
+                "shutdown",
+                "this server takes shutdown only from the master that owns its session, and "
+                "none does; stop it with a signal (SIGTERM), or start it with "
+                "--allow-remote-shutdown",
+            )
+        log.info("shutdown requested by peer %s", peer_label(peer))
         return {}, {}

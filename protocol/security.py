@@ -35,8 +35,10 @@ The click helpers at the end give every command the same options:
 
 from __future__ import annotations
 
+import datetime
 import logging
 import os
+import secrets
 import stat
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -48,6 +50,8 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 from zmq.utils import z85
+
+from .logsafe import printable
 
 __all__ = [
     "CurveClient",
@@ -94,9 +98,13 @@ class KeyPair:
 def generate_keys(name: str, directory: str | Path, *, force: bool = False) -> tuple[Path, Path]:
     """Write ``directory/name.key`` and ``directory/name.key_secret``; return both paths.
 
-    The secret file is made readable by its owner only. Existing files are
-    kept unless ``force``: overwriting a key silently would lock out every
-    peer that has the old public key.
+    The secret file is created readable by its owner only, and is never anything
+    else: created with mode 0600 and O_EXCL (not written with the umask's mode
+    and narrowed afterwards, which leaves a moment in which anyone may open it
+    and keep reading), under a temporary name when it replaces a key. Existing
+    files are kept unless ``force``: overwriting a key silently would lock out
+    every peer that has the old public key. The files are pyzmq's certificate
+    format (``zmq.auth.load_certificate`` reads them).
     """
     if not name or "/" in name or name.startswith("."):
         raise SecurityConfigError(f"key name must be a plain file name, got {name!r}")
@@ -106,9 +114,61 @@ def generate_keys(name: str, directory: str | Path, *, force: bool = False) -> t
     existing = [str(p) for p in (public, secret) if p.exists()]
     if existing and not force:
         raise SecurityConfigError(f"key file(s) {existing} exist; pass --force to replace them")
-    pub, sec = zmq.auth.create_certificates(str(d), name)
-    os.chmod(sec, 0o600)
-    return Path(pub), Path(sec)
+    pub, sec = zmq.curve_keypair()
+    now = datetime.datetime.now()
+    try:
+        _create(secret, _certificate(_SECRET_BANNER.format(now), pub, sec), replace=force,
+                mode=0o600)
+        _create(public, _certificate(_PUBLIC_BANNER.format(now), pub), replace=force)
+    except FileExistsError as exc:  # appeared since the check above: still not ours to replace
+        raise SecurityConfigError(
+            f"key file {exc.filename!r} exists; pass --force to replace it") from None
+    return public, secret
+
+
+_PUBLIC_BANNER = """#   ****  Generated on {0} by railcosim keys generate  ****
+#   ZeroMQ CURVE Public Certificate
+#   Exchange securely, or use a secure mechanism to verify the contents
+#   of this file after exchange. Store public certificates in your home
+#   directory, in the .curve subdirectory.
+
+"""
+
+_SECRET_BANNER = """#   ****  Generated on {0} by railcosim keys generate  ****
+#   ZeroMQ CURVE **Secret** Certificate
+#   DO NOT PROVIDE THIS FILE TO OTHER USERS nor change its permissions.
+
+"""
+
+
+def _certificate(banner: str, public: bytes, secret: bytes | None = None) -> bytes:
+    """A key file in pyzmq's (czmq's) certificate format."""
+    text = f'{banner}metadata\ncurve\n    public-key = "{public.decode()}"\n'
+    if secret is not None:
+        text += f'    secret-key = "{secret.decode()}"\n'
+    return text.encode()
+
+
+def _create(path: Path, data: bytes, *, replace: bool, mode: int | None = None) -> None:
+    """Create ``path`` holding ``data``, with O_EXCL (never an existing file, never through a
+    link planted there); with ``replace``, under a fresh name renamed over ``path``.
+    ``mode``: the file's exact mode from its creation on (the umask may only narrow a
+    creation mode, so it is set once more on the open file: a secret the owner could not
+    read is no use either); None: 0o644 less the umask, as for any file."""
+    target = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp") if replace else path
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644 if mode is None else mode)
+    try:
+        with os.fdopen(fd, "wb") as f:  # closes fd, also on error
+            if mode is not None:
+                os.fchmod(f.fileno(), mode)
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    except BaseException:
+        target.unlink(missing_ok=True)
+        raise
+    if replace:
+        os.replace(target, path)
 
 
 def _read(path: str | Path) -> tuple[bytes, bytes | None]:
@@ -173,7 +233,7 @@ class _LoggingAuthenticator(ThreadAuthenticator):
     _peer = "?"
 
     async def handle_zap_message(self, msg: list[bytes]) -> None:
-        self._peer = msg[3].decode("utf-8", "replace") if len(msg) > 3 else "?"
+        self._peer = printable(msg[3].decode("utf-8", "replace")) if len(msg) > 3 else "?"
         await super().handle_zap_message(msg)
 
     async def _authenticate_curve(self, domain: str, client_key: bytes) -> tuple[bool, bytes]:
@@ -184,7 +244,7 @@ class _LoggingAuthenticator(ThreadAuthenticator):
                 "clients directory)",
                 z85.encode(client_key).decode(),
                 self._peer,
-                reason.decode("utf-8", "replace"),
+                printable(reason.decode("utf-8", "replace")),
             )
         return allowed, reason
 

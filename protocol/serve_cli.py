@@ -7,15 +7,24 @@ exposes it both as ``railcosim serve <name>`` and as ``python -m <package>``::
     if __name__ == "__main__":
         serve()
 
-Standard options: ``--bind`` (default ``tcp://*:5601``), ``--ready-file``
-(receives the bound endpoint once the socket is bound, written atomically;
-with ``--bind tcp://127.0.0.1:*`` that is how a parent learns the port),
-``--log-level``, ``--idle-timeout``, ``--exit-after-session``,
-``--exit-with-parent``, ``--max-message-bytes``, and CurveZMQ security
-(:mod:`railcosim.protocol.security`):
+Standard options: ``--bind`` (default ``tcp://127.0.0.1:5601``: this host
+only), ``--ready-file`` (receives the bound endpoint once the socket is bound,
+written atomically; with ``--bind tcp://127.0.0.1:*`` that is how a parent
+learns the port), ``--log-level``, ``--idle-timeout``, ``--exit-after-session``,
+``--exit-with-parent``, ``--allow-remote-shutdown``, ``--max-message-bytes``,
+and CurveZMQ security (:mod:`railcosim.protocol.security`):
 ``--curve-secret-key`` (the server's ``.key_secret``) with
 ``--curve-clients-dir`` (the public keys of the masters allowed in).
 Logging goes to stderr; stdout stays unused.
+
+Safe defaults (docs/security.md): a bind beyond loopback (``tcp://*:5601``, a
+host's address) without CURVE is a usage error unless ``--insecure`` says that
+whoever can reach the port is trusted; ``shutdown`` from the network stops the
+server only from the master that owns its session, or from anyone with
+``--allow-remote-shutdown``. SIGTERM and SIGINT stop it at once: the op in
+progress is interrupted at the solver's next check (Solver rule 11), answered
+INTERRUPTED, and the process exits with status 0; a second signal ends the
+process without waiting for a solver that does not check.
 """
 
 from __future__ import annotations
@@ -35,13 +44,15 @@ from .codec import Limits
 from .security import server_security, server_security_options
 from .server import SolverServer
 from .solver import Solver
-from .transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT, Heartbeat
+from .transport import MAX_HEARTBEAT_TIMEOUT, MIN_HEARTBEAT_TIMEOUT, Heartbeat, is_loopback
 
 __all__ = ["make_serve_command", "write_ready_file"]
 
 log = logging.getLogger(__name__)
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+DEFAULT_BIND = "tcp://127.0.0.1:5601"
 
 
 def write_ready_file(path: Path, endpoint: str) -> None:
@@ -59,6 +70,14 @@ def _serve(
     # Keys are checked before anything else (and before the possibly slow solver is
     # built): a typo in a path fails at once, as a usage error naming the file.
     security = server_security(opts["curve_secret_key"], opts["curve_clients_dir"])
+    exposed = not is_loopback(opts["bind"])
+    if exposed and security is None and not opts["insecure"]:
+        raise click.UsageError(
+            f"--bind {opts['bind']} listens beyond this host without CURVE: anyone who can "
+            "reach the port could read and alter the traffic and use this server. Give "
+            "--curve-secret-key and --curve-clients-dir, bind tcp://127.0.0.1:PORT, or pass "
+            "--insecure if every host that can reach the port is trusted (docs/security.md)."
+        )
     # force: under ``railcosim serve`` the group has configured logging already, and
     # this command's --log-level must still apply.
     logging.basicConfig(
@@ -76,18 +95,33 @@ def _serve(
         on_session_end="exit" if opts["exit_after_session"] else "accept",
         security=security,
         exit_with_parent=opts["exit_with_parent"],
+        parent_pid=opts["parent_pid"],
         heartbeat=Heartbeat.for_timeout(opts["heartbeat_timeout"]),
+        allow_remote_shutdown=opts["allow_remote_shutdown"],
     )
+    if exposed and security is None:
+        log.warning("--insecure: serving %s without CURVE", server.endpoint)
+    _stop_on_signals(server)
+    if opts["ready_file"] is not None:
+        write_ready_file(opts["ready_file"], server.endpoint)
+    server.serve_forever()
+
+
+def _stop_on_signals(server: SolverServer) -> None:
+    """SIGTERM/SIGINT: stop now, interrupting the op in progress (the handler runs in the
+    main thread between two bytecodes of the solver's Python code, so its next check
+    raises). The first signal restores the default action, so a second one ends the
+    process even while a solver that never checks is still computing."""
 
     def _stop(signum: int, frame: Any) -> None:
-        log.info("signal %d: stopping", signum)
+        log.info("signal %d: stopping (the op in progress is interrupted; a second signal "
+                 "ends the process at once)", signum)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         server.close()
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    if opts["ready_file"] is not None:
-        write_ready_file(opts["ready_file"], server.endpoint)
-    server.serve_forever()
 
 
 def make_serve_command(
@@ -112,9 +146,24 @@ def make_serve_command(
     standard: list[click.Parameter] = [
         click.Option(
             ["--bind"],
-            default="tcp://*:5601",
+            default=DEFAULT_BIND,
             show_default=True,
-            help="ZeroMQ endpoint to bind (tcp://127.0.0.1:* for a free port).",
+            help="ZeroMQ endpoint to bind (tcp://127.0.0.1:* for a free port; "
+            "tcp://*:PORT for every interface, which needs CURVE or --insecure).",
+        ),
+        click.Option(
+            ["--insecure"],
+            is_flag=True,
+            default=False,
+            help="Allow a --bind beyond loopback without CURVE: every host that can reach "
+            "the port is trusted (a private container network, say).",
+        ),
+        click.Option(
+            ["--allow-remote-shutdown"],
+            is_flag=True,
+            default=False,
+            help="Let any peer stop the server with the shutdown op while no master holds "
+            "a session (the owner of a session always may; a signal always does).",
         ),
         click.Option(
             ["--ready-file"],
@@ -146,6 +195,14 @@ def make_serve_command(
             is_flag=True,
             default=False,
             help="Exit when the parent process dies (for servers a master spawns itself).",
+        ),
+        click.Option(
+            ["--parent-pid"],
+            type=click.IntRange(min=1),
+            default=None,
+            help="With --exit-with-parent: the pid of the process that spawned this server "
+            "(default: the parent at start; a spawner passes its own, so that a server that "
+            "starts after its spawner died exits at once).",
         ),
         click.Option(
             ["--heartbeat-timeout"],

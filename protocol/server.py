@@ -9,9 +9,17 @@ solver's process.
 
 The server never dies of a request: the runtime turns every failure into an
 error reply, and a failing send (peer gone, peer not reading) is logged and
-dropped. It stops on ``shutdown``, on :meth:`SolverServer.close` (from a
-signal handler or another thread), or after a finalized session when
-``on_session_end="exit"``.
+dropped. It stops on ``shutdown`` (from the session's owner, or from anyone
+while no session is owned with ``allow_remote_shutdown``), on
+:meth:`SolverServer.close` (from a signal handler or another thread), or after
+a finalized session when ``on_session_end="exit"``. :meth:`close` during an op
+also interrupts the solver (Solver rule 11): a step of minutes is answered
+INTERRUPTED at its next microstep, and the loop ends, instead of running on.
+
+It binds loopback unless told otherwise (``tcp://127.0.0.1:5601``); bound
+elsewhere without CURVE it says so at WARNING, since then anyone who can
+reach the port can drive it (docs/security.md). Peers are named in the log by
+:func:`railcosim.protocol.logsafe.peer_label`, never by routing id.
 
 A socket monitor logs connections, disconnections and failed handshakes
 (CURVE: wrong server key, CURVE on one side only). It also notices when the
@@ -21,7 +29,10 @@ or link down: ZMTP heartbeat timeout): the session is kept for
 finalized and dropped (logged), and the server accepts a new session, or
 exits when ``on_session_end="exit"`` (PROTOCOL.md §9). With
 ``exit_with_parent`` (a server spawned by its master) it exits as soon as
-its parent process is gone.
+its parent process is gone: ``parent_pid``, the pid its spawner gave it, or
+else its parent when it is built. (A spawner's pid is the sure one: a server
+that takes a second to import its solver may find its spawner dead already,
+and then its parent is whoever adopted it, which never goes.)
 """
 
 from __future__ import annotations
@@ -37,9 +48,17 @@ import zmq
 from zmq.utils.monitor import recv_monitor_message
 
 from .codec import Limits
+from .logsafe import peer_label, printable
 from .runtime import SolverRuntime
 from .solver import Solver
-from .transport import Heartbeat, SocketSecurity, make_router, recv_frames, send_frames
+from .transport import (
+    Heartbeat,
+    SocketSecurity,
+    is_loopback,
+    make_router,
+    recv_frames,
+    send_frames,
+)
 
 __all__ = ["SolverServer"]
 
@@ -68,7 +87,7 @@ class SolverServer:
     def __init__(
         self,
         solver: Solver,
-        bind: str = "tcp://*:5601",
+        bind: str = "tcp://127.0.0.1:5601",
         *,
         limits: Limits | None = None,
         idle_timeout: float = 300.0,
@@ -77,6 +96,8 @@ class SolverServer:
         context: zmq.Context | None = None,
         security: SocketSecurity | None = None,
         exit_with_parent: bool = False,
+        allow_remote_shutdown: bool = False,
+        parent_pid: int | None = None,
     ):
         if on_session_end not in ("accept", "exit"):
             raise ValueError(f"on_session_end must be 'accept' or 'exit', got {on_session_end!r}")
@@ -88,6 +109,7 @@ class SolverServer:
             limits=self.limits,
             idle_timeout=idle_timeout,
             advertised=self.heartbeat.to_wire(),
+            allow_remote_shutdown=allow_remote_shutdown,
         )
         self._context = context or zmq.Context.instance()
         # Frames up to twice the soft limit are received and answered TOO_LARGE; beyond that
@@ -106,7 +128,9 @@ class SolverServer:
         self._security = security
         # A server spawned by a master exits when that master dies, whatever killed it
         # (the kernel re-parents an orphan, so the parent pid changes).
-        self._parent_pid = os.getppid() if exit_with_parent else None
+        self._parent_pid = None
+        if exit_with_parent:
+            self._parent_pid = os.getppid() if parent_pid is None else parent_pid
         self.endpoint: str = self._socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self._monitor = self._socket.get_monitor_socket(_MONITOR_EVENTS)
         self._poller = zmq.Poller()
@@ -119,6 +143,13 @@ class SolverServer:
         self._closed = False
         self.requests_served = 0
         log.info("serving %s on %s", solver.capabilities.name, self.endpoint)
+        if security is None and not is_loopback(self.endpoint):
+            log.warning(
+                "serving on %s without CURVE: anyone who can reach this port can read and "
+                "change the traffic, and use the server while no master holds a session "
+                "(docs/security.md)",
+                self.endpoint,
+            )
 
     def serve_forever(self) -> None:
         """Answer requests until shutdown, :meth:`close` or the end of a session ("exit")."""
@@ -164,10 +195,10 @@ class SolverServer:
             # EHOSTUNREACH: peer gone; EAGAIN: peer not reading its replies. Neither may
             # block or kill the server.
             log.warning(
-                "reply to %s #%d (%s) not delivered: %s",
-                identity.hex(),
+                "reply to peer %s #%d (%s) not delivered: %s",
+                peer_label(identity),
                 outcome.request_id,
-                outcome.op,
+                printable(outcome.op),
                 exc,
             )
         if outcome.shutdown:
@@ -204,10 +235,10 @@ class SolverServer:
             log.debug("connection closed (fd %s)", fd)
             return
         log.warning(
-            "connection of the session owner %s closed (master gone or link down) in "
+            "connection of the session owner (peer %s) closed (master gone or link down) in "
             "state %s; the session is dropped unless it reconnects within "
             "idle_timeout = %.1f s",
-            self.runtime.owner.hex(),
+            peer_label(self.runtime.owner),
             self.runtime.state.value,
             self.runtime.idle_timeout,
         )
@@ -230,8 +261,10 @@ class SolverServer:
         return False
 
     def close(self) -> None:
-        """Stop serving (safe from a signal handler or another thread)."""
+        """Stop serving (safe from a signal handler or another thread): after the request
+        in progress, whose solver is interrupted at its next check (Solver rule 11)."""
         self._stop.set()
+        self.runtime.interrupt()
         if not self._serving:
             self._close_socket()
 

@@ -21,6 +21,7 @@ import numpy as np
 from .errors import (
     BadShape,
     Divergence,
+    Interrupted,
     InvalidArgument,
     NonFinite,
     SolverFailure,
@@ -403,10 +404,23 @@ class Solver(ABC):
        model's JSON Schema as ``Capabilities.model_schema``
        (:mod:`railcosim.protocol.schema`); the conformance kit holds the two
        against each other. Optional: without it ``validate`` is UNSUPPORTED.
+    11. Call :meth:`check_interrupted` between microsteps, and in any other loop that
+       can run for more than a second (Newton iterations, assembly, a factorisation
+       done in pieces). When the server process is told to stop (SIGTERM, SIGINT) the
+       server calls :meth:`interrupt`, and your next check raises :class:`Interrupted`:
+       the op is answered INTERRUPTED (503) and the process exits, instead of ignoring
+       the signal until a step of minutes ends. The check is one attribute test (free in
+       a hot loop). Your state after the raise does not matter: the session ends with the
+       process. One compiled call that runs for minutes cannot be interrupted: split it
+       into calls of a fraction of a second and check between them.
     """
 
     #: Set by subclasses, or override the property.
     CAPABILITIES: ClassVar[Capabilities]
+
+    #: Set once by :meth:`interrupt`; a class default, so that it exists even for a subclass
+    #: whose ``__init__`` forgets to call this one's.
+    _interrupted: bool = False
 
     def __init__(self) -> None:
         self.time: float | None = None
@@ -422,6 +436,28 @@ class Solver(ABC):
     @property
     def capabilities(self) -> Capabilities:
         return self.CAPABILITIES
+
+    # ---- stopping the process (rule 11) ----------------------------------------
+
+    def interrupt(self) -> None:
+        """Make the next :meth:`check_interrupted` raise (the server calls it on SIGTERM,
+        SIGINT or :meth:`~railcosim.protocol.server.SolverServer.close`; safe from a signal
+        handler or another thread: it sets one attribute)."""
+        self._interrupted = True
+
+    @property
+    def interrupted(self) -> bool:
+        """True once the server process has been told to stop."""
+        return self._interrupted
+
+    def check_interrupted(self) -> None:
+        """Raise :class:`Interrupted` if the server process has been told to stop (rule 11):
+        call it between microsteps."""
+        if self._interrupted:
+            raise Interrupted(
+                "interrupted: the server was told to stop (signal) and exits after this reply",
+                t=self.time,
+            )
 
     # ---- public bookkeeping methods (called by the runtime) -------------------
 
@@ -516,6 +552,7 @@ class Solver(ABC):
             coupling = self._require_running("step")  # raises, naming what is missing
         now = self._check_step_args(t, H)
         self._check_inputs(coupling, inputs, t, H)
+        self.check_interrupted()
         wall0 = time.perf_counter()
         result = self._step_impl(now, float(H), inputs)
         wall = time.perf_counter() - wall0

@@ -2,16 +2,20 @@
 
 :func:`spawn_server` runs a serve command (anything built with
 :func:`railcosim.protocol.serve_cli.make_serve_command`) with ``--bind
-tcp://127.0.0.1:*`` and ``--ready-file``, waits until the endpoint is written
-and the server answers ``ping``, yields ``(endpoint, process)``, and kills and
-reaps the process on exit whatever happened. A server started with CURVE
-options needs ``security`` (a client hook, :class:`railcosim.protocol.security.CurveClient`)
+tcp://127.0.0.1:*``, ``--ready-file`` and ``--parent-pid`` (this process: the
+one a server with ``--exit-with-parent`` dies with), waits until the endpoint is written
+and the server answers ``ping``, yields ``(endpoint, process)``, and stops and
+reaps the process on exit whatever happened: SIGTERM first (a serve command
+stops at once on it, interrupting the op in progress, and closes its sockets),
+SIGKILL after :data:`STOP_GRACE` seconds. A server started with CURVE options
+needs ``security`` (a client hook, :class:`railcosim.protocol.security.CurveClient`)
 for that readiness ping.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import subprocess
 import tempfile
 import time
@@ -23,7 +27,10 @@ import zmq
 from .codec import decode_reply, encode_request
 from .transport import Heartbeat, SocketSecurity, make_dealer
 
-__all__ = ["ServerStartError", "ping_raw", "spawn_server"]
+__all__ = ["STOP_GRACE", "ServerStartError", "ping_raw", "spawn_server", "stop_process"]
+
+#: s a spawned server has to exit after SIGTERM before it is killed.
+STOP_GRACE = 3.0
 
 
 class ServerStartError(RuntimeError):
@@ -67,7 +74,9 @@ def spawn_server(
     log_file: str | Path | None = None,
     bind: str = "tcp://127.0.0.1:*",
 ) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
-    """Start ``argv + [--bind BIND, --ready-file F]``; yield (endpoint, Popen).
+    """Start ``argv + [--bind BIND, --ready-file F, --parent-pid PID]``; yield (endpoint,
+    Popen). ``PID`` is this process's: a server started with ``--exit-with-parent`` exits
+    when this process is gone, also when it goes before the server has finished starting.
 
     ``timeout`` bounds the start (import time included). The server's stderr
     goes to ``log_file`` (default: a temporary file), whose tail is in the
@@ -78,7 +87,8 @@ def spawn_server(
     with tempfile.TemporaryDirectory(prefix="railcosim-srv-") as tmp:
         ready = Path(tmp) / "endpoint"
         errlog = Path(log_file) if log_file is not None else Path(tmp) / "stderr.log"
-        cmd = [*argv, "--bind", bind, "--ready-file", str(ready)]
+        cmd = [*argv, "--bind", bind, "--ready-file", str(ready), "--parent-pid",
+               str(os.getpid())]
         with open(errlog, "wb") as err:
             proc = subprocess.Popen(
                 cmd,
@@ -92,9 +102,18 @@ def spawn_server(
             endpoint = _wait_ready(proc, ready, errlog, timeout, security)
             yield endpoint, proc
         finally:
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait(timeout=10)
+            stop_process(proc)
+
+
+def stop_process(proc: subprocess.Popen[bytes], grace: float = STOP_GRACE) -> None:
+    """SIGTERM, then SIGKILL if ``proc`` has not exited within ``grace`` s; reaped."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    proc.wait(timeout=10)
 
 
 def _wait_ready(

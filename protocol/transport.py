@@ -15,10 +15,18 @@ authenticator, :class:`railcosim.protocol.security.CurveClient` sets
 ``CURVE_SERVERKEY``/``CURVE_PUBLICKEY``/``CURVE_SECRETKEY``. A hook may also
 have a ``close()`` method, which :class:`~railcosim.protocol.server.SolverServer` calls
 after closing its socket. Nothing else in the package creates protocol sockets.
+
+The ROUTER does not set ZMQ_ROUTER_HANDOVER (PROTOCOL.md §2): with it, a peer
+that connects with the routing id of a connected master takes that master's
+connection over (the master sees its server vanish, the newcomer gets its
+replies). Without it the newcomer's messages wait, unread, until the first
+connection is gone; a master that reconnects keeps its session through the
+session token (§9), not through its routing id.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,6 +37,7 @@ import zmq
 __all__ = [
     "Heartbeat",
     "SocketSecurity",
+    "is_loopback",
     "make_dealer",
     "make_router",
     "recv_frames",
@@ -100,8 +109,9 @@ def make_router(
     sock.setsockopt(zmq.LINGER, 0)
     # A reply to a peer that is gone raises (and is logged) instead of vanishing silently.
     sock.setsockopt(zmq.ROUTER_MANDATORY, 1)
-    # A master reconnecting with the same routing id takes its session back.
-    sock.setsockopt(zmq.ROUTER_HANDOVER, 1)
+    # No handover: a second connection with a live connection's routing id must not take
+    # it over (module doc). Off is libzmq's default; said here so that no one turns it on.
+    sock.setsockopt(zmq.ROUTER_HANDOVER, 0)
     sock.setsockopt(zmq.MAXMSGSIZE, int(max_frame_bytes))
     heartbeat.apply(sock)
     if security is not None:
@@ -121,12 +131,15 @@ def make_dealer(
     heartbeat: Heartbeat,
     routing_id: bytes | None = None,
     security: SocketSecurity | None = None,
+    connect: bool = True,
 ) -> zmq.Socket:
     """A DEALER connected to ``endpoint`` with a stable routing id.
 
-    The id is chosen here (random) rather than by the server so that a
-    reconnect after a network hiccup keeps the same identity, hence the same
-    session on the server.
+    The id is chosen here (random, 14 bytes) rather than by the server, whose
+    own ids are a counter that anyone can guess. ``connect=False``: the caller
+    connects (``sock.connect(endpoint)``) once it has attached what must see
+    the connection from its first event, a socket monitor (the handshake on
+    loopback can be over before a monitor attached afterwards exists).
     """
     sock = context.socket(zmq.DEALER)
     sock.setsockopt(zmq.LINGER, 0)
@@ -134,12 +147,34 @@ def make_dealer(
     heartbeat.apply(sock)
     if security is not None:
         security(sock)
-    try:
-        sock.connect(endpoint)
-    except zmq.ZMQError:
-        sock.close(0)
-        raise
+    if connect:
+        try:
+            sock.connect(endpoint)
+        except zmq.ZMQError:
+            sock.close(0)
+            raise
     return sock
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether a bind address reaches this host only: ``ipc://``/``inproc://``, or TCP on
+    127.0.0.0/8, ``::1`` or ``localhost``. ``tcp://*:p``, ``0.0.0.0``, any other address
+    and any interface name (``tcp://eth0:p``, ``tcp://lo:p`` too: the name is not checked
+    against the host's interfaces) are not."""
+    scheme, sep, rest = endpoint.partition("://")
+    if not sep:
+        return False
+    if scheme in ("ipc", "inproc"):
+        return True
+    if scheme != "tcp":
+        return False
+    host = rest[1:].partition("]")[0] if rest.startswith("[") else rest.rpartition(":")[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 # pyzmq's Socket.send_multipart is Python: it type-checks every part, then calls the

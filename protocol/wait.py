@@ -26,6 +26,7 @@ import click
 
 from .client import SolverClient, Timeouts
 from .errors import ServerUnreachable, SetupError
+from .logsafe import printable
 from .security import client_security, client_security_options
 from .transport import SocketSecurity
 
@@ -126,8 +127,7 @@ def wait_command(
         raise click.ClickException(str(exc)) from exc
     for name, result in hellos.items():
         caps = result.get("capabilities") or {}
-        click.echo(
-            f"ready: {name} at {named[name]}: {caps.get('name', '?')} "
-            f"{caps.get('version', '?')}, state {result.get('state')}"
-        )
+        said = (printable(caps.get("name", "?")), printable(caps.get("version", "?")),
+                printable(result.get("state")))  # the server's words: one line each
+        click.echo(f"ready: {name} at {named[name]}: {said[0]} {said[1]}, state {said[2]}")
     click.echo(f"all {len(hellos)} server(s) ready after {time.monotonic() - t0:.1f} s")

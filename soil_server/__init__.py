@@ -6,7 +6,8 @@ One concept a file:
 parameters.py      configure ``model`` mapping -> frozen dataclasses (presets),
                    the sleepers and ballast from the upper's coupling interface
 schema.py          the ``model`` map's JSON Schema (``capabilities.model_schema``)
-mesh.py            structured box of 8-node hexahedra (element-size rule)
+mesh.py            structured box of 8-node hexahedra (element-size rule; its size
+                   in closed form, checked before anything is built)
 element.py         trilinear hexahedron stiffness (sum-factorised) and mass
 assembly.py        element-by-element K (reference), per-node-type tables, CSR
 kernels.py         numba kernels: matrix-free K*w, explicit update, CSR build

@@ -1,4 +1,7 @@
-"""``python -m railcosim.soil_server --bind tcp://*:5602``."""
+"""``python -m railcosim.soil_server --bind tcp://127.0.0.1:5602``
+
+Beyond loopback: CURVE keys, or --insecure.
+"""
 
 from .cli import serve_command
 

@@ -31,17 +31,34 @@ v_{n-1/2} and the next half step's velocity computed without committing it.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from railcosim.protocol.errors import Divergence
+from railcosim.protocol.errors import Divergence, InvalidArgument
 
 from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import explicit_microstep, gather_receivers, rigid_tentative, stencil_apply
-from .parameters import IntegratorParameters
+from .parameters import IntegratorParameters, Material
 from .system import SoilSystem
 
 __all__ = ["ExplicitIntegrator"]
+
+
+def _no_microstep(system: SoilSystem, why: str, *, damped: bool = False) -> InvalidArgument:
+    """The refusal of a model whose stable microstep is not a number: its material (or its
+    damping) is outside what double precision resolves on this mesh. Named at the key
+    that is: ``beta`` when the damping sets it, else whichever of E and rho lies further
+    from the medium soil's in orders of magnitude."""
+    mat = system.material
+    if damped:
+        field = "model.material.beta"
+    else:
+        field = ("model.material.E"
+                 if abs(math.log10(mat.E / Material.E)) >= abs(math.log10(mat.rho / Material.rho))
+                 else "model.material.rho")
+    return InvalidArgument(field, f"no explicit microstep for this soil: {why}; E = {mat.E!r} "
+                           f"Pa, rho = {mat.rho!r} kg/m^3, beta = {mat.beta!r} s")
 
 
 class ExplicitIntegrator(Integrator):
@@ -61,10 +78,16 @@ class ExplicitIntegrator(Integrator):
         self.lambda_gershgorin = system.lambda_max_gershgorin()
         extra = float(np.max(self.k_extra / system.rigid_mass)) if system.rigid.n else 0.0
         lam = self.lambda_power + extra
+        if not (math.isfinite(lam) and lam > 0.0):
+            raise _no_microstep(system, f"the highest eigenvalue of M^-1 K came out {lam!r}")
         omega = math.sqrt(lam)
         xi = 0.5 * self.beta * omega
         self.dt_critical = 2.0 / omega * (math.sqrt(1.0 + xi * xi) - xi)
         self._dt = params.safety * self.dt_critical
+        if not (math.isfinite(self._dt) and self._dt > 0.0):
+            raise _no_microstep(system, f"the stable microstep came out {self._dt!r} s "
+                                f"(damping ratio {xi:.3g} at omega_max {omega:.3g} rad/s, "
+                                f"safety {params.safety!r})", damped=xi > 1.0)
         self.vbound = params.max_velocity
         # State.
         self.w = np.zeros(mesh.shape)
@@ -120,7 +143,8 @@ class ExplicitIntegrator(Integrator):
             np.copyto(dst, src)
         self.count = count
 
-    def advance(self, t: float, H: float, forcing: Forcing) -> StepRecord:
+    def advance(self, t: float, H: float, forcing: Forcing,
+                check: Callable[[], None] | None = None) -> StepRecord:
         n = self.microsteps(H)
         dt = H / n
         A1, A2 = self._coefficients(dt)
@@ -134,6 +158,12 @@ class ExplicitIntegrator(Integrator):
         every = self.sample_every
         s = 0
         for j in range(n):
+            if check is not None:
+                try:
+                    check()
+                except Exception:
+                    self._rollback(count0)
+                    raise
             tau = t + j * dt
             forcing.rigid_force(tau, self._f)
             ok = explicit_microstep(

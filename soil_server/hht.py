@@ -20,12 +20,14 @@ frequency c_s / (n_per_wavelength h). Receivers are sampled at the microstep end
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from railcosim.protocol.errors import Divergence
+from railcosim.protocol.errors import Divergence, InvalidArgument
 
 from .integrator import Forcing, Integrator, StepRecord, copy_state
 from .kernels import csr_matvec
@@ -63,6 +65,10 @@ class HHTIntegrator(Integrator):
         f_ach = achievable_frequency(
             system.material, system.mesh.h, system.params.mesh.elements_per_wavelength
         )
+        if params.dt is None and not 0.0 < f_ach < math.inf:
+            raise InvalidArgument(
+                "model.integrator.dt", f"the default microstep 1 / (20 f) needs the mesh's "
+                f"achievable frequency f, which is {f_ach!r} Hz here; give the microstep")
         self._dt = params.dt if params.dt is not None else 1.0 / (20.0 * f_ach)
         self.vbound = params.max_velocity
         self.K = red.K
@@ -123,7 +129,8 @@ class HHTIntegrator(Integrator):
         self.v[...] = vt + g * dt * a_new
         self.a[...] = a_new
 
-    def advance(self, t: float, H: float, forcing: Forcing) -> StepRecord:
+    def advance(self, t: float, H: float, forcing: Forcing,
+                check: Callable[[], None] | None = None) -> StepRecord:
         n = self.microsteps(H)
         dt = H / n
         fac = self.factor(dt)
@@ -131,6 +138,12 @@ class HHTIntegrator(Integrator):
         saved = self.save()
         s = 0
         for j in range(n):
+            if check is not None:
+                try:
+                    check()
+                except Exception:
+                    self.restore(saved)
+                    raise
             tau = t + j * dt
             forcing.rigid_force(tau, self._f0)
             forcing.rigid_force(tau + dt, self._f1)

@@ -10,6 +10,7 @@ rigid surface at every microstep time it needs.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -75,8 +76,11 @@ class Integrator(ABC):
         """Back to rest (u = v = 0)."""
 
     @abstractmethod
-    def advance(self, t: float, H: float, forcing: Forcing) -> StepRecord:
-        """Advance from t to t + H; on divergence raise Divergence with the state unchanged."""
+    def advance(self, t: float, H: float, forcing: Forcing,
+                check: Callable[[], None] | None = None) -> StepRecord:
+        """Advance from t to t + H; on divergence raise Divergence with the state unchanged.
+        ``check`` is called before every microstep and may raise (a stop request): the
+        state is then put back as it was too."""
 
     @abstractmethod
     def ground_motion(self, t: float, forcing: Forcing | None) -> np.ndarray:

@@ -14,14 +14,17 @@ a, b, c in {0, 1}, in lexicographic order (a fastest).
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from railcosim.protocol.errors import InvalidArgument
 
 from .parameters import DEFAULT_ELEMENT_SIZE, Material, MeshParameters, TrackParameters
 
-__all__ = ["BoxMesh", "build_mesh", "element_size_for"]
+__all__ = ["SIZE_KEYS", "BoxMesh", "build_mesh", "element_size_for", "node_counts", "size_values"]
 
 
 @dataclass(frozen=True)
@@ -133,13 +136,26 @@ def element_size_for(
     material: Material, mesh: MeshParameters, track: TrackParameters
 ) -> tuple[float, float, float]:
     """Element size (hx, hy, hz) by the rule documented in :class:`MeshParameters`."""
-    if mesh.element_size is not None:
-        return mesh.element_size  # type: ignore[return-value]
-    if mesh.f_max is not None:
-        h = material.c_s / (mesh.elements_per_wavelength * mesh.f_max)
+    return _element_size(material, mesh.element_size, mesh.f_max, mesh.elements_per_wavelength,
+                         track.spacing)
+
+
+def _element_size(material: Material, size: tuple[float, ...] | None, f_max: float | None,
+                  n_per_wl: float, spacing: float) -> tuple[float, float, float]:
+    """:func:`element_size_for` from the values themselves (what :func:`node_counts` varies).
+    An ``f_max`` so high that no element is small enough gives h = 0 (a mesh of infinitely
+    many nodes, which the size check refuses), one so low that an element would span many
+    sleeper bays gives one bay."""
+    if size is not None:
+        return size  # type: ignore[return-value]
+    if f_max is not None:
+        h = material.c_s / (n_per_wl * f_max)
         # Round down so the sleeper spacing is a whole number of elements: sleeper centres
         # are then nodes and every footprint holds the same node pattern.
-        h = track.spacing / math.ceil(track.spacing / h - 1e-9)
+        bays = spacing / h - 1e-9 if h > 0.0 else math.inf
+        if not math.isfinite(bays):
+            return (0.0, 0.0, 0.0)
+        h = spacing / max(1, math.ceil(bays))
         return (h, h, h)
     return (DEFAULT_ELEMENT_SIZE,) * 3
 
@@ -154,6 +170,74 @@ def achievable_frequency(
 def _count(length: float, h: float) -> int:
     """Number of elements covering ``length`` with size ``h`` (rounded up, tolerant)."""
     return max(2, math.ceil(length / h - 1e-9))
+
+
+def _count_size(length: float, h: float) -> float:
+    """:func:`_count` as a float, infinite where the count is not a number (h = 0, a box
+    of 1e300 m): a size to compare, never a loop bound or an allocation."""
+    return max(2.0, _ceil(length / h - 1e-9 if h > 0.0 else math.inf))
+
+
+# ---- the size of a box before it is built ---------------------------------------------
+
+#: The keys :func:`node_counts` reads: the mesh's own and, as ``n_coupling``, ``spacing``
+#: and ``length_x``, the coupling zone's (its length and the footprints set the box's x).
+SIZE_KEYS = ("element_size", "f_max", "elements_per_wavelength", "margin_x", "half_width",
+             "depth", "x_symmetry", "grade_below", "grade_ratio", "grade_max", "n_coupling",
+             "spacing", "length_x")
+
+
+def size_values(mesh: MeshParameters, track: TrackParameters) -> dict[str, Any]:
+    """The values of :data:`SIZE_KEYS` in ``mesh`` and ``track``."""
+    own = {"n_coupling": track.n_coupling, "spacing": track.spacing,
+           "length_x": track.footprint.length_x}
+    return {k: own[k] if k in own else getattr(mesh, k) for k in SIZE_KEYS}
+
+
+def node_counts(material: Material, values: Mapping[str, Any]) -> tuple[float, float, float]:
+    """Nodes along x, y and z of the box :func:`build_mesh` builds from ``values``
+    (:func:`size_values`), in closed form: no grid, no list, nothing allocated, so that a
+    box too large is refused before anything is built. Floats, infinite where the count
+    overflows. Exact for a uniform box; with grading in depth, a lower bound of nz within
+    a few layers (the geometric series of :func:`graded_depths` summed, not stepped)."""
+    hx, hy, hz = _element_size(material, values["element_size"], values["f_max"],
+                               values["elements_per_wavelength"], values["spacing"])
+    half_zone = 0.5 * (values["n_coupling"] - 1) * values["spacing"]
+    n_hi = _count_size(half_zone + 0.5 * values["length_x"] + values["margin_x"], hx)
+    nx = n_hi + 1 if values["x_symmetry"] else 2 * n_hi + 1
+    ny = _count_size(values["half_width"], hy) + 1
+    below = values["grade_below"]
+    if below is None:
+        return nx, ny, _count_size(values["depth"], hz) + 1
+    ratio = 1.2 if values["grade_ratio"] is None else values["grade_ratio"]
+    h_max = values["grade_max"] if values["grade_max"] is not None else 4.0 * hz
+    return nx, ny, _graded_layers(hz, values["depth"], below, ratio, h_max) + 1
+
+
+def _graded_layers(hz: float, depth: float, below: float, ratio: float,
+                   h_max: float) -> float:
+    """A lower bound of the element layers of :func:`graded_depths` (within three): the
+    fine layers, then the graded ones hz r, hz r^2, ... up to h_max, then h_max each,
+    until the box's depth; all from sums of the series."""
+    layers = _count_size(depth, hz)
+    fine = _count_size(below, hz)
+    rest = (layers - fine) * hz
+    if not math.isfinite(layers) or rest <= 0.0 or h_max <= hz:
+        return layers if h_max <= hz or not math.isfinite(layers) else fine
+    log_r = math.log(ratio)
+    # Layers hz r^k below h_max (k = 1 .. n_geo) and what they sum to.
+    n_geo = max(0.0, _ceil(math.log(h_max / hz) / log_r) - 1.0)
+    geo = hz * ratio * math.expm1(n_geo * log_r) / (ratio - 1.0)
+    if geo >= rest:
+        graded = _ceil(math.log1p(rest * (ratio - 1.0) / (hz * ratio)) / log_r)
+    else:
+        graded = n_geo + _ceil((rest - geo) / h_max)
+    return fine + max(0.0, graded - 3.0)
+
+
+def _ceil(x: float) -> float:
+    """math.ceil as a float, infinite for an infinite x (math.ceil raises there)."""
+    return float(math.ceil(x)) if math.isfinite(x) else math.inf
 
 
 def build_mesh(material: Material, mesh: MeshParameters, track: TrackParameters) -> BoxMesh:
@@ -196,9 +280,16 @@ def graded_depths(hz: float, depth: float, below: float, ratio: float,
     n_fine = _count(below, hz)
     layers = [hz] * n_fine
     t = hz
-    while sum(layers) < total - 1e-9 * total:
+    goal = total - 1e-9 * total
+    # ``sum(layers) < goal`` decides each layer; a running sum differs from it by rounding
+    # only (at most len * eps * total), so ``sum`` is taken only where that could matter:
+    # the same layers as summing every time, in linear rather than quadratic time.
+    running = float(sum(layers))
+    while running < goal - 4.0 * len(layers) * sys.float_info.epsilon * total or sum(
+            layers) < goal:
         t = min(t * ratio, h_max)
         layers.append(t)
+        running += t
     rest = total - n_fine * hz
     coarse = np.asarray(layers[n_fine:])
     if coarse.size:

@@ -10,7 +10,7 @@ The configure ``model`` mapping of the soil server (SI units)::
      "ballast":    {"k", "d"},
      "receivers":  {"distances", "x", "sample_every"},
      "integrator": {"kind": "explicit" | "hht", "safety", "alpha", "dt",
-                    "linear_solver", "max_velocity"},
+                    "linear_solver", "max_velocity", "max_microsteps"},
      "snapshots":  {"every", "directory"}}
 
 Every key is optional (defaults beside each class: the paper's Table 2/3 values
@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from numbers import Real
@@ -54,6 +55,9 @@ if TYPE_CHECKING:
     from railcosim.protocol.solver import Interface
 
 __all__ = [
+    "MAX_COUPLING_POINTS",
+    "MAX_MICROSTEPS",
+    "MAX_RECEIVERS",
     "PRESETS",
     "BallastParameters",
     "Footprint",
@@ -66,6 +70,10 @@ __all__ = [
     "TrackParameters",
     "own_points",
 ]
+
+
+#: The smallest normal double: a quantity below it has lost its precision.
+_TINY = sys.float_info.min
 
 
 @dataclass(frozen=True)
@@ -98,6 +106,15 @@ class Material:
             raise InvalidArgument(
                 "model.material.beta", f"stiffness damping must be >= 0 s, got {self.beta!r}"
             )
+        # E and rho may each be in range while E / rho is not a number (1e300 / 1e-300):
+        # the element size rule and both microsteps divide by the wave speeds.
+        speeds = (self.mu / self.rho, (self.lam + 2.0 * self.mu) / self.rho)
+        if not all(math.isfinite(c2) and c2 >= _TINY for c2 in speeds):
+            field_ = "model.material.E" if _log_distance(self.E, Material.E) >= _log_distance(
+                self.rho, Material.rho) else "model.material.rho"
+            raise InvalidArgument(
+                field_, f"E = {self.E!r} Pa with rho = {self.rho!r} kg/m^3 gives a wave speed "
+                "sqrt(E / rho) outside double precision")
 
     @property
     def mu(self) -> float:
@@ -149,7 +166,8 @@ class MeshParameters:
     down so that the sleeper spacing is a whole number of elements; otherwise
     ``DEFAULT_ELEMENT_SIZE``. The defaults (x margin 6 m, half-width 24 m,
     depth 15 m, h = 0.3 m) read PPV out to 20 m with 4 m to the absorbing face.
-    ``memory_limit`` (bytes) caps the allocation; default 80 % of the free memory.
+    ``memory_limit`` (bytes) lowers the server's memory limit for this model (its
+    ``--memory-cap``, else 80 % of the available memory; it cannot raise it).
 
     Grading in depth (off by default): with ``grade_below`` = d (m), the element
     layers keep the thickness hz down to depth d, then each layer is
@@ -232,6 +250,11 @@ class Footprint:
         _positive("model.footprint.width_y", self.width_y)
 
 
+#: Most coupling points (rigid surfaces) a soil takes, the vehicle's own bound on its
+#: coupling sleepers: every point is a footprint searched on the mesh and a rigid DOF.
+MAX_COUPLING_POINTS = 100_000
+
+
 @dataclass(frozen=True)
 class TrackParameters:
     """Coupling-zone sleepers (paper Table 1): n_c = 81 at L_s = 0.6 m.
@@ -245,9 +268,10 @@ class TrackParameters:
 
     def __post_init__(self) -> None:
         if isinstance(self.n_coupling, bool) or not (
-                isinstance(self.n_coupling, int) and self.n_coupling >= 1):
+                isinstance(self.n_coupling, int) and 1 <= self.n_coupling <= MAX_COUPLING_POINTS):
             raise InvalidArgument(
-                "model.track.n_coupling", f"must be an integer >= 1, got {self.n_coupling!r}"
+                "model.track.n_coupling",
+                f"must be an integer in [1, {MAX_COUPLING_POINTS}], got {self.n_coupling!r}"
             )
         _positive("model.track.spacing", self.spacing)
 
@@ -275,6 +299,11 @@ class BallastParameters:
 DEFAULT_DISTANCES = tuple(round(1.2 * i, 10) for i in range(17))
 
 
+#: Most receiver distances: each step's samples are (microsteps, receivers, 3) floats, so
+#: with ``integrator.max_microsteps`` this bounds what one step returns (24 MB at most).
+MAX_RECEIVERS = 1000
+
+
 @dataclass(frozen=True)
 class ReceiverParameters:
     """Surface receivers at (x, d, 0) for each distance d from the track centre line,
@@ -293,6 +322,11 @@ class ReceiverParameters:
         if not isinstance(ds, tuple | list):
             raise InvalidArgument(
                 "model.receivers.distances", f"must be a list of distances (m), got {ds!r}")
+        if len(ds) > MAX_RECEIVERS:
+            raise InvalidArgument(
+                "model.receivers.distances",
+                f"takes at most {MAX_RECEIVERS} distances (every step returns every "
+                f"receiver's velocity at every sample), got {len(ds)}")
         for i, d in enumerate(ds):
             if not (_is_number(d) and math.isfinite(d) and d >= 0.0):
                 raise InvalidArgument(
@@ -309,6 +343,8 @@ class ReceiverParameters:
 
 
 INTEGRATOR_KINDS = ("explicit", "hht")
+#: The highest ``integrator.max_microsteps`` a model may set.
+MAX_MICROSTEPS = 1_000_000
 LINEAR_SOLVERS = ("auto", "pardiso", "superlu")
 
 
@@ -322,6 +358,13 @@ class IntegratorParameters:
     ``dt`` (default: 20 steps per period of the mesh's achievable frequency),
     effective matrix factorised once by ``linear_solver``. A velocity above
     ``max_velocity`` (m/s) anywhere is reported as a divergence.
+
+    ``max_microsteps``: the most microsteps one macro step may take; a step that would
+    need more is refused before it starts (INVALID_ARGUMENT naming ``H``: the count is
+    H / microstep, known from the request alone). The default, 1000, is a hundred times
+    what the paper's cases need (H = 1e-3 s: one to eight microsteps) and bounds a step
+    to about 1000 x 40 ns per DOF (40 s at a million DOF, explicit), so that no step
+    request can hold the server for hours.
     """
 
     kind: str = "explicit"
@@ -330,6 +373,7 @@ class IntegratorParameters:
     dt: float | None = None
     linear_solver: str = "auto"
     max_velocity: float = 100.0
+    max_microsteps: int = 1000
 
     def __post_init__(self) -> None:
         if self.kind not in INTEGRATOR_KINDS:
@@ -352,6 +396,11 @@ class IntegratorParameters:
                 f"must be one of {list(LINEAR_SOLVERS)}, got {self.linear_solver!r}",
             )
         _positive("model.integrator.max_velocity", self.max_velocity)
+        m = self.max_microsteps
+        if isinstance(m, bool) or not (isinstance(m, int) and 1 <= m <= MAX_MICROSTEPS):
+            raise InvalidArgument(
+                "model.integrator.max_microsteps",
+                f"must be an integer in [1, {MAX_MICROSTEPS}], got {m!r}")
 
 
 @dataclass(frozen=True)
@@ -492,6 +541,9 @@ def _interface_points(interface: Interface) -> tuple[int, float]:
         raise InvalidArgument(f"{path}.coordinates",
                               f"must be n >= 1 finite points (x, y, z) in m, got shape {c.shape}")
     n = int(c.shape[0])
+    if n > MAX_COUPLING_POINTS:
+        raise InvalidArgument(f"{path}.coordinates", f"{n} points, more than the "
+                              f"{MAX_COUPLING_POINTS} coupling points this soil takes")
     want = (np.arange(n) - (n - 1) / 2.0) * spacing
     off = np.abs(c - np.column_stack([want, np.zeros(n), np.zeros(n)])).max(axis=1)
     bad = np.nonzero(off > INTERFACE_TOLERANCE)[0]
@@ -536,6 +588,11 @@ def _interface_ballast(element: Mapping[str, Any], owns_ballast: bool) -> Ballas
 def _is_number(value: Any) -> bool:
     """A real number, not a boolean (True is an int in Python, never a number on the wire)."""
     return isinstance(value, Real) and not isinstance(value, bool | np.bool_)
+
+
+def _log_distance(value: float, default: float) -> float:
+    """How far ``value`` lies from ``default`` in orders of magnitude (both > 0)."""
+    return abs(math.log10(value) - math.log10(default))
 
 
 def _positive(name: str, value: float | None, *, allow_none: bool = False) -> None:

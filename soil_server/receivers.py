@@ -58,11 +58,12 @@ def build_receivers(mesh: BoxMesh, p: ReceiverParameters, x_mid: float) -> Recei
     pts = [(p.x, d) for d in p.distances] + [(x_mid, 0.0)]
     names = (*tuple(f"y={d:g}" for d in p.distances), "mid_sleeper")
     nodes, coords = [], []
+    xa, ya, za = mesh.axis(0), mesh.axis(1), mesh.axis(2)
     for x, y in pts:
         i = int(np.clip(round((x - mesh.origin[0]) / mesh.h[0]), 0, mesh.nx - 1))
         j = int(np.clip(round((y - mesh.origin[1]) / mesh.h[1]), 0, mesh.ny - 1))
         nodes.append(mesh.node(i, j, k))
-        coords.append([mesh.axis(0)[i], mesh.axis(1)[j], mesh.axis(2)[k]])
+        coords.append([xa[i], ya[j], za[k]])
     nodes_a = np.asarray(nodes, dtype=np.int64)
     coords = np.asarray(coords)
     dofs = nodes_a[:, None] + mesh.n_nodes * np.arange(3)[None, :]

@@ -63,6 +63,11 @@ def build_rigid_surfaces(
     k = mesh.nz - 1
     ptr = [0]
     nodes: list[int] = []
+    jj = np.nonzero(ya <= wy + tol)[0]
+    # Each footprint's nodes are looked for among the grid lines a search brackets (one
+    # element wider on each side than the footprint), not along the whole axis: the same
+    # test on the same lines, in O(n log nx) for n sleepers instead of O(n nx).
+    reach = b2 + tol + mesh.h[0]
     for r, x in enumerate(xs):
         if x - b2 < lo_limit - tol or x + b2 > x_hi + tol:
             raise InvalidArgument(
@@ -70,8 +75,8 @@ def build_rigid_surfaces(
                 f"footprint of coupling sleeper {r} spans x in [{x - b2:.6g}, {x + b2:.6g}] m, "
                 f"outside the mesh x in [{x_lo:.6g}, {x_hi:.6g}] m",
             )
-        ii = np.nonzero(np.abs(xa - x) <= b2 + tol)[0]
-        jj = np.nonzero(ya <= wy + tol)[0]
+        lo, hi = np.searchsorted(xa, (x - reach, x + reach))
+        ii = lo + np.nonzero(np.abs(xa[lo:hi] - x) <= b2 + tol)[0]
         if ii.size == 0 or jj.size == 0:
             raise InvalidArgument(
                 "model.footprint",

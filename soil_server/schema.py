@@ -6,10 +6,11 @@ Built with :mod:`railcosim.protocol.schema` from the defaults, units and ranges 
 same dotted path, which is what the conformance kit holds the two to. What depends on
 more than one value is the solver's alone, and said in the descriptions: the grading
 keys need ``mesh.grade_below`` (< ``mesh.depth``), the footprints and the receivers
-must fit the mesh (a receiver on a surface node), the mesh the memory; and with a
-coupling interface from the upper solver, ``ballast`` is the interface's and must not be
-given, while ``track.n_coupling`` and ``track.spacing``, given together, are the soil's
-own coupling points, which the master maps onto the interface's (X-T only).
+must fit the mesh (a receiver on a surface node), the mesh the memory (estimated from
+the box and the element sizes before anything is built, against the server's limit);
+and with a coupling interface from the upper solver, ``ballast`` is the interface's and
+must not be given, while ``track.n_coupling`` and ``track.spacing``, given together, are
+the soil's own coupling points, which the master maps onto the interface's (X-T only).
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ from .parameters import (
     BOUNDARY_KINDS,
     INTEGRATOR_KINDS,
     LINEAR_SOLVERS,
+    MAX_COUPLING_POINTS,
+    MAX_MICROSTEPS,
+    MAX_RECEIVERS,
     PRESETS,
     BallastParameters,
     Footprint,
@@ -82,8 +86,10 @@ def _mesh() -> dict[str, Any]:
         "depth": _positive("box depth, z in [-depth, 0]", "m", m.depth),
         "x_symmetry": boolean("quarter model: x = 0 a symmetry plane", default=m.x_symmetry),
         "boundary": string("far faces and bottom", enum=BOUNDARY_KINDS, default=m.boundary),
-        "memory_limit": _positive("cap on the integrator's memory; null: 80 % of the free "
-                                  "memory", "B", m.memory_limit, nullable=True),
+        "memory_limit": _positive("cap on the integrator's memory, below the server's own "
+                                  "(its --memory-cap, else 80 % of the available memory), "
+                                  "which it can only lower; null: the server's", "B",
+                                  m.memory_limit, nullable=True),
         "grade_below": _positive("depth below which the element layers grow; null: uniform; "
                                  "< depth", "m", m.grade_below, nullable=True),
         "grade_ratio": number("thickness ratio of successive graded layers; needs "
@@ -115,7 +121,8 @@ def _track() -> dict[str, Any]:
     return obj({
         "n_coupling": integer("coupling points (rigid surfaces), point i at x_i = "
                               "(i - (n - 1)/2) spacing: the coupling-zone sleepers"
-                              + _OWN_POINTS, default=t.n_coupling, minimum=1),
+                              + _OWN_POINTS, default=t.n_coupling, minimum=1,
+                              maximum=MAX_COUPLING_POINTS),
         "spacing": _positive("coupling point spacing" + _OWN_POINTS, "m", t.spacing),
     }, "the soil's coupling points, one rigid surface each: without a coupling interface "
        "the coupling-zone sleepers" + _OWN_POINTS)
@@ -135,7 +142,8 @@ def _receivers() -> dict[str, Any]:
         "distances": array(number("distance from the track centre line", unit="m",
                                   minimum=0.0),
                            "receiver line at (x, d, 0), each a surface node (a multiple of "
-                           "hy, <= mesh.half_width)", unit="m", default=list(r.distances)),
+                           "hy, <= mesh.half_width)", unit="m", default=list(r.distances),
+                           max_items=MAX_RECEIVERS),
         "x": number("x of the receiver line, a surface node (a multiple of hx)", unit="m",
                     default=r.x),
         "sample_every": integer("microsteps between receiver samples",
@@ -158,6 +166,10 @@ def _integrator() -> dict[str, Any]:
                                 default=i.linear_solver),
         "max_velocity": _positive("a velocity above it anywhere is a divergence", "m/s",
                                   i.max_velocity),
+        "max_microsteps": integer("most microsteps one macro step may take; a step that "
+                                  "would need more is refused before it starts "
+                                  "(INVALID_ARGUMENT naming H)", default=i.max_microsteps,
+                                  minimum=1, maximum=MAX_MICROSTEPS),
     }, "time integration")
 
 

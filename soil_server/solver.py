@@ -27,11 +27,23 @@ points built, the rigid surfaces' centres (x_i, 0, 0), as the reply's ``interfac
 (kind "rigid_surface"; in X-X with the ballast copy as its element). ``validate``
 checks a model as configure does, its geometry included (mesh, memory, footprints,
 receivers on surface nodes), and assembles nothing.
+
+Resources are bounded before they are taken: the box's node count and memory are
+estimated in closed form from the parameters and refused (naming the key that makes
+the box large, the estimate against the limit) before any grid exists; the limit is
+the server's ``memory_cap`` (``railcosim serve soil --memory-cap``) or 80 % of the
+available memory, which a model's ``mesh.memory_limit`` can only lower. A step is
+refused before it starts (:func:`check_step`, INVALID_ARGUMENT naming ``H``) when it
+would need more than ``integrator.max_microsteps`` microsteps, ends past the largest
+double or does not move the time; between microsteps the integrators check the
+server's stop request (``Solver.check_interrupted``).
 """
 
 from __future__ import annotations
 
 import logging
+import math
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -59,7 +71,7 @@ from .schema import MODEL_SCHEMA
 from .snapshots import SurfaceSnapshots
 from .system import SoilGeometry, SoilSystem, build_geometry
 
-__all__ = ["INTEGRATORS", "SoilSolver"]
+__all__ = ["INTEGRATORS", "SoilSolver", "check_step"]
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +94,7 @@ CONFORMANCE_MODEL: dict[str, Any] = {
     "ballast": {"k": 25.5e6, "d": 40e3},
     "receivers": {"distances": [0.0, 1.2, 2.4], "x": 0.0, "sample_every": 1},
     "integrator": {"kind": "explicit", "safety": 0.9, "alpha": -0.05, "dt": None,
-                   "linear_solver": "auto", "max_velocity": 100.0},
+                   "linear_solver": "auto", "max_velocity": 100.0, "max_microsteps": 1000},
     "snapshots": {"every": 0, "directory": "soil_snapshots"},
 }
 
@@ -145,12 +157,41 @@ def _declared(params: SoilParameters, positions: np.ndarray, ctype: str | None) 
                      "rigid_surface", params.track.spacing, element)
 
 
-def _geometry(params: SoilParameters) -> SoilGeometry:
-    """Mesh, footprints and receivers, every receiver on a surface node (the check that
-    configure and validate share)."""
-    geometry = build_geometry(params)
+def _geometry(params: SoilParameters, memory_cap: float | None,
+              interface_points: bool) -> SoilGeometry:
+    """Size and memory, mesh, footprints and receivers, every receiver on a surface node
+    (the check that configure and validate share)."""
+    geometry = build_geometry(params, memory_cap=memory_cap, interface_points=interface_points)
     check_on_nodes(geometry.receivers, params.receivers, geometry.mesh)
     return geometry
+
+
+def _interface_points(model: Mapping[str, Any], coupling: CouplingSpec | None) -> bool:
+    """True when the coupling points are the upper's interface's, not the model's own."""
+    return (coupling is not None and coupling.interface is not None
+            and not own_points(model, coupling.interface))
+
+
+def check_step(integrator: Integrator, t: float, H: float, max_microsteps: int) -> None:
+    """Refuse, before anything is computed, a step from ``t`` of ``H`` this soil cannot take
+    as asked (INVALID_ARGUMENT naming ``H``: each reason is known from the request and
+    the configured model alone, so the master may ask again with another H): a step whose
+    end overflows or does not move the time, a subnormal H, and one that would need more
+    than ``max_microsteps`` microsteps (``model.integrator.max_microsteps``), which would
+    hold the server, and the receiver buffers, in proportion to H."""
+    if not math.isfinite(t + H):
+        raise InvalidArgument("H", f"the step ends at t + H = {t!r} + {H!r} s, past the "
+                              "largest double")
+    if abs(H) < sys.float_info.min or t + H == t:
+        raise InvalidArgument("H", f"{H!r} s is below the time resolution at t = {t!r} s "
+                              "(subnormal, or t + H == t)")
+    dt = integrator.dt
+    if not H / dt * (1.0 - 1e-12) <= max_microsteps:  # what Integrator.microsteps counts
+        raise InvalidArgument(
+            "H", f"a macro step of {H!r} s needs {H / dt:.6g} {integrator.kind} microsteps of "
+            f"{dt:.6g} s, more than model.integrator.max_microsteps = {max_microsteps}; take "
+            "shorter macro steps (or raise the limit)",
+            microsteps=H / dt, max_microsteps=max_microsteps, microstep=dt)
 
 
 def _outputs(n: int, n_receivers: int, ctype: str | None) -> dict[str, OutputInfo]:
@@ -231,8 +272,14 @@ class SoilSolver(Solver):
         model_schema=MODEL_SCHEMA,
     )
 
-    def __init__(self) -> None:
+    def __init__(self, memory_cap: float | None = None) -> None:
+        """``memory_cap`` (bytes): the most memory any model may take on this server
+        (``railcosim serve soil --memory-cap``); None: 80 % of the memory available at
+        each configure or validate. A model's ``mesh.memory_limit`` can only lower it."""
         super().__init__()
+        if memory_cap is not None and not (math.isfinite(memory_cap) and memory_cap > 0):
+            raise ValueError(f"memory_cap must be a number of bytes > 0, got {memory_cap!r}")
+        self.memory_cap = memory_cap
         self.params: SoilParameters | None = None
         self.system: SoilSystem | None = None
         self.integrator: Integrator | None = None
@@ -246,7 +293,7 @@ class SoilSolver(Solver):
         params = _parse(model, coupling)
         # Drop the previous session's buffers before allocating the new ones.
         self.system = self.integrator = self.snapshots = None
-        geometry = _geometry(params)
+        geometry = _geometry(params, self.memory_cap, _interface_points(model, coupling))
         system = SoilSystem(params, geometry)
         n = system.rigid.n
         ctype = coupling.type
@@ -287,7 +334,7 @@ class SoilSolver(Solver):
         is configure's but what needs the assembled system (rigid-surface masses,
         microstep and stability bounds, threads); ``dofs`` is the DOF count."""
         params = _parse(model, coupling)
-        geometry = _geometry(params)
+        geometry = _geometry(params, self.memory_cap, _interface_points(model, coupling))
         ctype = None if coupling is None else coupling.type
         n = geometry.rigid.n
         return ConfigureResult(
@@ -321,13 +368,14 @@ class SoilSolver(Solver):
 
     def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
         system, integ, params = self._running()
+        check_step(integ, t, H, params.integrator.max_microsteps)
         if self._type == "x-x":
             sig = inputs["sleeper_motion"]
             forcing: Any = _SleeperMotionInput(sig, params.ballast.k, params.ballast.d)
         else:
             sig = inputs["ballast_force"]
             forcing = _BallastForceInput(sig)
-        record = integ.advance(t, H, forcing)
+        record = integ.advance(t, H, forcing, self.check_interrupted)
         t_end = t + H
         gm = integ.ground_motion(t_end, forcing)
         outputs = {

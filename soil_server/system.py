@@ -32,12 +32,13 @@ from railcosim.protocol.errors import InvalidArgument
 from .assembly import TypeTables, axis_types, expand, level_index, mesh_tables, stiffness_csr
 from .boundary import Faces
 from .kernels import stencil_apply
-from .mesh import BoxMesh, build_mesh
-from .parameters import SoilParameters
+from .mesh import BoxMesh, build_mesh, node_counts, size_values
+from .parameters import MeshParameters, SoilParameters, TrackParameters
 from .receivers import Receivers, build_receivers
 from .rigid_surface import RigidSurfaces, build_rigid_surfaces
 
-__all__ = ["ReducedMatrices", "SoilGeometry", "SoilSystem", "build_geometry", "memory_estimate"]
+__all__ = ["ReducedMatrices", "SoilGeometry", "SoilSystem", "build_geometry", "memory_estimate",
+           "memory_for_dofs", "memory_limit"]
 
 #: Explicit integrator: w, v, K*w, their rollback copies, power-iteration scratch (float64).
 EXPLICIT_BYTES_PER_DOF = 8 * 10
@@ -59,17 +60,43 @@ def _available_memory() -> float:
 
 
 def memory_estimate(mesh: BoxMesh, kind: str) -> float:
-    """Bytes the integrator ``kind`` will hold for ``mesh`` (estimated before allocation).
+    """Bytes the integrator ``kind`` will hold for ``mesh`` (estimated before allocation)."""
+    return memory_for_dofs(float(mesh.n_dofs), kind)
+
+
+def memory_for_dofs(n: float, kind: str) -> float:
+    """Bytes the integrator ``kind`` will hold for ``n`` DOF (a float: infinite for a box
+    whose size overflows, which is then simply too large).
 
     HHT's sparse factor of a 3D grid (nested dissection) grows like N^(4/3): its
     size is estimated as 33 * N^(4/3) non-zeros of 12 bytes (N the DOF count),
     calibrated on PARDISO's factors of this model: 9.2e6 non-zeros at 13.7k DOF,
-    6.9e7 at 54k DOF (iparm(18); 30.1 and 32.9 N^(4/3)).
+    6.9e7 at 54k DOF (iparm(18); 30.1 and 32.9 N^(4/3)). Measured peaks of a
+    configure and a first step (resident-set growth): explicit 55 and 52 B/DOF at 140k
+    and 1.06M DOF against 80 estimated; HHT with SuperLU 17.8 kB/DOF at 140k DOF against
+    22.5 kB/DOF estimated.
     """
-    n = float(mesh.n_dofs)
     if kind == "explicit":
         return EXPLICIT_BYTES_PER_DOF * n
-    return HHT_BYTES_PER_DOF * n + 12.0 * 33.0 * n ** (4.0 / 3.0)
+    try:
+        factor = n ** (4.0 / 3.0)
+    except OverflowError:  # float ** raises where * gives infinity
+        factor = math.inf
+    return HHT_BYTES_PER_DOF * n + 12.0 * 33.0 * factor
+
+
+def memory_limit(model_limit: float | None, server_cap: float | None) -> tuple[float, str]:
+    """The bytes a model may take and what sets them: the server's cap (``railcosim serve
+    soil --memory-cap``) or, without one, 80 % of the memory available now, lowered by the
+    model's ``mesh.memory_limit`` when that is smaller. A peer's model can only lower the
+    limit: it cannot push the server beyond its cap or into the host's last 20 %."""
+    if server_cap is not None:
+        limit = (float(server_cap), "the server's memory cap")
+    else:
+        limit = (0.8 * _available_memory(), "80 % of the available memory")
+    if model_limit is not None and model_limit < limit[0]:
+        limit = (float(model_limit), "model.mesh.memory_limit")
+    return limit
 
 
 @dataclass(frozen=True)
@@ -106,27 +133,106 @@ class SoilGeometry:
         }
 
 
-def build_geometry(params: SoilParameters) -> SoilGeometry:
-    """Mesh, memory check, faces, rigid surfaces and receivers of ``params``, in that order:
-    a mesh too large for the memory is refused before anything is built on it."""
+def build_geometry(params: SoilParameters, *, memory_cap: float | None = None,
+                   interface_points: bool = False) -> SoilGeometry:
+    """Size check, mesh, memory check, faces, rigid surfaces and receivers of ``params``, in
+    that order. The box's node counts and memory are estimated from the parameters alone
+    first (:func:`~railcosim.soil_server.mesh.node_counts`), so that a box too large is
+    refused before anything is allocated, however large; the mesh built is then checked
+    again with its exact counts (the estimate of a graded box is a lower bound).
+    ``memory_cap``: the server's cap (:func:`memory_limit`); ``interface_points``: the
+    coupling points are the upper solver's interface's (not ``model.track``), which a
+    refusal then names."""
+    kind = params.integrator.kind
+    limit = memory_limit(params.mesh.memory_limit, memory_cap)
+    values = size_values(params.mesh, params.track)
+    counts = node_counts(params.material, values)
+    estimate = memory_for_dofs(3.0 * counts[0] * counts[1] * counts[2], kind)
+    if not estimate <= limit[0]:
+        raise _too_large(params, values, counts, estimate, limit, interface_points)
     mesh = build_mesh(params.material, params.mesh, params.track)
-    memory_bytes = memory_estimate(mesh, params.integrator.kind)
-    limit = params.mesh.memory_limit or 0.8 * _available_memory()
-    if memory_bytes > limit:
-        raise InvalidArgument(
-            "model.mesh",
-            f"a mesh of {mesh.n_dofs} DOF ({mesh.n[0]} x {mesh.n[1]} x "
-            f"{mesh.n[2]} nodes) needs about {memory_bytes / 2**30:.3g} GiB for the "
-            f"{params.integrator.kind} integrator, over the limit of {limit / 2**30:.3g} GiB; "
-            "coarsen the element size or shrink the box",
-            estimate_bytes=memory_bytes,
-            limit_bytes=limit,
-        )
+    memory_bytes = memory_estimate(mesh, kind)
+    if memory_bytes > limit[0]:
+        raise _too_large(params, values, tuple(float(v) for v in mesh.n), memory_bytes, limit,
+                         interface_points)
     faces = Faces.from_mesh_parameters(params.mesh)
     rigid = build_rigid_surfaces(mesh, params.track, params.mesh)
     x_mid = float(rigid.positions[(rigid.n - 1) // 2])
     receivers = build_receivers(mesh, params.receivers, x_mid)
     return SoilGeometry(mesh, memory_bytes, faces, rigid, receivers)
+
+
+#: Where a refusal of the box's size points, per key of :data:`SIZE_KEYS`, in the order
+#: ties are broken (the element size first: the usual knob).
+_SIZE_FIELDS = {
+    "element_size": "model.mesh.element_size",
+    "elements_per_wavelength": "model.mesh.elements_per_wavelength",
+    "f_max": "model.mesh.f_max",
+    "depth": "model.mesh.depth",
+    "half_width": "model.mesh.half_width",
+    "margin_x": "model.mesh.margin_x",
+    "grade_below": "model.mesh.grade_below",
+    "grade_ratio": "model.mesh.grade_ratio",
+    "grade_max": "model.mesh.grade_max",
+    "n_coupling": "model.track.n_coupling",
+    "spacing": "model.track.spacing",
+    "length_x": "model.footprint.length_x",
+}
+#: The same, for the coupling points when the upper solver's interface gives them.
+_INTERFACE_FIELDS = {"n_coupling": "coupling.interface.coordinates",
+                     "spacing": "coupling.interface.spacing"}
+
+
+def _culprit(params: SoilParameters, values: dict[str, object], limit: float,
+             interface_points: bool) -> str:
+    """The key that makes the box too large, among those set away from their default:
+    the one whose default alone would make the box fit and change it least (an element
+    size of 0.0005 m, a depth of 1e300 m; of f_max = 25 Hz and elements_per_wavelength =
+    1e300 the latter), else, when no key alone would, the one whose default would shrink
+    it most; ``model.mesh.memory_limit`` when no default would shrink it and the model set
+    that limit, else ``model.mesh.element_size``."""
+    defaults = size_values(MeshParameters(), TrackParameters())
+    kind = params.integrator.kind
+    fits, shrinks = [], []
+    for key in _SIZE_FIELDS:
+        if values[key] == defaults[key]:
+            continue
+        other = dict(values, **{key: defaults[key]})
+        if key == "grade_below":  # uniform again: the grading keys go with it
+            other.update(grade_ratio=None, grade_max=None)
+        dofs = 3.0 * math.prod(node_counts(params.material, other))
+        (fits if memory_for_dofs(dofs, kind) <= limit else shrinks).append((dofs, key))
+    if fits:  # the largest box that fits: max() keeps the first key of a tie
+        best: str | None = max(fits, key=lambda c: c[0])[1]
+    else:
+        now = 3.0 * math.prod(node_counts(params.material, values))
+        best = min(((d, k) for d, k in shrinks if d < now), default=(0.0, None),
+                   key=lambda c: c[0])[1]
+    if best is None:
+        return ("model.mesh.memory_limit" if params.mesh.memory_limit is not None
+                else "model.mesh.element_size")
+    if interface_points and best in _INTERFACE_FIELDS:
+        return _INTERFACE_FIELDS[best]
+    return _SIZE_FIELDS[best]
+
+
+def _too_large(params: SoilParameters, values: dict[str, object],
+               counts: tuple[float, ...], estimate: float, limit: tuple[float, str],
+               interface_points: bool) -> InvalidArgument:
+    """The refusal of a box over the memory limit, naming the key that makes it so and the
+    estimate against the limit."""
+    dofs = 3.0 * math.prod(counts)
+    nodes = " x ".join(f"{c:.6g}" for c in counts)
+    return InvalidArgument(
+        _culprit(params, values, limit[0], interface_points),
+        f"a mesh of {dofs:.6g} DOF ({nodes} nodes) needs about {estimate / 2**30:.3g} GiB "
+        f"for the {params.integrator.kind} integrator, over the limit of "
+        f"{limit[0] / 2**30:.3g} GiB ({limit[1]}); coarsen the element size or shrink the box",
+        estimate_bytes=estimate,
+        limit_bytes=limit[0],
+        limit_source=limit[1],
+        dofs=dofs,
+    )
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ Everything per microstep runs in one compiled call per macro step
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -70,6 +71,8 @@ class Status:
     OFF_RAIL = 3  # the contact point left the rail
     NOT_SPD = 4  # effective matrix not positive definite (non-physical parameters)
     NON_FINITE = 5
+    BUDGET = 6  # max_microsteps tried, accepted and rejected, before reaching t + H
+    PAUSED = -1  # not a result: the kernel hands back between two microsteps
 
 
 STATUS_MESSAGES = {
@@ -78,12 +81,19 @@ STATUS_MESSAGES = {
     Status.OFF_RAIL: "the wheel left the rail",
     Status.NOT_SPD: "effective matrix is not positive definite",
     Status.NON_FINITE: "state became non-finite",
+    Status.BUDGET: "the step needs more microsteps than integrator.max_microsteps",
 }
 
 # indices into the float parameter vector fpar
 F_X0, F_SPEED, F_T0, F_XSTART, F_XEND, F_LE, F_KHZ, F_LOAD, F_KB, F_DB, F_TOL, F_NTOL = range(12)
 # indices into the integer parameter vector ipar
-I_NEL, I_MODE, I_MAXH, I_MINH, I_ADAPT, I_NMAX, I_WHEEL = range(7)
+I_NEL, I_MODE, I_MAXH, I_MINH, I_ADAPT, I_NMAX, I_WHEEL, I_BUDGET = range(8)
+# indices into the loop vector that carries a macro step across paused calls
+R_P, R_TRIALS, R_STARTED = range(3)
+#: A macro step pauses after about this many DOF x tried microsteps (~0.1 s), so that a
+#: stop request is seen between them: 4,000 microsteps of the paper's 500-DOF track (a
+#: whole step but the longest), two of a million-DOF one.
+PAUSE_WORK = 1 << 21
 # indices into the statistics vector
 (S_MICRO, S_ITER, S_REJ, S_LOST, S_HMIN, S_HMAX, S_FORCE, S_DELTA, S_XC, S_TFAIL,
  S_ERRMAX) = range(11)
@@ -294,40 +304,95 @@ def _refined_level(err, level, finest):
 
 
 @numba.njit(cache=True)
+def _count_accepted(stats, h, err, force):
+    """An accepted microstep of size h in the step statistics."""
+    stats[S_MICRO] += 1
+    stats[S_HMIN] = min(stats[S_HMIN], h)
+    stats[S_HMAX] = max(stats[S_HMAX], h)
+    stats[S_ERRMAX] = max(stats[S_ERRMAX], err)
+    if force == 0.0:
+        stats[S_LOST] = 1.0
+
+
+@numba.njit(cache=True)
+def _begin(t_n, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs, coupling_dofs,
+           gcoef, prof_x, prof_c, fpar, ipar, work, stats, loop, out):
+    """The start of a macro step: statistics cleared, the acceleration from the equation of
+    motion with the step's inputs, the starting level within [min_halvings, max_halvings]."""
+    stats[:] = 0.0
+    stats[S_HMIN] = math.inf
+    out[:] = 0.0
+    loop[:] = 0
+    loop[R_STARTED] = 1
+    equilibrium_acceleration(t_n, t_n, q, v, a, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs,
+                             coupling_dofs, gcoef, prof_x, prof_c, fpar, ipar, work)
+    level = level_io[0]
+    if ipar[I_ADAPT] == 0 or level < ipar[I_MINH]:
+        level = ipar[I_MINH]
+    level_io[0] = min(level, ipar[I_MAXH])
+
+
+@numba.njit(cache=True)
+def _settle(swapped, q, v, a, q1, v1, a1):
+    """Put the state reached (q, v, a) back in the caller's arrays, which are q1, v1, a1
+    after an odd number of accepted microsteps (``swapped``)."""
+    if swapped:
+        q1[:] = q
+        v1[:] = v
+        a1[:] = a
+
+
+@numba.njit(cache=True)
 def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs,
                coupling_dofs, err_weight, gcoef, prof_x, prof_c, fpar, ipar, lfac, lfac_h,
-               work, stats):
+               work, stats, loop, out, pause_after):
     """Advance (q, v, a) in place from t_n to exactly t_n + H; see the module docstring.
 
     ``level_io[0]``: the microstep level to start from, updated to the level
     at the end. ``gcoef`` (k+1, n_c, 2): monomial coefficients of the ground
     motion in s = t - t_n. ``stats`` (N_STATS,) receives the step statistics.
     On a failure the return value is a Status code and (q, v, a) are
-    partially advanced: the caller keeps its own copy (the solver does).
+    partially advanced: the caller keeps its own copy (the solver does). At most
+    ``ipar[I_BUDGET]`` microsteps are tried (accepted and rejected): the step then
+    fails with BUDGET, ``stats[S_TFAIL]`` the time it had reached.
+
+    A step is taken in calls of at most ``pause_after`` tried microsteps, so that the
+    caller can look up between them (a stop request): a call that has tried that many
+    returns PAUSED with (q, v, a) the state reached and ``loop`` (R_*), ``level_io``,
+    ``stats`` and ``out`` what the next call, with the same arrays, goes on from. The
+    microsteps are those of one call: nothing is recomputed, the state only copied back.
+    ``loop[R_STARTED] = 0`` starts a step.
     """
     M = ipar[I_MAXH]
     mmin = ipar[I_MINH]
     adaptive = ipar[I_ADAPT] != 0
     n_end = np.int64(1) << M
-    stats[:] = 0.0
-    stats[S_HMIN] = math.inf
     nvec = np.empty(4)
     dofs = np.empty(5, dtype=np.int64)
-    out = np.zeros(5)
     # the trial state; accepted steps swap it with the current one instead of copying
     q1 = work[6]
     v1 = work[7]
     a1 = work[1]  # free during the trial (equilibrium_acceleration is done by then)
     swapped = False
-    equilibrium_acceleration(t_n, t_n, q, v, a, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs,
-                             coupling_dofs, gcoef, prof_x, prof_c, fpar, ipar, work)
+    if loop[R_STARTED] == 0:
+        _begin(t_n, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs, coupling_dofs,
+               gcoef, prof_x, prof_c, fpar, ipar, work, stats, loop, out)
     level = level_io[0]
-    if not adaptive or level < mmin:
-        level = mmin
-    if level > M:
-        level = M
-    p = np.int64(0)
+    p = loop[R_P]
+    budget = ipar[I_BUDGET]
+    trials = loop[R_TRIALS]
+    pause = trials + pause_after
     while p < n_end:
+        if trials >= budget:
+            stats[S_TFAIL] = t_n + H * (p / n_end)
+            return 6  # Status.BUDGET
+        if trials >= pause:
+            _settle(swapped, q, v, a, q1, v1, a1)
+            loop[R_P] = p
+            loop[R_TRIALS] = trials
+            level_io[0] = level
+            return -1  # Status.PAUSED
+        trials += 1
         inc = np.int64(1) << (M - level)
         h = H / (1 << level)
         # the last microstep lands on t + H exactly
@@ -361,18 +426,10 @@ def macro_step(t_n, H, q, v, a, level_io, Mb, Cb, Kb, Mfac, f_gravity, rail_dofs
         a, a1 = a1, a
         swapped = not swapped
         p += inc
-        stats[S_MICRO] += 1
-        stats[S_HMIN] = min(stats[S_HMIN], h)
-        stats[S_HMAX] = max(stats[S_HMAX], h)
-        stats[S_ERRMAX] = max(stats[S_ERRMAX], err)
-        if out[0] == 0.0:
-            stats[S_LOST] = 1.0
+        _count_accepted(stats, h, err, out[0])
         if adaptive and err < 1.0 / 16.0 and level > mmin and p % (2 * inc) == 0:
             level -= 1
-    if swapped:  # the result must end in the caller's arrays, now q1, v1, a1
-        q1[:] = q
-        v1[:] = v
-        a1[:] = a
+    _settle(swapped, q, v, a, q1, v1, a1)  # the result must end in the caller's arrays
     stats[S_FORCE] = out[0]
     stats[S_DELTA] = out[1]
     stats[S_XC] = out[2]
@@ -398,6 +455,9 @@ class Newmark:
         self.level = np.zeros(1, dtype=np.int64)
         self.stats = np.zeros(N_STATS)
         self._rigid = np.zeros((1, n_coupling, 2))
+        self._loop = np.zeros(3, dtype=np.int64)
+        self._out = np.zeros(5)
+        self._pause = max(1, PAUSE_WORK // n)
 
     @property
     def q(self) -> np.ndarray:
@@ -425,18 +485,32 @@ class Newmark:
         self._rows[:] = rows
         self.level[0] = level
 
-    def advance(self, t: float, H: float, gcoef: np.ndarray | None = None
-                ) -> tuple[int, np.ndarray]:
+    def advance(self, t: float, H: float, gcoef: np.ndarray | None = None,
+                check: Callable[[], None] | None = None) -> tuple[int, np.ndarray]:
+        """``check``: called between the kernel's calls (:data:`PAUSE_WORK`), may raise (a
+        stop request); the state is then left as it was, like on a failure."""
         d = self.data
         g = self._rigid if gcoef is None else np.ascontiguousarray(gcoef, dtype=np.float64)
         trial = self._trial
         trial[:] = self._rows
         level = self.level.copy()
-        code = macro_step(  # float(): one compiled signature, whatever the caller passes
-            float(t), float(H), trial[0], trial[1], trial[2], level, d.Mb, d.Cb, d.Kb, d.Mfac,
-            d.f_gravity, d.rail_dofs, d.coupling_dofs, d.err_weight, g, d.prof_x, d.prof_c,
-            d.fpar, d.ipar, d.lfac, d.lfac_h, d.work, self.stats,
-        )
+        loop = self._loop
+        loop[:] = 0
+        try:
+            while True:
+                code = macro_step(  # float(): one compiled signature, whatever is passed
+                    float(t), float(H), trial[0], trial[1], trial[2], level, d.Mb, d.Cb,
+                    d.Kb, d.Mfac, d.f_gravity, d.rail_dofs, d.coupling_dofs, d.err_weight, g,
+                    d.prof_x, d.prof_c, d.fpar, d.ipar, d.lfac, d.lfac_h, d.work, self.stats,
+                    loop, self._out, self._pause,
+                )
+                if code != Status.PAUSED:
+                    break
+                if check is not None:
+                    check()
+        except ArithmeticError:
+            d.lfac_h[:] = 0.0  # a factor may be half written: refactor every level next time
+            raise
         if code == Status.OK:
             self._rows, self._trial = trial, self._rows
             self.level[0] = level[0]

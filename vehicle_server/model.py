@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from railcosim.protocol.errors import SolverFailure
 
 from .banded import KD, band_cholesky, to_rows
 from .contact import contact_vector, hertz_force
@@ -54,6 +55,7 @@ from .integrator import (
     F_XEND,
     F_XSTART,
     I_ADAPT,
+    I_BUDGET,
     I_MAXH,
     I_MINH,
     I_MODE,
@@ -159,8 +161,10 @@ class VehicleModel:
         dm = tr.dofs
         Mb, Cb, Kb = (to_rows(A) for A in (tr.M, tr.C, tr.K))
         Mfac = np.zeros((dm.n_dof, KD + 1))
-        if not band_cholesky(Mb, Mfac):  # masses > 0 are checked: this is a bug guard
-            raise RuntimeError("mass matrix is not positive definite")
+        if not band_cholesky(Mb, Mfac):  # masses > 0 are checked: only rounding gets here
+            raise SolverFailure(
+                "the mass matrix is not positive definite in double precision: the rail, "
+                "sleeper and wheel masses span too many orders of magnitude")
         w = np.ones(dm.n_dof)
         w[dm.rail_theta] = dm.element_length
         fpar = np.zeros(12)
@@ -176,7 +180,7 @@ class VehicleModel:
         fpar[F_DB] = p.ballast.d
         fpar[F_TOL] = p.integrator.tolerance
         fpar[F_NTOL] = p.integrator.newton_tolerance
-        ipar = np.zeros(7, dtype=np.int64)
+        ipar = np.zeros(8, dtype=np.int64)
         ipar[I_NEL] = dm.n_elements
         ipar[I_MODE] = MODE_HERTZ if p.contact.model == "hertz" else MODE_MOVING_FORCE
         ipar[I_MAXH] = p.integrator.max_halvings
@@ -184,6 +188,7 @@ class VehicleModel:
         ipar[I_ADAPT] = int(p.integrator.adaptive)
         ipar[I_NMAX] = p.integrator.newton_max_iterations
         ipar[I_WHEEL] = dm.wheel
+        ipar[I_BUDGET] = p.integrator.max_microsteps
         levels = p.integrator.max_halvings + 1
         return KernelData(
             Mb=Mb,

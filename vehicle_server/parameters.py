@@ -40,6 +40,7 @@ from railcosim.protocol.errors import InvalidArgument
 
 __all__ = [
     "CONTACT_MODELS",
+    "MAX_DOF",
     "BallastParams",
     "ContactParams",
     "IntegratorParams",
@@ -49,6 +50,7 @@ __all__ = [
     "SleeperParams",
     "VehicleParams",
     "WheelsetParams",
+    "memory_estimate",
 ]
 
 #: Contact laws: "hertz" is the paper's f = k_Hz * delta^1.5 (delta > 0);
@@ -63,6 +65,19 @@ HALVINGS = (0, 30)  # max_halvings; min_halvings in [0, max_halvings]
 NEWTON_ITERATIONS = (1, 1000)
 #: newton_tolerance lies in (0, NEWTON_TOLERANCE_MAX).
 NEWTON_TOLERANCE_MAX = 1e-3
+#: max_microsteps lies in [1, MICROSTEPS_MAX] (2^30: every level of the finest halving).
+MICROSTEPS_MAX = 1 << 30
+#: The most DOF a model may have (w and theta per rail node, one per sleeper, the wheel).
+#: The model holds about 600 + 40 (max_halvings + 1) bytes per DOF (band matrices, the
+#: cached factor of every level, scratch): 1.2 GB at this bound with the default levels
+#: (0.99 GB measured, resident-set growth of a configure and two steps), 1.8 GB with all
+#: 31; a microstep then takes some 60 ms (2 shared cores). A million DOF is a rail of
+#: 200,000 sleepers (120 km) at two elements per bay, far beyond any pass; the schema's
+#: counts allow more (3 x 100,000 sleepers, 64 elements per bay: 39 million DOF, 50 GB),
+#: so the count is checked, from the parameters, before anything is assembled.
+MAX_DOF = 1_000_000
+#: Bytes per DOF of an assembled model besides the cached factors (:func:`memory_estimate`).
+BYTES_PER_DOF = 600.0
 
 
 # ---- scalar checks ----------------------------------------------------------------
@@ -132,6 +147,14 @@ def _section(cls: type, mapping: Any, path: str) -> Any:
 
 def _as_mapping(obj: Any) -> dict[str, Any]:
     return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+def memory_estimate(params: VehicleParams) -> float:
+    """Bytes the assembled model holds (estimated from the parameters): the band matrices,
+    scratch and state (:data:`BYTES_PER_DOF`) and the cached factor of every microstep
+    level, (max_halvings + 1) x 5 doubles per DOF."""
+    levels = params.integrator.max_halvings + 1
+    return (BYTES_PER_DOF + 40.0 * levels) * params.n_dof
 
 
 # ---- sections ---------------------------------------------------------------------
@@ -267,6 +290,14 @@ class IntegratorParams:
     fixes h = H / 2^min_halvings. The contact equation is solved by Newton
     to a relative change of ``newton_tolerance`` in the compression, at most
     ``newton_max_iterations`` iterations.
+
+    ``max_microsteps`` bounds the microsteps one macro step may try, accepted and rejected
+    together: the adaptive stepping stops there and the step fails (SOLVER_FAILURE, the
+    state as before the step), so that no step, whatever H, holds the solver for long.
+    The default, 2^16, is never reached with ``max_halvings`` <= 15 (a step tries at most
+    2^(m+1) + m microsteps: 2^m accepted, each rejection one level finer and each
+    coarsening one level up); the fixed stepping of ``adaptive = False`` takes
+    2^min_halvings, which must not exceed it.
     """
 
     KINDS: ClassVar[dict[str, str]] = {
@@ -274,6 +305,7 @@ class IntegratorParams:
         "min_halvings": "int",
         "newton_max_iterations": "int",
         "adaptive": "bool",
+        "max_microsteps": "int",
     }
     tolerance: float = 1e-8
     max_halvings: int = 14
@@ -281,6 +313,7 @@ class IntegratorParams:
     adaptive: bool = True
     newton_tolerance: float = 1e-12
     newton_max_iterations: int = 50
+    max_microsteps: int = 1 << 16
 
     def __post_init__(self) -> None:
         _positive("model.integrator.tolerance", self.tolerance)
@@ -293,6 +326,12 @@ class IntegratorParams:
             )
         _int_range("model.integrator.newton_max_iterations", self.newton_max_iterations,
                    *NEWTON_ITERATIONS)
+        _int_range("model.integrator.max_microsteps", self.max_microsteps, 1, MICROSTEPS_MAX)
+        if 1 << self.min_halvings > self.max_microsteps:
+            raise InvalidArgument(
+                "model.integrator.min_halvings",
+                f"a macro step takes at least 2^{self.min_halvings} microsteps, more than "
+                f"model.integrator.max_microsteps = {self.max_microsteps}")
 
 
 @dataclass(frozen=True)
@@ -364,6 +403,8 @@ class VehicleParams:
 
     def __post_init__(self) -> None:
         _non_negative("model.gravity", self.gravity)
+        self._check_size()
+        self._check_scales()
         x_lo, x_hi = self.rail_extent
         x0 = self.wheelset.x0
         if x0 is not None and not x_lo <= x0 <= x_hi:
@@ -372,6 +413,44 @@ class VehicleParams:
                 f"wheel start must lie on the rail, allowed range [{x_lo:g}, {x_hi:g}] m, "
                 f"got {x0!r}",
             )
+
+    def _check_size(self) -> None:
+        """The DOF count against :data:`MAX_DOF`, in closed form, before anything is
+        assembled; refused at the largest sleeper zone (at most 64 elements per bay, only
+        thousands of sleepers reach the bound)."""
+        if self.n_dof <= MAX_DOF:
+            return
+        s = self.sleeper
+        zones = {"n_start": s.n_start, "n_coupling": s.n_coupling, "n_end": s.n_end}
+        key = "model.sleeper." + max(zones, key=lambda k: zones[k])
+        raise InvalidArgument(
+            key, f"{s.count} sleepers at {self.rail.elements_per_bay} elements per bay make "
+            f"{self.n_dof} DOF, more than the {MAX_DOF} this vehicle takes (about "
+            f"{memory_estimate(self) / 1e9:.3g} GB)", dofs=self.n_dof, max_dofs=MAX_DOF)
+
+    def _check_scales(self) -> None:
+        """Every coefficient of the rail's element matrices a normal double (closed form):
+        E I / L^3 ... rho A L^3 overflow or vanish for an element length L or a beam
+        property many orders of magnitude off (a spacing of 1e300 m, E = 1e300 Pa), and
+        the assembly (L**3 raises) or the mass matrix's factorisation would fail on them.
+        Named at the input furthest from its default in orders of magnitude."""
+        r, L = self.rail, self.sleeper.spacing / self.rail.elements_per_bay
+        with np.errstate(over="ignore", under="ignore", divide="ignore"):
+            cube = np.float64(L) ** 3
+            ei, rho_a = np.float64(r.E) * r.I, np.float64(r.rho) * r.A
+            terms = (cube, ei, rho_a, 12.0 * ei / cube, 4.0 * ei / L, 156.0 / 420.0 * rho_a * L,
+                     4.0 / 420.0 * rho_a * cube)
+        if all(np.isfinite(v) and v >= np.finfo(np.float64).tiny for v in terms):
+            return
+        given = {"model.sleeper.spacing": (self.sleeper.spacing, SleeperParams().spacing),
+                 **{f"model.rail.{k}": (getattr(r, k), getattr(RailParams(), k))
+                    for k in ("E", "I", "rho", "A")}}
+        key = max(given, key=lambda k: abs(math.log10(given[k][0] / given[k][1])))
+        raise InvalidArgument(
+            key, f"the rail's element matrices leave double precision (element length "
+            f"{L:.6g} m, E I = {float(ei):.6g} N m^2, rho A = {float(rho_a):.6g} kg/m): "
+            f"{key} = {given[key][0]!r} is {abs(math.log10(given[key][0] / given[key][1])):.0f} "
+            "orders of magnitude off its default")
 
     # ---- derived geometry ----
 

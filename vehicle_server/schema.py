@@ -7,9 +7,11 @@ every parameter without reading the parser. It states exactly the per-field chec
 bounds, enums, unknown keys refused at every level): every value the schema refuses,
 the parser refuses at the same dotted path, which is what the conformance kit holds
 the two to. Checks that tie fields together are the parser's alone, and said in the
-descriptions: ``integrator.min_halvings <= integrator.max_halvings``, at least two
-sleepers in all, ``wheelset.x0`` on the rail, ``profile.x`` strictly increasing with
-as many ``profile.r``.
+descriptions: ``integrator.min_halvings <= integrator.max_halvings`` (and 2^min_halvings
+<= ``integrator.max_microsteps``), at least two sleepers in all and at most
+:data:`~railcosim.vehicle_server.parameters.MAX_DOF` DOF, element matrices in double
+precision, ``wheelset.x0`` on the rail, ``profile.x`` strictly increasing with as many
+``profile.r``.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from .parameters import (
     CONTACT_MODELS,
     ELEMENTS_PER_BAY,
     HALVINGS,
+    MICROSTEPS_MAX,
     NEWTON_ITERATIONS,
     NEWTON_TOLERANCE_MAX,
     ZONE_SLEEPERS,
@@ -126,6 +129,10 @@ def _integrator() -> dict[str, Any]:
                                          default=i.newton_max_iterations,
                                          minimum=NEWTON_ITERATIONS[0],
                                          maximum=NEWTON_ITERATIONS[1]),
+        "max_microsteps": integer("microsteps one macro step may try, accepted and rejected; "
+                                  "beyond, the step fails (SOLVER_FAILURE, state as before); "
+                                  ">= 2^min_halvings", default=i.max_microsteps, minimum=1,
+                                  maximum=MICROSTEPS_MAX),
     }, "Newmark (beta = 1/4, gamma = 1/2) with an adaptive microstep")
 
 

@@ -24,6 +24,8 @@ weight.
 from __future__ import annotations
 
 import logging
+import math
+import sys
 from collections.abc import Mapping
 from importlib import metadata
 from typing import Any
@@ -60,12 +62,18 @@ from .integrator import (
     Status,
 )
 from .model import VehicleModel
-from .parameters import IntegratorParams, SleeperParams, VehicleParams, WheelsetParams
+from .parameters import (
+    IntegratorParams,
+    SleeperParams,
+    VehicleParams,
+    WheelsetParams,
+    memory_estimate,
+)
 from .schema import MODEL_SCHEMA
 from .statics import StaticState, static_equilibrium
 
 __all__ = ["COUPLING_OUTPUTS", "MONITORED", "STATIC_STATEMENT", "VehicleSolver",
-           "example_configure"]
+           "check_macro_step", "example_configure"]
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +136,29 @@ def _check_coupling(coupling: CouplingSpec, n: int) -> None:
         )
 
 
+def check_macro_step(params: VehicleParams, t: float, H: float) -> None:
+    """Refuse, before stepping, a step from ``t`` of ``H`` this vehicle cannot take
+    (INVALID_ARGUMENT naming ``H``; the same check a scenario can make in advance): a step
+    whose end overflows or does not move the time, and an H whose finest microstep
+    H / 2^max_halvings has no 4 / h^2 in double precision (the Newmark effective
+    matrix's M term: H = 1e-300 s divides by zero). How many microsteps a step needs is
+    the adaptive stepping's to find, bounded by ``integrator.max_microsteps``."""
+    if not math.isfinite(t + H):
+        raise InvalidArgument("H", f"the step ends at t + H = {t!r} + {H!r} s, past the "
+                              "largest double")
+    if abs(H) < sys.float_info.min or t + H == t:
+        raise InvalidArgument("H", f"{H!r} s is below the time resolution at t = {t!r} s "
+                              "(subnormal, or t + H == t)")
+    m = params.integrator.max_halvings
+    h = H / (1 << m)
+    if not (h * h > 0.0 and math.isfinite(4.0 / (h * h))):
+        smallest = math.sqrt(4.0 / sys.float_info.max) * (1 << m)
+        raise InvalidArgument(
+            "H", f"{H!r} s is too short: its finest microstep H / 2^{m} = {h!r} s has no "
+            f"4 / h^2 in double precision; H must be at least {smallest:.3g} s with "
+            f"integrator.max_halvings = {m}", smallest=smallest)
+
+
 def _outputs(n: int) -> dict[str, OutputInfo]:
     outputs = {
         name: OutputInfo((n, *VARIABLES[name].per_point), VARIABLES[name].unit,
@@ -166,8 +197,10 @@ def _info(params: VehicleParams) -> dict[str, Any]:
         "rail_extent": list(params.rail_extent),
         "integrator": "Newmark beta=1/4 gamma=1/2, adaptive h = H/2^m, "
         f"local displacement error <= {integ.tolerance:g} m "
-        f"(m in [{integ.min_halvings}, {integ.max_halvings}], adaptive={integ.adaptive})",
+        f"(m in [{integ.min_halvings}, {integ.max_halvings}], adaptive={integ.adaptive}, "
+        f"at most {integ.max_microsteps} microsteps a step)",
         "contact": params.contact.model,
+        "memory_estimate_bytes": memory_estimate(params),
     }
 
 
@@ -261,8 +294,14 @@ class VehicleSolver(Solver):
         signal = inputs.get("ground_motion") if self._has_ground else None
         # The kernel evaluates the input polynomial at each microstep from its
         # monomial coefficients (the same polynomial as signal.evaluate).
+        check_macro_step(self._model().params, t, H)
         gcoef = signal.coefficients() if signal is not None else None
-        code, stats = integ.advance(t, H, gcoef)
+        try:
+            code, stats = integ.advance(t, H, gcoef, self.check_interrupted)
+        except ArithmeticError as exc:  # the compiled kernel divides by zero, say
+            raise SolverFailure(
+                f"vehicle step failed: {type(exc).__name__} in the integrator (the model's "
+                "scales are beyond double precision)", t=t, reason=str(exc), H=H) from exc
         if code != Status.OK:
             self._fail(code, stats, t, H)  # raises; the state is as before the step
         force = float(stats[S_FORCE])
@@ -296,6 +335,10 @@ class VehicleSolver(Solver):
             x_lo, x_hi = p.rail_extent
             details["wheel_position"] = float(stats[S_XC])
             reason += f" (x = {stats[S_XC]:.6g} m, rail on [{x_lo:g}, {x_hi:g}] m)"
+        elif code == Status.BUDGET:
+            details["max_microsteps"] = p.integrator.max_microsteps
+            reason += (f" ({p.integrator.max_microsteps} tried, accepted and rejected; take "
+                       "shorter macro steps or raise it)")
         elif code == Status.TOLERANCE:
             details["error_ratio"] = float(stats[S_ERRMAX])
             reason += (

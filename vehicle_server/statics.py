@@ -52,8 +52,16 @@ def static_equilibrium(model, max_iterations: int = 20, rtol: float = 1e-12) -> 
     if wheel != dm.n_dof - 1:  # the band slice below relies on it
         raise RuntimeError("the wheel DOF must be the last one")
     factor = np.zeros((dm.n_dof - 1, KD + 1))
-    if not band_cholesky(to_rows(tr.K[:-1, :-1]), factor):  # ballast holds every sleeper
-        raise RuntimeError("track stiffness matrix is not positive definite")
+    if not band_cholesky(to_rows(tr.K[:-1, :-1]), factor):
+        # The ballast holds every sleeper, so K is positive definite in exact arithmetic;
+        # in double precision a rail far stiffer than its supports (E I / L^3 some 1e16
+        # times the railpad and ballast stiffness) makes it singular.
+        p = model.params
+        raise SolverFailure(
+            "static equilibrium: the track stiffness matrix is not positive definite in "
+            f"double precision (rail E I / L^3 = {p.rail.EI / dm.element_length**3:.3g} N/m "
+            f"against railpad k = {p.railpad.k:.3g} N/m and ballast k = {p.ballast.k:.3g} "
+            "N/m): the stiffnesses span too many orders of magnitude", t=0.0)
     idx, val = model.contact_vector(0.0)
     N = val[:4]
     ridx = idx[:4]

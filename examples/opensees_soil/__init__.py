@@ -11,7 +11,7 @@ solver, as configure's ``coupling.interface``. Served from a checkout of the
 repository::
 
     pip install 'railcosim[opensees]'        # OpenSeesPy; Debian also needs libblas3
-    python -m examples.opensees_soil --bind tcp://*:5602
+    python -m examples.opensees_soil --bind tcp://127.0.0.1:5602
     railcosim check tcp://127.0.0.1:5602     # the conformance kit
     railcosim run examples/opensees_soil/ci.toml --soil-solver opensees
 

@@ -1,4 +1,7 @@
-"""``python -m examples.opensees_soil --bind tcp://*:5602`` (from the repository root)."""
+"""``python -m examples.opensees_soil --bind tcp://*:5602 --insecure``
+
+From the repository root; --insecure: reachable from other hosts without CURVE keys.
+"""
 
 from .cli import serve_command
 

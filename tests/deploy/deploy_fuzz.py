@@ -233,6 +233,7 @@ class Fuzzer:
         self.sock = make_dealer(zmq.Context.instance(), endpoint, heartbeat=Heartbeat())
         self.next_id = 1
         self.last_id = 0
+        self.session: str | None = None  # the token of the fuzzer's session, once it has one
         self.state = "NEW"
         self.t: float | None = None
         self.spec: CouplingSpec | None = None  # the coupling of the last good configure
@@ -263,6 +264,8 @@ class Fuzzer:
         except Exception as exc:
             raise FuzzFailure(f"undecodable reply {raw[:2]!r}: {exc}") from exc
         code = 0 if reply.ok else int(reply.error["code"])
+        if reply.ok and reply.op == "configure":  # the session's token (protocol 1.3)
+            self.session = reply.session
         self.codes[code] += 1
         if code == ErrorCode.INTERNAL:
             raise FuzzFailure(f"INTERNAL error reply: {reply.error}")
@@ -273,7 +276,7 @@ class Fuzzer:
     def ping(self) -> None:
         """Refresh the known state and time (and check the server still answers)."""
         rid = self._take_id()
-        reply = self.exchange(encode_request(rid, "ping"))
+        reply = self.exchange(encode_request(rid, "ping", session=self.session))
         if not (reply.ok and reply.id == rid):
             raise FuzzFailure(f"ping #{rid} not answered: {reply}")
         self.last_id = rid
@@ -300,7 +303,7 @@ class Fuzzer:
     def _valid_request(self, op: str, rid: int) -> list[Any]:
         arrays = {"ballast_force": np.linspace(0.0, 1.0, 6).reshape(2, 3)}
         args: dict[str, Any] = {"t": 0.0, "H": 1e-3, "order": 1, "tag": "x"}
-        return encode_request(rid, op, args, arrays)
+        return encode_request(rid, op, args, arrays, session=self.session)
 
     def _run_truncated(self, op: str, where: str, cut: float) -> None:
         rid = self._take_id()
@@ -316,7 +319,8 @@ class Fuzzer:
 
     def _run_oversize(self, over: int, nframes: int) -> None:
         rid = self._take_id()
-        head = encode_request(rid, "step", {"t": 0.0, "H": 1e-3, "order": 0})
+        head = encode_request(rid, "step", {"t": 0.0, "H": 1e-3, "order": 0},
+                              session=self.session)
         room = self.max_bytes + over - sum(len(bytes(f)) for f in head)
         sizes = [room // nframes] * nframes
         sizes[0] += room - sum(sizes)
@@ -385,7 +389,7 @@ class Fuzzer:
         if _packable(payload) is None:
             return
         rid = self._take_id()
-        reply = self.exchange(encode_request(rid, "configure", payload))
+        reply = self.exchange(encode_request(rid, "configure", payload, session=self.session))
         allowed = self.state in {s.value for s in ALLOWED["configure"]}
         codes = None if allowed else {int(ErrorCode.WRONG_STATE)}
         self._expect(reply, rid, codes, f"configure with {where}.{name} = {value!r:.40}")
@@ -446,7 +450,8 @@ class Fuzzer:
             return
         rid = self._id_for(id)
         # Packed or not (two or more arrays), the server must reach the same verdict.
-        reply = self.exchange(encode_request(rid, op, wire_args, wire_arrays, pack=pack))
+        reply = self.exchange(encode_request(rid, op, wire_args, wire_arrays, pack=pack,
+                                                    session=self.session))
         # The expected code follows the server's order of checks (PROTOCOL.md §9):
         # finiteness (4) before the request id (6) before the state (7).
         finite = all(a.dtype.kind != "f" or np.isfinite(a).all() for a in wire_arrays.values())

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from click.testing import CliRunner
 from deploy_support import PY, new_tag, run_cli, spawn_all, tagged_env, wait_no_tagged_processes
 from railcosim.protocol.client import SolverClient
 from railcosim.protocol.security import CurveClient, generate_keys
@@ -132,6 +133,21 @@ def test_defaults_master_waits_for_both_servers_then_runs_on_the_volume():
         for args in (cmds["vehicle"][0], cmds["soil"][0], run):
             assert args[args.index("--heartbeat-timeout") + 1] == "2.0"
         assert (ROOT / run[1]).is_file()  # the default scenario exists in the image's tree
+
+
+def test_only_the_plain_servers_take_the_risk_of_an_exposed_bind_and_say_so():
+    # A server bound beyond loopback without CURVE must be told that this is meant
+    # (--insecure); the CURVE commands need no such flag.
+    for variant, flagged in (("plain", True), ("curve", False)):
+        for name in SERVERS:
+            (args,) = commands(variant)[name]
+            assert args[3].startswith("tcp://*:")
+            assert ("--insecure" in args) is flagged, (variant, name, args)
+            assert ("--curve-secret-key" in args) is not flagged
+    (args,) = commands("plain")["vehicle"]
+    refused = [a for a in args if a != "--insecure"]
+    r = CliRunner().invoke(cli.main, refused)
+    assert r.exit_code == 2 and "without CURVE" in r.output, r.output
 
 
 # ---- invoking the commands, endpoints and paths made local ------------------------------

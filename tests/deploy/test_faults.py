@@ -173,10 +173,15 @@ def test_a_client_reconnected_to_a_restarted_server_gets_an_error_not_a_step(tmp
     u = np.zeros((2, 1))
     raw = make_dealer(zmq.Context.instance(), bind, heartbeat=Heartbeat())
 
+    session: dict[str, str | None] = {}  # the session token (protocol 1.3), once issued
+
     def raw_call(rid, op, args=None, arrays=None):
-        raw.send_multipart(encode_request(rid, op, args, arrays))
+        raw.send_multipart(encode_request(rid, op, args, arrays, session=session.get("token")))
         assert raw.poll(5000), f"no reply to {op}"
-        return decode_reply(raw.recv_multipart())
+        reply = decode_reply(raw.recv_multipart())
+        if reply.ok and op == "configure":
+            session["token"] = reply.session
+        return reply
 
     try:
         with lower_server(tmp_path, tag, FAULT_ARGV, bind=bind) as (_, proc, _):

@@ -98,7 +98,7 @@ def servers(topo, tmp_path_factory):
             host = topo.hosts[role]
             ep = f"tcp://{host.address}:{PORT}"
             log = tmp / f"{role}.log"
-            cmd = [*argv, "--bind", ep, "--idle-timeout", "1"]
+            cmd = [*argv, "--bind", ep, "--insecure", "--idle-timeout", "1"]
             with open(log, "wb") as err:
                 procs.append(
                     subprocess.Popen(
@@ -222,7 +222,8 @@ def test_railway_ci_scenario_across_hosts_is_bit_identical_to_the_local_run(topo
     procs = []
     try:
         for (name, ep), host in zip(eps.items(), ("upper", "lower"), strict=True):
-            cmd = [*railcosim_argv(), "serve", name, "--bind", ep, "--exit-after-session"]
+            cmd = [*railcosim_argv(), "serve", name, "--bind", ep, "--insecure",
+                   "--exit-after-session"]
             with open(tmp_path / f"{name}.log", "wb") as err:
                 procs.append(
                     subprocess.Popen(

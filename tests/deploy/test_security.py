@@ -16,19 +16,22 @@ results bit-identical to one without (encryption must not change a number).
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
+import stat
 import threading
 import time
+from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from deploy_support import OSC_ARGV, spawn_all, wait_for_log
+from deploy_support import OSC_ARGV, ROOT, spawn_all, wait_for_log
 from railcosim.oscillator_server.solver import example_configure
 from railcosim.protocol.client import SolverClient, Timeouts
 from railcosim.protocol.errors import ServerUnreachable
-from railcosim.protocol.security import CurveClient, load_public_key
+from railcosim.protocol.security import CurveClient, generate_keys, load_public_key
 from railcosim.protocol.solver import CouplingSpec
 from railcosim.protocol.testing import spawn_server
 from railcosim.railway import cli
@@ -139,6 +142,85 @@ def test_unknown_client_key_is_refused_and_logged(servers, keyring):
     admitted = CurveClient(keyring.master_secret(), keyring.public("upper"))
     with SolverClient(ep, "master", security=admitted) as c:
         assert c.hello().result["capabilities"]["name"] == "oscillator"
+
+
+def test_a_key_refused_before_the_first_request_is_still_named_a_failed_authentication(
+        servers, keyring):
+    # The refusal comes within milliseconds of the connect; a master that sends its hello
+    # later finds the connection gone ("send would block"), and must still be told why.
+    ep, _ = servers["curve-upper"]
+    intruder = CurveClient(keyring.secret("intruder"), keyring.public("upper"))
+    for pause in (0.0, 0.3, 0.6):
+        c = SolverClient(ep, "upper", timeouts=Timeouts(connect=CONNECT), security=intruder)
+        with c:
+            time.sleep(pause)
+            with pytest.raises(ServerUnreachable) as info:
+                c.hello()
+        assert "authentication failed or server unreachable" in str(info.value), (pause, info)
+        assert "refused this client's key" in str(info.value)
+
+
+@pytest.mark.parametrize("command", ["oscillator", "run"])
+def test_the_master_commands_report_a_refused_key_as_the_docs_say(servers, keyring, tmp_path,
+                                                                    command):
+    ep, _ = servers["curve-upper"]
+    keys = ["--curve-secret-key", str(keyring.secret("intruder")),
+            "--curve-server-key", str(keyring.public("upper"))]
+    for i in range(3):  # the refusal races the first request: every outcome of the race
+        out = str(tmp_path / f"{i}.h5")
+        args = {
+            "oscillator": ["oscillator", "--t-end", "0.01", "-H", "1e-3", "--no-progress",
+                           "--upper", ep, "--lower", ep, "-o", out],
+            "run": ["run", str(ROOT / "scenarios" / "quick.toml"), "--vehicle", ep,
+                    "--soil", ep, "--out", out],
+        }[command]
+        r = CliRunner().invoke(cli.main, ["--log-level", "ERROR", *args, *keys])
+        assert r.exit_code == 1, r.output
+        assert "authentication failed or server unreachable" in r.output, r.output
+        assert "send would block" not in r.output
+
+
+def test_an_exposed_bind_with_curve_needs_no_insecure_flag(keyring, tmp_path):
+    curve = [*OSC_ARGV, "--curve-secret-key", str(keyring.secret("upper")),
+             "--curve-clients-dir", str(keyring.clients)]
+    sec = CurveClient(keyring.master_secret(), keyring.public("upper"))
+    log = tmp_path / "server.log"
+    # "lo" is an interface name, which counts as exposed: the traffic stays on loopback.
+    with (spawn_server(curve, bind="tcp://lo:*", security=sec, log_file=log) as (ep, _),
+          SolverClient(ep, "upper", security=sec) as c):
+        assert c.hello().result["capabilities"]["name"] == "oscillator"
+    assert "without CURVE" not in log.read_text()
+
+
+def test_the_secret_key_file_is_the_owners_from_its_creation(tmp_path, monkeypatch):
+    # Written first and narrowed afterwards, a secret is readable by anyone for a moment,
+    # and whoever opened it then keeps reading: it must be created 0600 (O_EXCL, so that
+    # no file or link planted at its name is used).
+    created = {}
+    real_open = os.open
+
+    def recording_open(path, flags, mode=0o777, *a, **kw):
+        fd = real_open(path, flags, mode, *a, **kw)
+        if flags & os.O_CREAT:
+            created[Path(path).name] = (flags, stat.S_IMODE(os.fstat(fd).st_mode))
+        return fd
+
+    monkeypatch.setattr(os, "open", recording_open)
+    old_umask = os.umask(0)  # the most permissive umask: the mode alone must protect it
+    try:
+        pub, sec = generate_keys("vehicle", tmp_path)
+        generate_keys("vehicle", tmp_path, force=True)  # replaced under a temporary name
+    finally:
+        os.umask(old_umask)
+    flags, mode = created["vehicle.key_secret"]
+    assert flags & os.O_EXCL and mode == 0o600, (oct(flags), oct(mode))
+    replaced = [(f, m) for name, (f, m) in created.items()
+                if name.startswith(".vehicle.key_secret.")]
+    assert replaced and all(f & os.O_EXCL and m == 0o600 for f, m in replaced)
+    assert stat.S_IMODE(sec.stat().st_mode) == 0o600
+    assert stat.S_IMODE(pub.stat().st_mode) == 0o644
+    assert load_public_key(sec) == load_public_key(pub)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["vehicle.key", "vehicle.key_secret"]
 
 
 def test_wrong_server_key_fails_the_handshake_within_the_connect_timeout(servers, keyring):

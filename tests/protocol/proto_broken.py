@@ -18,7 +18,7 @@ from proto_decay import CONFORMANCE_COUPLING, DECAY_SCHEMA, DecayModel, DecaySol
 from railcosim.protocol import schema
 from railcosim.protocol.codec import Limits, Request
 from railcosim.protocol.errors import InvalidArgument
-from railcosim.protocol.runtime import Outcome, SolverRuntime, State, _Session
+from railcosim.protocol.runtime import Outcome, SolverRuntime, State, _PeerRecord, _Session
 from railcosim.protocol.server import SolverServer
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import ConfigureResult, CouplingSpec, Solver, StepResult
@@ -41,8 +41,29 @@ class NoReplyCacheRuntime(SolverRuntime):
 class NoOwnershipRuntime(SolverRuntime):
     """Lets any peer take over a running session."""
 
-    def _check_owner(self, op: str, peer: bytes) -> None:
+    def _check_owner(self, req: Request, peer: bytes) -> None:
         return None
+
+
+class RoutingIdOwnerRuntime(SolverRuntime):
+    """Issues session tokens, but takes every request from the owner's routing id for the
+    owner's, token or not (the 1.2 rule: whoever connects with that id has the session)."""
+
+    def _check_owner(self, req: Request, peer: bytes) -> None:
+        if peer == self._session.owner:
+            req = req._replace(session=self._session.token)
+        super()._check_owner(req, peer)
+
+
+class EvictsOwnerRuntime(SolverRuntime):
+    """Forgets the least recent peer when its table is full, the session owner's too: a crowd
+    of pings lets the owner's retried step run again and its stale ids run at all."""
+
+    def _remember(self, peer: bytes, request_id: int, frames: list[Any]) -> None:
+        self._peers[peer] = _PeerRecord(request_id, frames)
+        self._peers.move_to_end(peer)
+        while len(self._peers) > self.max_peers:
+            self._peers.popitem(last=False)
 
 
 class AlwaysPacksRuntime(SolverRuntime):
@@ -93,8 +114,8 @@ class ValidateConfiguresRuntime(SolverRuntime):
 class BusyValidateRuntime(SolverRuntime):
     """Guards validate like configure: a second peer gets BUSY while a session is owned."""
 
-    def _check_owner(self, op: str, peer: bytes) -> None:
-        super()._check_owner("configure" if op == "validate" else op, peer)
+    def _check_owner(self, req: Request, peer: bytes) -> None:
+        super()._check_owner(req._replace(op="configure") if req.op == "validate" else req, peer)
 
 
 class ValidateResetsSolver(DecaySolver):
@@ -168,6 +189,18 @@ class OneOneRuntime(SolverRuntime):
     def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
         result, arrays = super()._op_hello(req, peer)
         return {**result, "protocol": [1, min(1, result["protocol"][1])]}, arrays
+
+
+class OneTwoRuntime(SolverRuntime):
+    """Not broken: a server of protocol 1.2 (negotiates at most 1.2, issues no session
+    token: its sessions are its masters' routing ids)."""
+
+    def _op_hello(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        result, arrays = super()._op_hello(req, peer)
+        return {**result, "protocol": [1, min(2, result["protocol"][1])]}, arrays
+
+    def _op_configure(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        return super()._op_configure(req._replace(version=(1, min(2, req.version[1]))), peer)
 
 
 class InexactRestoreSolver(DecaySolver):
@@ -314,3 +347,25 @@ def threaded_server(
     finally:
         srv.close()
         thread.join(timeout=5)
+
+
+class UninterruptibleSolver(DecaySolver):
+    """Never checks whether the server is stopping (breaks Solver rule 11): its step_sleep
+    runs to its end whatever signal the process gets."""
+
+    def _sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+
+def main() -> None:
+    """``python proto_broken.py CLASS [serve options]``: serve the solver class CLASS above."""
+    import sys
+
+    from railcosim.protocol.serve_cli import make_serve_command
+
+    cls = globals()[sys.argv[1]]
+    make_serve_command("decay", cls, cls.__doc__)(sys.argv[2:])
+
+
+if __name__ == "__main__":
+    main()

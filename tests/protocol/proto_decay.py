@@ -11,8 +11,9 @@ u(t+s) = c0 + c1 s + c2 s^2 on one macro step the exact solution is
 
 (P is the polynomial particular solution: P' = -a P + u). Output
 ``ground_motion`` = [x, dx/dt] per point. Test hooks in the model:
-``step_sleep`` (s) sleeps inside each step (deadlines, Jacobi overlap),
-``fail_at_step`` raises SolverFailure on that step (0-based). The model's JSON
+``step_sleep`` (s) sleeps inside each step (deadlines, Jacobi overlap), in
+microsteps of 10 ms between which it checks whether the server is stopping
+(Solver rule 11), ``fail_at_step`` raises SolverFailure on that step (0-based). The model's JSON
 Schema (:data:`DECAY_SCHEMA`) is published in hello and ``validate`` checks
 exactly what configure checks, so the conformance kit's validate and schema
 rules pass here and each broken variant (proto_broken.py) breaks one of them.
@@ -42,6 +43,7 @@ from railcosim.protocol.solver import (
 )
 
 CONFORMANCE_MODEL = {"n_points": 3, "rate": 2.0, "x0": 0.5}
+MICROSTEP_SLEEP = 0.01  # s: the longest stretch of step_sleep between two interrupt checks
 CONFORMANCE_COUPLING = CouplingSpec(
     type="x-t",
     role="lower",
@@ -194,13 +196,19 @@ class DecaySolver(Solver):
     def _step_impl(self, t: float, H: float, inputs: Mapping[str, InputSignal]) -> StepResult:
         if self.fail_at_step is not None and self.steps_taken == self.fail_at_step:
             raise SolverFailure("deliberate failure (model.fail_at_step)", t=t)
-        if self.step_sleep > 0:
-            time.sleep(self.step_sleep)
+        self._sleep(self.step_sleep)
         c = self._u(inputs)
         self.x = exact_decay(self.x, self.a, c, H)
         u_end = c[0] + (c[1] * H if len(c) > 1 else 0.0) + (c[2] * H * H if len(c) > 2 else 0.0)
         self.steps_taken += 1
         return StepResult(self._outputs(np.asarray(u_end)), microsteps=1, stats={"note": "exact"})
+
+    def _sleep(self, seconds: float) -> None:
+        """``seconds`` of "work" in microsteps of at most 10 ms, checking between them."""
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.check_interrupted()
+            time.sleep(min(MICROSTEP_SLEEP, left))
 
     def _save_impl(self) -> Any:
         return (self.x.copy(), self.steps_taken)

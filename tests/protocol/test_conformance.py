@@ -17,6 +17,7 @@ from proto_broken import (
     BusyValidateRuntime,
     ConfigureTakesUnknownKeysSolver,
     CouplingFieldSolver,
+    EvictsOwnerRuntime,
     ExtraInputsSolver,
     HelloRestartsRuntime,
     InexactRestoreSolver,
@@ -28,10 +29,12 @@ from proto_broken import (
     NoStateCheckRuntime,
     NoValidateSolver,
     OneOneRuntime,
+    OneTwoRuntime,
     OneZeroRuntime,
     PackedUnawareRuntime,
     ParentFieldSolver,
     ReorderingServer,
+    RoutingIdOwnerRuntime,
     SchemaRefusesExampleSolver,
     StaleResaveSolver,
     UnknownKeyFieldSolver,
@@ -43,7 +46,9 @@ from proto_broken import (
 from proto_decay import CONFORMANCE_COUPLING, CONFORMANCE_MODEL, DECAY_SCHEMA, DecaySolver
 from railcosim.protocol import conformance
 from railcosim.protocol.conformance import (
+    CROWD,
     RULES,
+    RuleResult,
     check_command,
     model_schema,
     report,
@@ -78,7 +83,7 @@ def test_kit_passes_on_a_correct_server_process():
         # configure-dependent rules are then skipped or fail too (not asserted).
         (DecaySolver, NoStateCheckRuntime, {"S1", "S2"}),
         (DecaySolver, NoReplyCacheRuntime, {"I1", "I2"}),
-        (DecaySolver, NoOwnershipRuntime, {"B1"}),
+        (DecaySolver, NoOwnershipRuntime, {"B1", "O1"}),
         (InexactRestoreSolver, None, {"R1"}),
         (StaleResaveSolver, None, {"R1"}),
         (DecaySolver, AlwaysPacksRuntime, {"K2"}),
@@ -219,6 +224,10 @@ CONTRACT_CASES = [
     (AnyMacroStepSolver, None, "A4", "a step with H = 0.0: expected INVALID_ARGUMENT"),
     (ExtraInputsSolver, None, "A5", "an array 'ground_motion' beyond coupling.inputs"),
     (LinearOnlyTakesOrder2Solver, None, "A6", "a step of input order 2: expected UNSUPPORTED"),
+    (DecaySolver, RoutingIdOwnerRuntime, "O1", "served without the session token: step "
+     "without the token -> ok"),
+    (DecaySolver, EvictsOwnerRuntime, "I3", f"ping with id 1 after {CROWD} other peers pinged: "
+     "expected STALE_ID"),
 ]
 
 
@@ -319,6 +328,21 @@ def test_older_servers_pass_with_the_validate_rules_skipped(runtime):
         if rid != "M1":  # M1 first checks the example against the schema, needing no validate
             assert results[rid].skipped and "no validate" in results[rid].reason, rid
     assert results["M1"].skipped and "example conforms" in results["M1"].reason
+
+
+def test_a_protocol_1_2_server_passes_with_the_token_rule_skipped():
+    with threaded_server(DecaySolver(), runtime=OneTwoRuntime) as ep:
+        results = _by_id(run_checks(ep, timeout=2))
+    assert all(r.passed for r in results.values()), [r.line() for r in results.values()]
+    assert {rid for rid, r in results.items() if r.skipped} == {"O1"}
+    assert "no session token" in results["O1"].reason
+    assert results["I3"].passed and not results["I3"].skipped  # every version keeps it
+
+
+def test_a_server_cannot_forge_report_lines():
+    line = RuleResult("N1", "configure", False, "error 400: x\nPASS Z9 forged\r\x1b[2K").line()
+    assert "\n" not in line and "\r" not in line and "\x1b" not in line
+    assert line.startswith("FAIL N1 ") and "x\\x0aPASS Z9" in line
 
 
 def test_counterexamples_are_capped_and_counted(monkeypatch):

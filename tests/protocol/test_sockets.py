@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import socket
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -61,22 +62,28 @@ def client(shared):
 
 
 class RawPeer:
-    """A DEALER that sends hand-made frames (the conformance kit does the same)."""
+    """A DEALER that sends hand-made frames (the conformance kit does the same), and the
+    session token of its last configure with every request, as a master does."""
 
-    def __init__(self, endpoint):
-        self.sock = make_dealer(zmq.Context.instance(), endpoint, heartbeat=Heartbeat())
+    def __init__(self, endpoint, routing_id=None):
+        self.sock = make_dealer(zmq.Context.instance(), endpoint, heartbeat=Heartbeat(),
+                                routing_id=routing_id)
         self.next_id = 1
+        self.session = None
 
     def frames(self, op, args=None, arrays=None, rid=None):
         if rid is None:
             rid, self.next_id = self.next_id, self.next_id + 1
-        return encode_request(rid, op, args, arrays)
+        return encode_request(rid, op, args, arrays, session=self.session)
 
     def request(self, frames, timeout=5.0):
         self.sock.send_multipart(frames)
         if not self.sock.poll(int(timeout * 1000)):
             raise AssertionError("no reply")
-        return decode_reply(self.sock.recv_multipart())
+        rep = decode_reply(self.sock.recv_multipart())
+        if rep.ok and rep.op == "configure":
+            self.session = rep.session
+        return rep
 
     def __call__(self, op, args=None, arrays=None, **kw):
         return self.request(self.frames(op, args, arrays, **kw))
@@ -93,7 +100,7 @@ def _session(c, **model):
 
 def test_normal_sequence_over_sockets(client):
     hello = client.hello().result
-    assert hello["protocol"] == [1, 2] and hello["limits"]["max_message_bytes"] == MAX_BYTES
+    assert hello["protocol"] == [1, 3] and hello["limits"]["max_message_bytes"] == MAX_BYTES
     assert hello["limits"]["heartbeat_ivl"] > 0
     rep = client.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
     assert rep.result["n_points"] == N
@@ -331,7 +338,7 @@ def test_serve_cli_exit_after_session_shutdown_and_sigterm():
             _session(c)
             c.finalize()
         assert proc.wait(timeout=5) == 0
-    with spawn_server(SERVER) as (ep, proc):
+    with spawn_server([*SERVER, "--allow-remote-shutdown"]) as (ep, proc):
         SolverClient(ep, "decay").shutdown()
         assert proc.wait(timeout=5) == 0
     with spawn_server(SERVER) as (ep, proc):
@@ -344,7 +351,7 @@ def test_a_requested_shutdown_is_not_reported_as_a_lost_server(caplog):
     # the disconnect next to the reply, and that is expected, not a WARNING. Repeated,
     # because which of the two events the client handles first is a race.
     for _ in range(3):
-        with spawn_server(SERVER) as (ep, proc):
+        with spawn_server([*SERVER, "--allow-remote-shutdown"]) as (ep, proc):
             c = SolverClient(ep, "decay")
             c.hello()
             with caplog.at_level("DEBUG", logger="railcosim.protocol.client"):
@@ -386,3 +393,25 @@ def test_a_closed_client_refuses_requests_with_a_typed_error(shared):
     with pytest.raises(RunError, match="client is closed") as info:
         c.send("step", {"t": 0.0, "H": 1e-3, "order": 0}, {})
     assert info.value.server == "decay" and info.value.endpoint == shared
+
+
+def test_a_server_whose_spawner_died_before_it_started_exits(tmp_path):
+    # The spawner passes its pid: a server still importing its solver when its spawner
+    # dies used to take its adoptive parent for its parent, and ran on for ever.
+    log = tmp_path / "server.log"
+    spawner = (
+        "import os, subprocess, sys; p = subprocess.Popen([*sys.argv[2:], '--exit-with-parent',"
+        " '--parent-pid', str(os.getpid()), '--bind', 'tcp://127.0.0.1:*'],"
+        " stderr=open(sys.argv[1], 'wb')); print(p.pid)"
+    )
+    out = subprocess.run([sys.executable, "-c", spawner, str(log), *SERVER], capture_output=True,
+                         text=True, timeout=30, check=True)
+    pid = int(out.stdout)
+    deadline = time.monotonic() + 20
+    stat = Path(f"/proc/{pid}/stat")
+    while stat.exists() and stat.read_text().rsplit(")", 1)[1].split()[0] != "Z":
+        if time.monotonic() > deadline:
+            os.kill(pid, signal.SIGKILL)
+            raise AssertionError("the orphaned server is still running")
+        time.sleep(0.05)
+    assert "is gone: exiting" in log.read_text(), log.read_text()

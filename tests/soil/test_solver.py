@@ -109,7 +109,7 @@ def test_too_large_mesh_refused_before_allocation():
     with pytest.raises(InvalidArgument) as info:
         s.configure({"mesh": {"element_size": 0.02}}, XT)
     assert time.perf_counter() - t0 < 5.0
-    assert info.value.field == "model.mesh"
+    assert info.value.field == "model.mesh.element_size"
     assert "GiB" in str(info.value) and info.value.details["estimate_bytes"] > 1e11
 
 

@@ -159,7 +159,8 @@ def test_validate_without_a_coupling_checks_the_model_and_the_geometry():
 def test_validate_refuses_a_mesh_too_large_without_building_it():
     with pytest.raises(InvalidArgument) as info:
         SoilSolver().validate({"mesh": {"element_size": 0.02}}, XT)
-    assert info.value.field == "model.mesh" and info.value.details["estimate_bytes"] > 1e11
+    assert info.value.field == "model.mesh.element_size"
+    assert info.value.details["estimate_bytes"] > 1e11
 
 
 def _steps(solver, n, t0=0.0):
