@@ -58,7 +58,7 @@ def test_layout_units_versions(tmp_path):
     with h5py.File(path, "r") as f:
         assert f.attrs["status"] == "completed"
         assert f.attrs["format"] == "railcosim-results"
-        assert f.attrs["protocol_version"] == "1.2"
+        assert f.attrs["protocol_version"] == "1.3"
         assert json.loads(f.attrs["config"])["coupling"] == "x-x"
         assert json.loads(f.attrs["scenario"]) == {"name": "unit"}
         assert json.loads(f.attrs["versions"])["railcosim"]

@@ -92,7 +92,7 @@ def test_run_end_to_end(e2e):
         assert needle in out, (needle, out)
     res = read_results(path)
     assert res.status == "completed" and res.kind == "cosimulation"
-    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 2]
+    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 3]
     assert res.scenario["name"] == "ci" and res.scenario["run"]["macro_step"] == 1e-3
     assert res.config["coupling"] == "x-t" and res.config["scheme"] == "gauss-seidel"
     assert res.iteration == "none"
