@@ -43,6 +43,7 @@ __all__ = [
     "array",
     "boolean",
     "counterexamples",
+    "defaults",
     "integer",
     "number",
     "obj",
@@ -347,4 +348,16 @@ def refusal_mismatches(validate: Callable[[Mapping[str, Any]], Any], model: Mapp
         else:
             wrong.append(f"{where} ({why}): accepted")
     return len(cases), wrong
+
+
+def defaults(schema: Mapping[str, Any]) -> dict[str, Any]:
+    """The model a schema's defaults describe: every ``default`` written out, nested
+    objects included (a solver's tests check it equals the parser's defaults)."""
+    out: dict[str, Any] = {}
+    for key, sub in schema.get("properties", {}).items():
+        if "default" in sub:
+            out[key] = sub["default"]
+        elif "properties" in sub:
+            out[key] = defaults(sub)
+    return out
 

@@ -17,7 +17,12 @@ import dataclasses
 import numpy as np
 import pytest
 from railcosim.protocol.errors import InvalidArgument
-from railcosim.protocol.schema import counterexamples, refusal_mismatches, violations
+from railcosim.protocol.schema import (
+    counterexamples,
+    defaults,
+    refusal_mismatches,
+    violations,
+)
 from railcosim.protocol.signals import InputSignal
 from railcosim.protocol.solver import CouplingSpec, Interface
 from railcosim.soil_server.parameters import SoilParameters
@@ -46,17 +51,6 @@ FULL = {
                    "linear_solver": "auto", "max_velocity": 100.0},
     "snapshots": {"every": 0, "directory": "soil_snapshots"},
 }
-
-
-def _defaults(schema):
-    """The model the schema's defaults describe: every default written out."""
-    out = {}
-    for key, sub in schema["properties"].items():
-        if "default" in sub:
-            out[key] = sub["default"]
-        elif "properties" in sub:
-            out[key] = _defaults(sub)
-    return out
 
 
 def _interface(n=3, spacing=0.6, element=None, declared=None):
@@ -89,13 +83,13 @@ def test_the_schema_is_published_and_the_examples_conform():
     assert caps.model_schema is MODEL_SCHEMA
     assert caps.to_wire()["model_schema"] == MODEL_SCHEMA
     assert caps.extra["conformance"]["model"] is CONFORMANCE_MODEL
-    for model in (CONFORMANCE_MODEL, FULL, {}, _defaults(MODEL_SCHEMA)):
+    for model in (CONFORMANCE_MODEL, FULL, {}, defaults(MODEL_SCHEMA)):
         assert violations(model, MODEL_SCHEMA) == [], model
         SoilSolver().validate(model, XT)
 
 
-def test_the_schema_defaults_are_the_parser_defaults():
-    assert SoilParameters.from_mapping(_defaults(MODEL_SCHEMA)) == SoilParameters()
+def test_the_schema_defaults_are_the_parserdefaults():
+    assert SoilParameters.from_mapping(defaults(MODEL_SCHEMA)) == SoilParameters()
 
 
 @pytest.mark.parametrize(("name", "coupling"), [("example", XT), ("full", XX)])

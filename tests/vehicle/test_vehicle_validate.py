@@ -17,7 +17,12 @@ import copy
 import numpy as np
 import pytest
 from railcosim.protocol.errors import InvalidArgument, Unsupported
-from railcosim.protocol.schema import counterexamples, refusal_mismatches, violations
+from railcosim.protocol.schema import (
+    counterexamples,
+    defaults,
+    refusal_mismatches,
+    violations,
+)
 from railcosim.protocol.solver import CouplingSpec
 from railcosim.vehicle_server.parameters import VehicleParams
 from railcosim.vehicle_server.schema import MODEL_SCHEMA
@@ -38,28 +43,17 @@ FULL = {**VehicleParams().to_mapping(),
 FULL["wheelset"]["x0"] = -29.0
 
 
-def _defaults(schema):
-    """The model the schema's defaults describe: every default written out."""
-    out = {}
-    for key, sub in schema["properties"].items():
-        if "default" in sub:
-            out[key] = sub["default"]
-        elif "properties" in sub:
-            out[key] = _defaults(sub)
-    return out
-
-
 def test_the_schema_is_published_and_the_examples_conform():
     caps = VehicleSolver().capabilities
     assert caps.model_schema is MODEL_SCHEMA
     assert caps.to_wire()["model_schema"] == MODEL_SCHEMA
-    for model in (EXAMPLE["model"], FULL, {}, _defaults(MODEL_SCHEMA)):
+    for model in (EXAMPLE["model"], FULL, {}, defaults(MODEL_SCHEMA)):
         assert violations(model, MODEL_SCHEMA) == [], model
         VehicleSolver().validate(model, XT)
 
 
-def test_the_schema_defaults_are_the_parser_defaults():
-    assert VehicleParams.from_mapping(_defaults(MODEL_SCHEMA)) == VehicleParams()
+def test_the_schema_defaults_are_the_parserdefaults():
+    assert VehicleParams.from_mapping(defaults(MODEL_SCHEMA)) == VehicleParams()
 
 
 @pytest.mark.parametrize("name", ["example", "full"])
