@@ -7,6 +7,8 @@
 #   VEHICLE_PORT (5601), SOIL_PORT (5602)   ports the servers bind and the master dials
 #   SCENARIO (scenarios/quick.toml)         scenario file, relative to /opt/railcosim
 #   RESULTS (quick.h5)                      results file name, in ./results on the host
+#   RUN_FLAGS ()                            more `railcosim run` flags, e.g. --overwrite
+#                                           (an existing RESULTS file is refused otherwise)
 #   WAIT_TIMEOUT (300)                      seconds the master waits for both servers
 #   RAILCOSIM_UID (1000)                    uid the master writes ./results as
 #   HEARTBEAT_TIMEOUT (2.0)                 seconds of silence before a connection counts
@@ -70,5 +72,6 @@ services:
         --timeout ${WAIT_TIMEOUT:-300}
         && exec railcosim run ${SCENARIO:-scenarios/quick.toml}
         --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602}
-        --out /results/${RESULTS:-quick.h5} --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0}
-    # CURVE command: ["railcosim wait vehicle=tcp://vehicle:${VEHICLE_PORT:-5601} soil=tcp://soil:${SOIL_PORT:-5602} --timeout ${WAIT_TIMEOUT:-300} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key && exec railcosim run ${SCENARIO:-scenarios/quick.toml} --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602} --out /results/${RESULTS:-quick.h5} --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key"]
+        --out /results/${RESULTS:-quick.h5} ${RUN_FLAGS:-}
+        --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0}
+    # CURVE command: ["railcosim wait vehicle=tcp://vehicle:${VEHICLE_PORT:-5601} soil=tcp://soil:${SOIL_PORT:-5602} --timeout ${WAIT_TIMEOUT:-300} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key && exec railcosim run ${SCENARIO:-scenarios/quick.toml} --vehicle tcp://vehicle:${VEHICLE_PORT:-5601} --soil tcp://soil:${SOIL_PORT:-5602} --out /results/${RESULTS:-quick.h5} ${RUN_FLAGS:-} --heartbeat-timeout ${HEARTBEAT_TIMEOUT:-2.0} --curve-secret-key /keys/master/master.key_secret --curve-server-key vehicle=/keys/vehicle/vehicle.key --curve-server-key soil=/keys/soil/soil.key"]

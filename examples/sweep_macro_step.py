@@ -1,7 +1,7 @@
 """PPV at one distance from the track against the macro step, scripted with railcosim's API.
 
     python examples/sweep_macro_step.py [SCENARIO] [--distance 6] [-H 2e-3 -H 1e-3 ...]
-        [--coupling x-t] [--scheme gauss-seidel] [--out-dir results/sweep]
+        [--coupling x-t] [--scheme gauss-seidel] [--out-dir results/sweep] [--overwrite]
 
 Each macro step is one ``railcosim.run`` (the servers spawned and stopped, one results
 file each, the statistics the command line stores); the table printed gives the PPV
@@ -73,11 +73,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--coupling", choices=["x-t", "x-x"], default=None)
     ap.add_argument("--scheme", choices=["jacobi", "gauss-seidel"], default=None)
     ap.add_argument("--out-dir", type=Path, default=Path("results/sweep"))
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace results files of an earlier sweep [default: refuse them]")
     args = ap.parse_args(argv)
     try:
         points = sweep(args.scenario, args.macro_steps or [2e-3, 1e-3, 5e-4], args.distance,
-                       args.out_dir, coupling=args.coupling, scheme=args.scheme)
-    except (railcosim.ScenarioError, ValueError) as exc:
+                       args.out_dir, coupling=args.coupling, scheme=args.scheme,
+                       overwrite=args.overwrite)
+    except (railcosim.ScenarioError, railcosim.ResultsFileError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(format_table(points, args.distance))

@@ -45,6 +45,18 @@ with the macro step, the results file is closed with status
 ``"failed: <message>"`` holding every completed step, the other solver's
 session is finalized (best effort), and the error is re-raised.
 
+Interrupts (:mod:`railcosim.master.interrupts`: Ctrl-C, SIGTERM). The results file is
+closed first, with status ``"interrupted"``, every completed step and a summary; then
+every session this run started is finalized, local and remote alike: the finalize
+requests go out at once and their replies are waited for under one short deadline
+(``interrupt_timeout``), so a long-lived server is free for the next master at once
+instead of staying BUSY for its idle timeout. A solver still computing the step the
+interrupt cut short answers after that step, so the deadline may pass first: what
+became of each session is on the re-raised
+:class:`~railcosim.master.interrupts.RunInterrupted`, for the command's message. A
+step's bookkeeping is a section an interrupt waits for
+(:func:`~railcosim.master.interrupts.deferred`): the file never holds half a step.
+
 Non-matching points (:mod:`railcosim.master.mappings`). A lower solver may answer its
 configure (and validate) with an ``interface`` of its own: the coupling points it built.
 Points that match the upper's (count, and x to the coupling-point tolerance) are used as
@@ -111,6 +123,7 @@ from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
 from .energy import EnergyMonitor
 from .extrapolation import EXTRAPOLATIONS
 from .history import OutputHistory
+from .interrupts import RunInterrupted, deferred
 from .iteration import CouplingIteration
 from .macro_step import MacroStep, gather, with_step_context
 from .mappings import MAPPINGS, NO_MAPPING, CouplingMap, MappingError, Points
@@ -146,8 +159,7 @@ class RunResult:
 
     @property
     def energy_residual(self) -> float:
-        res = self.record.monitor("residual")
-        return float(res[-1]) if res.size else 0.0
+        return float(self.record.last_monitor.get("residual", 0.0))
 
 
 class Cosimulation:
@@ -158,7 +170,12 @@ class Cosimulation:
     :class:`ResultsWriter` (not yet started). ``progress``: None = a bar on
     stderr when it is a terminal. ``alarm``: an :class:`InstabilityAlarm`
     fed every step (module doc); ``keep_going``: report an instability but
-    do not stop.
+    do not stop. ``interrupt_timeout`` (s): how long an interrupted run waits for
+    the finalize replies of its sessions (module doc). ``keep_record``: keep every
+    step in memory (:class:`~railcosim.master.record.RunRecord`); False streams them to
+    the results file only, so the master's memory does not grow with the run (the
+    record reads them back from the file after it); without a results file the steps
+    are kept in any case.
     """
 
     def __init__(
@@ -171,6 +188,8 @@ class Cosimulation:
         progress: bool | None = None,
         alarm: InstabilityAlarm | None = None,
         keep_going: bool = False,
+        interrupt_timeout: float = 2.0,
+        keep_record: bool = True,
     ):
         missing = [r for r in COUPLING_ROLES if r not in endpoints]
         if missing:
@@ -185,6 +204,13 @@ class Cosimulation:
         self.progress = progress
         self.alarm = alarm
         self.keep_going = keep_going
+        self.interrupt_timeout = float(interrupt_timeout)
+        self.keep_record = keep_record or results is None
+        # Roles whose configure was sent (a session may exist there) and those whose
+        # session this run ended: what an interrupt or a failure still has to finalize.
+        self._sessions: set[str] = set()
+        self._ended: set[str] = set()
+        self._record = RunRecord(config.t0, {})  # the run's, once its loop starts
         self.solvers: dict[str, SolverInfo] = {}
         self._hello: dict[str, Mapping[str, Any]] = {}
         self._configure: dict[str, Reply] = {}
@@ -232,6 +258,7 @@ class Cosimulation:
         interface: Interface | None = None
         for role in COUPLING_ROLES:  # upper first: its interface goes on to the lower
             ep = self.endpoints[role]
+            self._sessions.add(role)
             rep = ep.configure(cfg.models[role], self._spec(role, interface))
             self._configure[role] = rep
             declared = self._declared_interface(role, rep)
@@ -397,16 +424,15 @@ class Cosimulation:
         except CosimError as exc:
             if self.results is not None:
                 self.results.fail(str(exc))
-            if isinstance(exc, RunError):  # sessions are RUNNING: end the healthy ones
-                self._finalize_survivors(exc)
+            self._finalize_survivors(exc)  # end the healthy ones' sessions
             raise
-        except KeyboardInterrupt:
-            if self.results is not None:
-                self.results.close(status="interrupted")
-            raise
+        except KeyboardInterrupt as exc:
+            raise self._interrupted(RunInterrupted.of(exc), wall0).with_traceback(
+                exc.__traceback__) from None
         except BaseException as exc:
             if self.results is not None:
                 self.results.fail(f"{type(exc).__name__}: {exc}")
+            self._end_sessions(self.interrupt_timeout)
             raise
         wall = time.perf_counter() - wall0
         verdict = self.alarm.verdict if self.alarm is not None else None
@@ -415,6 +441,20 @@ class Cosimulation:
             status = f"unstable: {verdict.describe()}"
         self._close_results(status, record, summaries, wall, verdict)
         return RunResult(cfg, record, dict(self.solvers), summaries, wall, verdict, status)
+
+    def _interrupted(self, exc: RunInterrupted, wall0: float) -> RunInterrupted:
+        """The interrupt's clean-up (module doc): results first, then every session."""
+        exc.steps_done = self._record.n_done
+        try:
+            if self.results is not None:
+                self.results.close(status="interrupted", summary={
+                    "interrupted_by": exc.signal_name, "wall_time": time.perf_counter() - wall0,
+                    "steps": exc.steps_done, "steps_planned": self.config.n_steps})
+        finally:
+            exc.sessions = self._end_sessions(self.interrupt_timeout)
+        log.info("interrupted by %s after %s macro step(s); sessions: %s", exc.signal_name,
+                 exc.steps_done, exc.sessions or "none started")
+        return exc
 
     def _close_results(
         self,
@@ -433,12 +473,12 @@ class Cosimulation:
             "steps_planned": self.config.n_steps,
             "solver_time": dict(self._solver_time),
             "critical_path_time": self._critical_time,
-            "master_step_time": float(sum(s.master_wall_time for s in record.steps)),
+            "master_step_time": float(record.master_step_time),
         }
         if self.iteration is not None:
             summary["iteration"] = {
-                "passes_total": int(sum(s.passes for s in record.steps)),
-                "passes_max": int(max((s.passes for s in record.steps), default=0)),
+                "passes_total": int(record.passes_total),
+                "passes_max": int(record.passes_max),
                 "unconverged_steps": self.iteration.unconverged_steps,
             }
         if verdict is not None:
@@ -466,7 +506,9 @@ class Cosimulation:
             history.commit(role, cfg.t0, initial[role])
         if self.results is not None:
             self.results.write_initial(cfg.t0, initial)
-        record = self._record = RunRecord(cfg.t0, initial)
+        record = self._record = RunRecord(
+            cfg.t0, initial, keep=self.keep_record,
+            source=None if self.results is None else self.results.path)
         self.monitor = EnergyMonitor(self.coupling)
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
@@ -504,6 +546,7 @@ class Cosimulation:
             ep = self.endpoints[role]
             ep.macro_step = None
             summaries[role] = dict(ep.finalize().result.get("summary") or {})
+            self._ended.add(role)
         log.info(
             "run done: %d macro steps, energy residual %.3g J", record.n_done, self.monitor.residual
         )
@@ -566,13 +609,14 @@ class Cosimulation:
         results file, record, alarm, progress bar. Sets ``_stop_at`` when the alarm finds
         the run unstable and it is not to keep going."""
         cfg = self.config
-        # The record holds ``monitor`` (empty until now): filled in, not copied.
-        monitor.update(
-            self.monitor.update(rec.t, cfg.H, rec.inputs, start, rec.outputs)
-        )
-        if self.results is not None:
-            self.results.append(rec)
-        self._record.append(rec)
+        with deferred():  # an interrupt waits: the file and the record hold whole steps
+            # The record holds ``monitor`` (empty until now): filled in, not copied.
+            monitor.update(
+                self.monitor.update(rec.t, cfg.H, rec.inputs, start, rec.outputs)
+            )
+            if self.results is not None:
+                self.results.append(rec)
+            self._record.append(rec)
         bar = self._bar
         if self.alarm is None:
             bar.update(rec.n + 1)
@@ -663,15 +707,36 @@ class Cosimulation:
     def _finalize_survivors(self, exc: CosimError) -> None:
         """Best effort: end the session of every solver but the one that failed,
         so a long-lived server can take the next run at once."""
+        for label, what in self._end_sessions(None, skip=exc.server).items():
+            log.debug("after the failure, %s: session %s", label, what)
+
+    def _end_sessions(self, timeout: float | None, skip: str | None = None) -> dict[str, str]:
+        """Finalize every session this run started and has not ended (but ``skip``'s):
+        all requests sent first, then the replies awaited under one deadline (``timeout``
+        s; None: each finalize's own). Never raises a CosimError; "name (address)" -> what
+        became of the session."""
+        sent: dict[str, tuple[Endpoint, int]] = {}
+        done: dict[str, str] = {}
         for role in COUPLING_ROLES:
             ep = self.endpoints[role]
-            if ep.name == exc.server:
+            if role not in self._sessions or role in self._ended or ep.name == skip:
                 continue
+            label = f"{ep.name} ({ep.address})"
             try:
                 ep.macro_step = None
-                ep.finalize()
-            except CosimError as again:  # it may be in a state without a session
-                log.debug("finalize of %s after the failure did not succeed: %s", ep.name, again)
+                sent[label] = (ep, ep.send("finalize", {}, {}))
+            except CosimError as exc:
+                done[label] = f"not finalized: {exc.message}"
+            self._ended.add(role)  # tried once: never twice
+        end = None if timeout is None else time.monotonic() + timeout
+        for label, (ep, rid) in sent.items():
+            left = None if end is None else max(0.05, end - time.monotonic())
+            try:
+                ep.receive(rid, left)
+                done[label] = "finalized"
+            except CosimError as exc:
+                done[label] = _not_finalized(exc)
+        return done
 
     def _write_solvers(self) -> None:
         if self.results is None:
@@ -687,3 +752,11 @@ class Cosimulation:
                 configure=dict(rep.result),
                 point_positions=info.point_positions,
             )
+
+
+def _not_finalized(exc: CosimError) -> str:
+    """What a failed finalize means for the session, in words."""
+    if exc.code == ErrorCode.WRONG_STATE:  # configure never took, or the server dropped it
+        state = exc.details.get("state")
+        return f"none to end (the server is {state})" if state else "none to end"
+    return f"not finalized: {exc.message}"

@@ -29,16 +29,36 @@ alarm stopped the run; ``summary`` holds the verdict). ``kind`` is
 "cosimulation", or "monolithic" for a reference written by
 :func:`write_reference`. Rows are appended to resizable
 datasets; they are buffered and written + flushed at least every
-``flush_interval`` seconds (0 = every step) and always when the run ends
-or fails, so an interrupted file is readable and, on a solver failure,
-holds every completed step. (HDF5 is not crash-safe against a kill of the
-master mid-write; the buffer bounds what such a kill loses.)
+``flush_interval`` seconds (0 = every step) and always when the run ends or
+fails, so an interrupted file is readable and, on a solver failure, holds every
+completed step; the buffer is also written (not flushed) every ``max_buffered``
+steps, so a fast run's buffer is bounded in steps, not only in time. (HDF5 is not
+crash-safe against a kill of the master mid-write; the buffer bounds what such a kill
+loses.)
+
+Results are never overwritten by accident. A run claims its file
+(:class:`ResultsClaim`) before any server starts: created exclusively
+(``O_EXCL``), so an existing file — a results file, or anything else at that
+path — is refused with a :class:`ResultsFileError` naming it unless
+``overwrite`` is asked for; and locked for as long as the run writes it, so a
+second run given the same path, even with ``overwrite``, is refused while the
+first one holds it instead of both writing one corrupt file. The lock is an
+open-file-description lock (Linux ``F_OFD_SETLK``; ``flock`` elsewhere):
+HDF5's own ``flock`` of a reader is another kind of lock and does not clash
+with it, so a reader still opens the file mid-run, and closing HDF5's own
+descriptor does not drop it (a POSIX ``lockf`` would). A claim that ends
+before anything was written removes the empty file it created, so a run that
+never started (a server that did not come up) leaves no file to refuse the
+next one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
+import struct
 import time
 from collections.abc import Mapping
 from datetime import UTC, datetime
@@ -49,6 +69,7 @@ from typing import Any
 import h5py
 import numpy as np
 from railcosim.protocol.codec import PROTOCOL_VERSION
+from railcosim.protocol.errors import SetupError
 from railcosim.protocol.variables import VARIABLES
 
 from .record import STAT_FIELDS, StepRecord
@@ -56,6 +77,8 @@ from .record import STAT_FIELDS, StepRecord
 __all__ = [
     "FORMAT",
     "RECEIVER_OUTPUTS",
+    "ResultsClaim",
+    "ResultsFileError",
     "ResultsWriter",
     "add_statistics",
     "read_status",
@@ -116,6 +139,121 @@ def read_status(path: str | Path) -> str:
         return str(f.attrs["status"])
 
 
+class ResultsFileError(SetupError):
+    """A results file this run may not write: ``reason`` is "exists" (and overwriting was
+    not asked for), "locked" (another run is writing it) or "os" (the system refused:
+    a directory, no permission, ...); ``path`` names it. Raised before any server starts.
+    """
+
+    @property
+    def path(self) -> Path:
+        return Path(self.details["path"])
+
+    @property
+    def reason(self) -> str:
+        return str(self.details["reason"])
+
+
+def _refusal(path: Path, reason: str, message: str) -> ResultsFileError:
+    return ResultsFileError(message, details={"path": str(path), "reason": reason})
+
+
+try:  # Not on every platform: without it a claim still creates exclusively, unlocked.
+    import fcntl
+except ImportError:  # pragma: no cover (Windows)
+    fcntl = None  # type: ignore[assignment]
+
+
+def _lock(fd: int, path: Path) -> bool:
+    """An exclusive lock on the whole file, not waited for; False while another holder has
+    it. Open-file-description lock where there is one (module doc), else ``flock``."""
+    if fcntl is None:  # pragma: no cover
+        return True
+    try:
+        if hasattr(fcntl, "F_OFD_SETLK"):
+            # struct flock: l_type, l_whence, l_start, l_len, l_pid (0 for OFD locks);
+            # the trailing zeros pad it to at least its C size.
+            arg = struct.pack("@hhqqi", fcntl.F_WRLCK, os.SEEK_SET, 0, 0, 0) + bytes(8)
+            fcntl.fcntl(fd, fcntl.F_OFD_SETLK, arg)
+        else:  # pragma: no cover (not Linux)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except (BlockingIOError, PermissionError):
+        return False
+    except OSError as exc:  # a file system without locks: the exclusive create still holds
+        log.warning("results: cannot lock %s (%s); writing it unlocked", path, exc)
+    return True
+
+
+class ResultsClaim:
+    """The right to write one results file (module doc): :meth:`acquire` creates it
+    exclusively — with ``overwrite``, takes an existing one over, untouched until the
+    writer starts — and locks it; :meth:`release` unlocks it, removing the file if this
+    claim created it and nothing was written. Also a context manager."""
+
+    def __init__(self, path: str | Path, *, overwrite: bool = False):
+        self.path = Path(path)
+        self.overwrite = bool(overwrite)
+        self._fd: int | None = None
+        self._created = False
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def acquire(self) -> ResultsClaim:
+        """Claim the file (no-op when held); :class:`ResultsFileError` when it may not."""
+        if self._fd is not None:
+            return self
+        flags = os.O_RDWR | getattr(os, "O_CLOEXEC", 0)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                fd, created = os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o666), True
+            except FileExistsError:
+                if not self.overwrite:
+                    raise _refusal(self.path, "exists", f"results file {self.path} already "
+                                   "exists and is not overwritten unless asked to "
+                                   "(overwrite)") from None
+                fd, created = os.open(self.path, flags), False
+        except OSError as exc:
+            raise _refusal(self.path, "os", f"cannot write results file {self.path}: "
+                           f"{exc.strerror or exc}") from None
+        if not _lock(fd, self.path):
+            os.close(fd)  # a file this claim just created is the other holder's now
+            raise _refusal(self.path, "locked", f"results file {self.path} is being written "
+                           "by another run (it holds the file's lock)")
+        self._fd, self._created = fd, created
+        return self
+
+    def release(self) -> None:
+        """Unlock; remove the file if this claim created it and it is still empty."""
+        fd, self._fd = self._fd, None
+        if fd is None:
+            return
+        try:
+            if self._created and os.fstat(fd).st_size == 0:
+                with contextlib.suppress(OSError):
+                    if os.stat(self.path).st_ino == os.fstat(fd).st_ino:
+                        self.path.unlink()
+        finally:
+            os.close(fd)  # drops the lock
+
+    def __enter__(self) -> ResultsClaim:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+#: Bytes a dataset's chunk aims at (rows per chunk: this over the row's size, at most 1024).
+_CHUNK_BYTES = 1 << 18
+#: HDF5's chunk cache per dataset: the chunk being filled and the one before. The rows are
+#: appended, never read back, and HDF5's default (8 MiB per dataset with HDF5 2) only keeps
+#: written chunks around: tens of datasets made a master's memory grow with the run by
+#: that much, 230 MB for the oscillator's 29.
+_CHUNK_CACHE = {"rdcc_nbytes": 2 * _CHUNK_BYTES, "rdcc_w0": 1.0}
+
+
 class _Series:
     """A resizable dataset fed row by row through a buffer."""
 
@@ -128,7 +266,7 @@ class _Series:
         dtype: Any = np.float64,
         **attrs: Any,
     ):
-        chunk_rows = max(1, min(1024, (1 << 18) // max(1, 8 * int(np.prod(row_shape)))))
+        chunk_rows = max(1, min(1024, _CHUNK_BYTES // max(1, 8 * int(np.prod(row_shape)))))
         self.ds = group.create_dataset(
             name,
             shape=(0, *row_shape),
@@ -176,10 +314,24 @@ class _Series:
 
 
 class ResultsWriter:
-    """See module doc. Use :meth:`start`, :meth:`write_initial`, :meth:`append`, :meth:`close`."""
+    """See module doc. Use :meth:`start`, :meth:`write_initial`, :meth:`append`, :meth:`close`.
 
-    def __init__(self, path: str | Path, *, flush_interval: float = 1.0):
+    The file is claimed (:class:`ResultsClaim`) at :meth:`reserve`, which a caller that
+    starts servers calls first so that a refused file costs no server start, else at
+    :meth:`start`; ``overwrite``: replace an existing file. The writer releases its own
+    claim at :meth:`close` (or :meth:`release`, when it never started); a ``claim``
+    given by the caller stays the caller's (held on, e.g., while statistics are added
+    to the closed file).
+    """
+
+    def __init__(self, path: str | Path, *, flush_interval: float = 1.0,
+                 overwrite: bool = False, claim: ResultsClaim | None = None,
+                 max_buffered: int = 1024):
         self.path = Path(path)
+        self.max_buffered = max(1, int(max_buffered))
+        self._buffered = 0  # steps appended since the last write
+        self.claim = claim if claim is not None else ResultsClaim(self.path, overwrite=overwrite)
+        self._own_claim = claim is None
         self.flush_interval = float(flush_interval)
         self._f: h5py.File | None = None
         self._series: dict[str, _Series] = {}
@@ -190,10 +342,24 @@ class ResultsWriter:
 
     # ---- lifecycle ----------------------------------------------------------------
 
+    def reserve(self) -> None:
+        """Claim the file now (:class:`ResultsFileError` if it may not be written)."""
+        self.claim.acquire()
+
+    def release(self) -> None:
+        """Give up this writer's own claim (a no-op once :meth:`close` did)."""
+        if self._own_claim:
+            self.claim.release()
+
     def start(self, config: Mapping[str, Any], scenario: Mapping[str, Any] | None = None) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        # locking=False: a reader (plot, another process) may open the file mid-run.
-        f = h5py.File(self.path, "w", locking=False)
+        self.claim.acquire()
+        # locking=False: a reader (plot, another process) may open the file mid-run; the
+        # claim's lock, not HDF5's, keeps other writers out.
+        try:
+            f = h5py.File(self.path, "w", locking=False, **_CHUNK_CACHE)
+        except BaseException:
+            self.release()
+            raise
         self._f = f
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
@@ -288,9 +454,12 @@ class ResultsWriter:
         for name, value in rec.monitor.items():
             self._add(f"monitor/{name}", value)
         self.rows += 1
+        self._buffered += 1
         now = time.monotonic()
         if now - self._last_flush >= self.flush_interval:
             self._flush_all()
+        elif self._buffered >= self.max_buffered:  # memory, not durability: no HDF5 flush
+            self._write_all()
 
     def flush(self) -> None:
         self._flush_all()
@@ -302,6 +471,7 @@ class ResultsWriter:
         solver_summaries: Mapping[str, Any] | None = None,
     ) -> None:
         if self._f is None:
+            self.release()  # reserved, never started: nothing to mark
             return
         try:
             self._flush_all()
@@ -315,6 +485,7 @@ class ResultsWriter:
         finally:
             self._f.close()
             self._f = None
+            self.release()
 
     def fail(self, message: str) -> None:
         """Write what is buffered and mark the file ``failed: <message>``."""
@@ -412,9 +583,13 @@ class ResultsWriter:
             unit = _MONITOR_UNITS[name.split("_")[0]]
             self._series[f"monitor/{name}"] = _Series(f["monitor"], name, (), unit)
 
-    def _flush_all(self) -> None:
+    def _write_all(self) -> None:
         for s in self._series.values():
             s.write()
+        self._buffered = 0
+
+    def _flush_all(self) -> None:
+        self._write_all()
         if self._f is not None:
             self._f.flush()
         self._last_flush = time.monotonic()
@@ -472,44 +647,55 @@ def write_reference(
     point_positions: np.ndarray | None = None,
     summary: Mapping[str, Any] | None = None,
     units: Mapping[str, str] | None = None,
+    overwrite: bool = False,
+    claim: ResultsClaim | None = None,
 ) -> Path:
     """A complete results file, in the layout above, for a run computed at once (the
     monolithic reference): ``kind`` names it; no inputs, step statistics or monitors.
-    ``units``: output name -> unit for outputs outside the variable catalogue."""
+    ``units``: output name -> unit for outputs outside the variable catalogue.
+
+    Claimed like a run's file (module doc): an existing file is refused unless
+    ``overwrite``; ``claim``: one the caller acquired already (before a long
+    computation, so that a refusal comes first) and keeps."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(p, "w", locking=False) as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["format_version"] = FORMAT_VERSION
-        f.attrs["kind"] = kind
-        f.attrs["created"] = datetime.now(UTC).isoformat()
-        v = versions()
-        f.attrs["railcosim_version"] = v["railcosim"]
-        f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
-        f.attrs["versions"] = _json(v)
-        f.attrs["config"] = _json(config)
-        f.attrs["scenario"] = _json(scenario)
-        ds = f.create_dataset("time", data=np.asarray(time, dtype=np.float64))
-        ds.attrs["units"] = "s"
-        for role, outs in outputs.items():
-            g = f.require_group(f"outputs/{role}")
-            for var, arr in outs.items():
-                ds = g.create_dataset(var, data=np.asarray(arr, dtype=np.float64))
-                ds.attrs["units"] = (units or {}).get(var) or ResultsWriter._catalogue_unit(var)
-                for k, val in ResultsWriter._var_attrs(var).items():
-                    ds.attrs[k] = val
-        if point_positions is not None:
-            ds = f.require_group("solvers/upper").create_dataset(
-                "point_positions", data=np.asarray(point_positions, dtype=np.float64))
-            ds.attrs["units"] = "m"
-        if receiver_velocity is not None and receiver_time is not None:
-            g = f.require_group("receivers")
-            ds = g.create_dataset("velocity", data=np.asarray(receiver_velocity, np.float64))
-            ds.attrs["units"] = "m/s"
-            ds = g.create_dataset("time", data=np.asarray(receiver_time, np.float64))
+    with contextlib.ExitStack() as stack:
+        if claim is None:
+            stack.enter_context(ResultsClaim(p, overwrite=overwrite))
+        else:
+            claim.acquire()
+        with h5py.File(p, "w", locking=False) as f:
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["kind"] = kind
+            f.attrs["created"] = datetime.now(UTC).isoformat()
+            v = versions()
+            f.attrs["railcosim_version"] = v["railcosim"]
+            f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
+            f.attrs["versions"] = _json(v)
+            f.attrs["config"] = _json(config)
+            f.attrs["scenario"] = _json(scenario)
+            ds = f.create_dataset("time", data=np.asarray(time, dtype=np.float64))
             ds.attrs["units"] = "s"
-            if receiver_positions is not None:
-                _write_receiver_positions(f, receiver_names or [], receiver_positions)
-        f.attrs["summary"] = _json(summary or {})
-        f.attrs["status"] = "completed"
+            for role, outs in outputs.items():
+                g = f.require_group(f"outputs/{role}")
+                for var, arr in outs.items():
+                    ds = g.create_dataset(var, data=np.asarray(arr, dtype=np.float64))
+                    unit = (units or {}).get(var) or ResultsWriter._catalogue_unit(var)
+                    ds.attrs["units"] = unit
+                    for k, val in ResultsWriter._var_attrs(var).items():
+                        ds.attrs[k] = val
+            if point_positions is not None:
+                ds = f.require_group("solvers/upper").create_dataset(
+                    "point_positions", data=np.asarray(point_positions, dtype=np.float64))
+                ds.attrs["units"] = "m"
+            if receiver_velocity is not None and receiver_time is not None:
+                g = f.require_group("receivers")
+                ds = g.create_dataset("velocity", data=np.asarray(receiver_velocity, np.float64))
+                ds.attrs["units"] = "m/s"
+                ds = g.create_dataset("time", data=np.asarray(receiver_time, np.float64))
+                ds.attrs["units"] = "s"
+                if receiver_positions is not None:
+                    _write_receiver_positions(f, receiver_names or [], receiver_positions)
+            f.attrs["summary"] = _json(summary or {})
+            f.attrs["status"] = "completed"
     return p

@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from railcosim.protocol.endpoint import Endpoint
-from railcosim.protocol.errors import CosimError
 from railcosim.protocol.transport import SocketSecurity
 
 __all__ = ["ServerSpec", "server_argv", "solver_endpoints"]
@@ -141,7 +140,7 @@ def solver_endpoints(
             )
             stack.callback(client.close)
             eps[role] = client
+        # The spawned servers are stopped by the stack (SIGTERM, then SIGKILL): a server
+        # takes ``shutdown`` only from its session's owner, and the run has ended its
+        # sessions by now.
         yield eps
-        for role in spawned:  # polite shutdown of ours; the stack kills what remains
-            with contextlib.suppress(CosimError):
-                eps[role].shutdown()

@@ -149,16 +149,27 @@ class World:
             yield eps
 
     def run(self, results: str | Path | None = None, *, progress: bool | None = False,
-            keep_going: bool = False, metadata: Mapping[str, Any] | None = None) -> RunResult:
+            keep_going: bool = False, metadata: Mapping[str, Any] | None = None,
+            overwrite: bool = False, keep_record: bool | None = None) -> RunResult:
         """Run the co-simulation once; ``results``: an HDF5 file to write as it goes
         (None: keep the record in memory only). ``metadata`` is stored in the file as
-        the run's scenario."""
+        the run's scenario. An existing ``results`` file is refused with a
+        :class:`~railcosim.master.results.ResultsFileError` before any solver starts,
+        unless ``overwrite`` (:mod:`railcosim.master.results`). ``keep_record``: also
+        keep every step in memory (default: only without a results file; with one, the
+        record reads the steps back from it, and memory does not grow with the run)."""
         missing = [r for r in COUPLING_ROLES if r not in self._participants]
         if missing:
             raise SetupError(f"no solver for role(s) {missing}: call add() first")
         config = self.config()
-        writer = ResultsWriter(results) if results is not None else None
-        with self._endpoints() as eps:
+        writer = None if results is None else ResultsWriter(results, overwrite=overwrite)
+        with contextlib.ExitStack() as stack:
+            if writer is not None:
+                writer.reserve()  # refused here, before a server is spawned for nothing
+                stack.callback(writer.release)
+            eps = stack.enter_context(self._endpoints())
+            keep = writer is None if keep_record is None else keep_record
             sim = Cosimulation(config, eps, results=writer, scenario=metadata,
-                               progress=progress, alarm=self._alarm(), keep_going=keep_going)
+                               progress=progress, alarm=self._alarm(), keep_going=keep_going,
+                               keep_record=keep)
             return sim.run()

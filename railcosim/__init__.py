@@ -36,6 +36,8 @@ _API = {
     "ScenarioError": "railcosim.railway.scenario",
     "World": "railcosim.master.world",
     "RunResult": "railcosim.master.cosimulation",
+    "ResultsFileError": "railcosim.master.results",
+    "RunInterrupted": "railcosim.master.interrupts",
 }
 
 __all__ = ["__version__", *sorted(_API)]

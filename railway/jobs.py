@@ -2,17 +2,20 @@
 
 Each :class:`Job` is an argv, extra environment and a log file (stdout and
 stderr). :func:`run_jobs` starts the next job as soon as one finishes, so at
-most ``parallel`` run at once, and returns every job's exit status. On
-Ctrl-C (or any error) the running jobs get one SIGINT — a ``railcosim run``
-stops its servers and closes its results file on it — then SIGKILL after
-``grace`` seconds, and the interrupt is re-raised: nothing is left behind.
-Jobs run in their own session, so a Ctrl-C at the terminal reaches them
-only through this one SIGINT (a second one could cut their clean-up short).
+most ``parallel`` run at once, and returns every job's exit status. On an
+interrupt (or any error) the running jobs get one signal — the interrupt's own,
+SIGINT or SIGTERM (:class:`railcosim.master.interrupts.RunInterrupted`), SIGINT
+otherwise; a ``railcosim run`` closes its results file, finalizes its sessions
+and stops its servers on either — then SIGKILL after ``grace`` seconds, and the
+interrupt is re-raised: nothing is left behind. Jobs run in their own session,
+so a Ctrl-C at the terminal reaches them only through this one signal (a second
+one could cut their clean-up short).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import signal
@@ -29,17 +32,27 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Job:
+    """One command line; ``again``: the arguments its restart adds (a study's run:
+    ``--overwrite``, to run over the results file its failed attempt left)."""
+
     name: str
     argv: tuple[str, ...]
     log_file: Path
     env: Mapping[str, str] = field(default_factory=dict)
+    again: tuple[str, ...] = ()
+
+    def restart(self) -> Job:
+        """The same job with :attr:`again` added (once)."""
+        extra = tuple(a for a in self.again if a not in self.argv)
+        return dataclasses.replace(self, argv=self.argv + extra) if extra else self
 
 
-def _stop(procs: Mapping[str, subprocess.Popen[bytes]], grace: float) -> None:
+def _stop(procs: Mapping[str, subprocess.Popen[bytes]], grace: float,
+          signum: int = signal.SIGINT) -> None:
     for p in procs.values():
         if p.poll() is None:
             with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGINT)
+                p.send_signal(signum)
     deadline = time.monotonic() + grace
     for p in procs.values():
         try:
@@ -87,7 +100,8 @@ def run_jobs(
                     on_done(job, rc, time.monotonic() - t0)
             if running:
                 time.sleep(poll)
-    except BaseException:
-        _stop({n: p for n, (_, p, _) in running.items()}, grace)
+    except BaseException as exc:
+        signum = getattr(exc, "signum", signal.SIGINT)  # RunInterrupted's, passed on
+        _stop({n: p for n, (_, p, _) in running.items()}, grace, signum)
         raise
     return status

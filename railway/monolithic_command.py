@@ -25,6 +25,7 @@ def default_path(scenario) -> Path:
     return Path(scenario.outputs.results.format(
         scenario=scenario.name, name=name, coupling="monolithic", scheme="monolithic",
         macro_step=f"{r.macro_step:g}", soil=scenario.soil_name, order=0,
+        integrator="monolithic", iteration="none", mapping="none", variant="",
     ))
 
 
@@ -35,17 +36,22 @@ def default_path(scenario) -> Path:
                    "name '<soil>-monolithic'.")
 @click.option("--soil", "soil", type=click.Choice(["soft", "medium", "hard"]), default=None,
               help="Soil preset instead of the scenario's.")
-@click.option("--microstep", type=float, default=None, show_default=False,
+@click.option("--microstep", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Microstep of the monolithic trapezoidal rule (s); default 2.5e-5, "
                    "rounded down to divide the macro step.")
 @click.option("--soil-solver", type=click.Choice(["auto", "pcg", "direct"]), default="auto",
               show_default=True, help="Linear solver of the soil block.")
+@click.option("--overwrite", is_flag=True, default=False,
+              help="Replace the results file if it exists [default: refuse it, exit 2, "
+              "before computing].")
 def monolithic_command(scenario: str, out: str | None, soil: str | None,
-                       microstep: float | None, soil_solver: str) -> None:
+                       microstep: float | None, soil_solver: str, overwrite: bool) -> None:
     """Integrate SCENARIO's vehicle/track and soil together (interface solved exactly)."""
+    from railcosim.master.results import ResultsFileError
     from railcosim.monolithic.reference import DEFAULT_MICROSTEP, run
     from railcosim.monolithic.results import write_results
 
+    from .run_messages import refusal_message
     from .scenario import load_scenario
 
     try:
@@ -53,9 +59,15 @@ def monolithic_command(scenario: str, out: str | None, soil: str | None,
         if soil is not None:
             sc = sc.with_overrides(soil=soil)
         path = Path(out) if out is not None else default_path(sc)
+        if path.exists() and not overwrite:  # refused before the computation, not after
+            raise ResultsFileError("exists", details={"path": str(path), "reason": "exists"})
         res = run(sc, microstep=DEFAULT_MICROSTEP if microstep is None else microstep,
                   soil_solver=soil_solver)
+        if overwrite:  # the writer creates its file exclusively
+            path.unlink(missing_ok=True)
         write_results(path, res, sc)
+    except ResultsFileError as exc:
+        raise click.UsageError(refusal_message(exc, other="another file with --out")) from None
     except (SetupError, SolverError) as exc:
         raise click.ClickException(str(exc)) from exc
     gm = res.output("lower", "ground_motion")

@@ -11,6 +11,12 @@ already running elsewhere (``railcosim serve oscillator`` on other hosts)
 instead, and leaves them running; ``--curve-secret-key`` and
 ``--curve-server-key [upper=|lower=]FILE`` turn CurveZMQ on for those links
 (:mod:`railcosim.protocol.security`).
+
+As ``railcosim run``: an existing results file is refused (exit 2, before any
+server starts) unless ``--overwrite``, and the default name (:func:`default_path`)
+differs for every option that changes the run; Ctrl-C and SIGTERM close the file
+as "interrupted", finalize both sessions (remote ones too: the servers take the
+next master at once), stop the spawned servers and exit 130 resp. 143.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ from railcosim.master.config import ConfigError, CosimConfig
 from railcosim.master.cosimulation import Cosimulation, RunResult
 from railcosim.master.couplings import COUPLING_TYPES
 from railcosim.master.extrapolation import EXTRAPOLATIONS
-from railcosim.master.results import ResultsWriter
+from railcosim.master.interrupts import RunInterrupted, interrupt_signals
+from railcosim.master.results import ResultsFileError, ResultsWriter
 from railcosim.master.schemes import SCHEMES
 from railcosim.master.servers import ServerSpec, solver_endpoints
 from railcosim.oscillator_server.params import OscillatorParams
@@ -41,6 +48,7 @@ from railcosim.protocol.transport import SocketSecurity
 __all__ = [
     "OscillatorErrors",
     "connect_oscillators",
+    "default_path",
     "oscillator_command",
     "oscillator_errors",
     "spawn_oscillators",
@@ -99,6 +107,30 @@ def oscillator_errors(result: RunResult, params: OscillatorParams) -> Oscillator
 
 
 _NAMES = {"upper": "mass1", "lower": "mass2"}
+
+#: The command's defaults of the options :func:`default_path` names only when changed.
+_DEFAULT_H, _DEFAULT_T_END = 1e-3, 10.0
+
+
+def default_path(cfg: CosimConfig, params: OscillatorParams) -> Path:
+    """``results/oscillator-<coupling>-<scheme>-k<order>.h5``, the name of the defaults,
+    with a suffix for every other option that changes the run: the macro step and end
+    time when not the defaults, the mass Gauss-Seidel steps first when it is mass 2, the
+    reduced order-2 start, the dampers when any is set. Two runs with other results
+    never share a default file; the defaults keep the name they always had."""
+    parts = [f"oscillator-{cfg.coupling}-{cfg.scheme}-k{cfg.order}"]
+    if cfg.H != _DEFAULT_H:
+        parts.append(f"H{cfg.H:g}")
+    if cfg.t_end != _DEFAULT_T_END:
+        parts.append(f"t{cfg.t_end:g}")
+    if cfg.scheme == "gauss-seidel" and cfg.first != "upper":
+        parts.append(f"{cfg.first}-first")
+    if cfg.order >= 2 and cfg.startup == "reduced":
+        parts.append("reduced-start")
+    dampers = (params.d1, params.dc, params.d2)
+    if any(dampers):
+        parts.append("d" + "_".join(f"{d:g}" for d in dampers))
+    return Path("results") / f"{'-'.join(parts)}.h5"
 
 
 @contextlib.contextmanager
@@ -193,7 +225,14 @@ def _with_security_options(f):
     "--output",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Results file [default: results/oscillator-<coupling>-<scheme>-k<order>.h5].",
+    help="Results file [default: results/oscillator-<coupling>-<scheme>-k<order>.h5, with "
+    "-H<H>, -t<t_end>, ... for the options not at their defaults].",
+)
+@click.option(
+    "--overwrite",
+    is_flag=True,
+    default=False,
+    help="Replace the results file if it exists [default: refuse it, exit 2].",
 )
 @click.option(
     "--step-timeout",
@@ -220,7 +259,9 @@ def _with_security_options(f):
     help="Running server for mass 2 (with --upper).",
 )
 @_with_security_options
+@click.pass_context
 def oscillator_command(
+    ctx,
     coupling,
     scheme,
     order,
@@ -230,6 +271,7 @@ def oscillator_command(
     startup,
     damping,
     output,
+    overwrite,
     step_timeout,
     progress,
     upper,
@@ -259,31 +301,61 @@ def oscillator_command(
         )
     except ConfigError as exc:
         raise click.BadParameter(str(exc)) from exc
-    path = output or Path("results") / f"oscillator-{coupling}-{scheme}-k{order}.h5"
+    path = output or default_path(cfg, params)
     scenario = {
         "name": "two-mass oscillator",
         "params": model,
         "reference": "railcosim.oscillator_server.reference.exact_solution (matrix exponential)",
     }
+    addresses = None if upper is None else {"upper": upper, "lower": lower}
+    with interrupt_signals():
+        try:
+            result = _run(cfg, path, overwrite, scenario, progress, step_timeout, addresses,
+                          security)
+        except RunInterrupted as exc:
+            from .run_messages import interrupt_message
+
+            spawned = list(_NAMES.values()) if upper is None else []
+            click.echo(interrupt_message(exc, path, spawned), err=True)
+            ctx.exit(exc.exit_status)
+    _summary(result, params, path)
+
+
+def _run(cfg: CosimConfig, path: Path, overwrite: bool, scenario: dict, progress: bool | None,
+         step_timeout: float, addresses: dict[str, str] | None,
+         security: dict[str, SocketSecurity | None]) -> RunResult:
+    """The run, its file claimed before any server starts; failures as the command's."""
+    from .run_messages import refusal_message
+
+    writer = ResultsWriter(path, overwrite=overwrite)
+    try:
+        writer.reserve()
+    except ResultsFileError as exc:
+        raise click.UsageError(refusal_message(exc, other="another file with -o")) from None
     try:
         servers = (
             spawn_oscillators(step_timeout)
-            if upper is None
-            else connect_oscillators({"upper": upper, "lower": lower}, step_timeout, security)
+            if addresses is None
+            else connect_oscillators(addresses, step_timeout, security)
         )
         with servers as eps:
-            sim = Cosimulation(
-                cfg, eps, results=ResultsWriter(path), scenario=scenario, progress=progress
-            )
-            result = sim.run()
+            sim = Cosimulation(cfg, eps, results=writer, scenario=scenario, progress=progress,
+                               keep_record=False)  # read back from the file for the errors
+            return sim.run()
     except CosimError as exc:
         raise click.ClickException(
             f"co-simulation failed: {exc} (partial results in {path})"
         ) from exc
+    finally:
+        writer.release()
+
+
+def _summary(result: RunResult, params: OscillatorParams, path: Path) -> None:
+    cfg = result.config
     err = oscillator_errors(result, params)
     res = result.record.monitor("residual")
     click.echo(
-        f"two-mass oscillator: {coupling} {scheme} order {order}, H = {H:g} s, "
+        f"two-mass oscillator: {cfg.coupling} {cfg.scheme} order {cfg.order}, H = {cfg.H:g} s, "
         f"{cfg.n_steps} macro steps in {result.wall_time:.2f} s\n"
         f"  max error vs exact: x1 {err.x1:.3e} m, x2 {err.x2:.3e} m "
         f"({100 * err.relative:.3g} % of max |x| = {err.x_scale:.3g} m); "

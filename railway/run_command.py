@@ -7,7 +7,7 @@
         [--soil-integrator explicit|hht] [--soil-solver builtin|opensees] [-o FILE]
         [--iteration none|constant|aitken|iqn-ils]
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
-        [--keep-going] [--reference FILE ...] [--monolithic]
+        [--keep-going] [--reference FILE ...] [--monolithic] [--overwrite]
 
 1. The scenario is parsed once (:func:`railcosim.railway.scenario.load_scenario`) and the
    flags applied (:meth:`Scenario.with_overrides`); a malformed scenario or
@@ -28,9 +28,20 @@
    (:mod:`railcosim.railway.run_report`) printed and written into ``/statistics``, the
    PPV CSV of ``outputs.ppv_csv`` if set, and the errors against any
    ``--reference`` results file or the monolithic reference (``--monolithic``).
+   The file is claimed before any server starts: one that exists (whatever it holds)
+   is refused, naming it, unless ``--overwrite``, and so is one another run is
+   writing; the default name (``outputs.results``, :attr:`Scenario.run_name`) differs
+   for every option that changes the results.
+
+Ctrl-C (SIGINT) and SIGTERM (``docker stop``, ``timeout``) stop the run cleanly
+(:mod:`railcosim.master.interrupts`): the results file is closed with status
+"interrupted", every session is finalized, remote ones included, under a short
+deadline (a long-lived server takes the next master at once), the spawned servers
+are stopped, and what was done is printed.
 
 Exit status: 0 done and stable, 3 the alarm found the run unstable, 1 a
-failure (solver error, unreachable server), 2 bad usage, 130 interrupted.
+failure (solver error, unreachable server), 2 bad usage (a refused results file
+too), 130 interrupted by SIGINT, 143 by SIGTERM.
 """
 
 from __future__ import annotations
@@ -41,10 +52,13 @@ from typing import Any
 
 import click
 from railcosim.master.acceleration import ACCELERATIONS
+from railcosim.master.interrupts import RunInterrupted, interrupt_signals
+from railcosim.master.results import ResultsFileError
 from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
 from railcosim.protocol.security import client_security, client_security_options
 
-from .runs import SOIL_SOLVERS, execute_run, report
+from .run_messages import interrupt_message, refusal_message
+from .runs import SOIL_SOLVERS, claim_files, execute_run, report, spawned_servers
 from .runs import check_soil_solver as _check_soil_solver
 from .scenario import COUPLINGS, ORDERS, SCHEMES, SOIL_PRESETS, Scenario, ScenarioError
 
@@ -64,6 +78,7 @@ EXIT_UNSTABLE = 3
 SOIL_INTEGRATORS = ("explicit", "hht")
 #: ``--iteration`` of run and study: an acceleration, or "none" for explicit coupling.
 ITERATION_CHOICES = ("none", *sorted(ACCELERATIONS))
+#: Ctrl-C's exit status; any interrupt exits 128 + its signal (SIGTERM: 143).
 EXIT_INTERRUPTED = 130
 
 
@@ -120,6 +135,9 @@ def _with_security_options(f: Any) -> Any:
               "(examples/opensees_soil; HHT-alpha, no rollback). Not with --soil.")
 @click.option("-o", "--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Results file [default: the scenario's outputs.results].")
+@click.option("--overwrite", is_flag=True, default=False,
+              help="Replace the results file (and with --monolithic the reference beside it) "
+              "if it exists [default: refuse it, exit 2, before any server starts].")
 @click.option("--keep-going", is_flag=True, default=False,
               help="Do not stop a run the instability alarm finds unstable.")
 @click.option("--heartbeat-timeout", type=float, default=None, metavar="SECONDS",
@@ -152,14 +170,13 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
                 macro_step: float | None, order: str | None, soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
+                overwrite: bool,
                 keep_going: bool, iteration: str | None, heartbeat_timeout: float | None,
                 spin_wait: float | None,
                 wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
                 curve_secret_key: Path | None, curve_server_keys: tuple[str, ...]) -> None:
     """Co-simulate one scenario (vehicle + soil servers) and print its summary."""
-    from railcosim.protocol.testing import ServerStartError
-
     sc = load(scenario, coupling=coupling, scheme=scheme, macro_step=macro_step,
               order=None if order is None else int(order), soil=soil_preset,
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
@@ -175,12 +192,35 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
     check_soil_solver(soil_solver, sc)
     security = dict(client_security(curve_secret_key, curve_server_keys, ["vehicle", "soil"]))
     path = sc.results_path
+    ended = False  # the co-simulation is over: an interrupt now cuts only the report
+    with interrupt_signals():
+        try:
+            with claim_files(path, overwrite=overwrite, monolithic=monolithic) as (claim, mono):
+                result = _run(sc, path, claim, keep_going=keep_going, wait=wait,
+                              progress=progress, security=security, soil_solver=soil_solver)
+                ended = True
+                try:
+                    rep = report(sc, path, references, monolithic, monolithic_claim=mono)
+                except InvalidArgument as exc:  # a reference that is no results file
+                    raise click.UsageError(f"--reference: {exc}") from None
+            click.echo(rep.format())
+            click.echo(f"  results: {path}")
+        except ResultsFileError as exc:  # refused before anything started
+            raise click.UsageError(refusal_message(exc)) from None
+        except RunInterrupted as exc:
+            click.echo(interrupt_message(exc, path, spawned_servers(sc), ended), err=True)
+            ctx.exit(exc.exit_status)
+    if result.verdict is not None and not result.verdict.stable:
+        ctx.exit(EXIT_UNSTABLE)
+
+
+def _run(sc: Scenario, path: Path, claim: Any, **kw: Any) -> Any:
+    """:func:`execute_run` with its failures as the command's errors (exit 1, or 2 for a
+    solver refusing a key of the scenario)."""
+    from railcosim.protocol.testing import ServerStartError
+
     try:
-        result = execute_run(sc, path, keep_going=keep_going, wait=wait, progress=progress,
-                             security=security, soil_solver=soil_solver)
-    except KeyboardInterrupt:
-        click.echo(f"interrupted: servers stopped; partial results in {path}", err=True)
-        ctx.exit(EXIT_INTERRUPTED)
+        return execute_run(sc, path, claim=claim, **kw)
     except CosimError as exc:
         refused = sc.error_for(exc)  # a solver refusing a key of the scenario: bad usage
         if refused is not None:
@@ -188,11 +228,3 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
         raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
     except ServerStartError as exc:
         raise click.ClickException(f"co-simulation failed: {exc} (results: {path})") from None
-    try:
-        rep = report(sc, path, references, monolithic)
-    except InvalidArgument as exc:  # a reference that is no results file, or not comparable
-        raise click.UsageError(f"--reference: {exc}") from None
-    click.echo(rep.format())
-    click.echo(f"  results: {path}")
-    if result.verdict is not None and not result.verdict.stable:
-        ctx.exit(EXIT_UNSTABLE)

@@ -24,15 +24,26 @@ report. The ``railcosim run`` command (:mod:`.run_command`) and the Python API
    (:mod:`.run_report`) written into ``/statistics``, the PPV CSV of
    ``outputs.ppv_csv`` if set, and the errors against any reference results file or
    the monolithic reference.
+
+The results file (and, asked for, the monolithic reference beside it) is claimed
+before any server starts (:func:`claim_files`): an existing file is refused
+(:class:`~railcosim.master.results.ResultsFileError`) unless ``overwrite``, and the
+claim's lock is held until the report is written into the file, so no other run
+writes it meanwhile. An interrupt (:mod:`railcosim.master.interrupts`) closes the
+file as "interrupted" and finalizes every session; :mod:`.run_messages` says what
+was done, or why a file was refused.
 """
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import logging
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from railcosim.master.results import ResultsClaim
 from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
 
 from .scenario import Scenario, load_scenario
@@ -41,10 +52,13 @@ __all__ = [
     "SERVER_MODULES",
     "SOIL_SOLVERS",
     "check_soil_solver",
+    "claim_files",
     "execute_run",
+    "monolithic_path",
     "report",
     "run",
     "soil_solver_unavailable",
+    "spawned_servers",
 ]
 
 log = logging.getLogger(__name__)
@@ -127,6 +141,25 @@ def _specs(sc: Scenario, path: Path, security: dict[str, Any],
     return specs
 
 
+def monolithic_path(path: Path) -> Path:
+    """Where a run's ``--monolithic`` reference goes: beside its results file."""
+    return path.with_name(f"{path.stem}-monolithic.h5")
+
+
+@contextlib.contextmanager
+def claim_files(path: Path, *, overwrite: bool = False, monolithic: bool = False
+                ) -> Iterator[tuple[ResultsClaim, ResultsClaim | None]]:
+    """The run's results file, and with ``monolithic`` its reference (:func:`monolithic_path`),
+    claimed for the block (module doc); a :class:`ResultsFileError` before anything
+    starts when one may not be written."""
+    with contextlib.ExitStack() as stack:
+        claim = stack.enter_context(ResultsClaim(path, overwrite=overwrite))
+        mono = None
+        if monolithic:
+            mono = stack.enter_context(ResultsClaim(monolithic_path(path), overwrite=overwrite))
+        yield claim, mono
+
+
 def execute_run(
     sc: Scenario,
     path: Path,
@@ -137,47 +170,68 @@ def execute_run(
     security: dict[str, Any] | None = None,
     endpoints: dict[str, Any] | None = None,
     soil_solver: str = "builtin",
+    overwrite: bool = False,
+    claim: ResultsClaim | None = None,
+    keep_record: bool = False,
 ) -> Any:
     """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
 
     ``endpoints``: role -> :class:`railcosim.protocol.endpoint.Endpoint` to drive instead of
     the scenario's servers (e.g. :class:`railcosim.protocol.local.LocalEndpoint` in tests).
     ``soil_solver``: which soil server to spawn when the scenario names no soil
-    endpoint (:data:`SOIL_SOLVERS`).
+    endpoint (:data:`SOIL_SOLVERS`). ``claim``: the file claimed by the caller
+    (:func:`claim_files`), which keeps it; else it is claimed here, ``overwrite``
+    allowing an existing one, before any server starts. The steps go to the file
+    only (the master's memory does not grow with the run; the result's record reads
+    them back from it) unless ``keep_record``.
 
-    Raises :class:`railcosim.protocol.errors.CosimError` (solver or connection failure),
-    :class:`railcosim.protocol.testing.ServerStartError` (a local server did not start)
-    and KeyboardInterrupt; in every case the spawned servers are gone and the
-    results file is closed with its status.
+    Raises :class:`~railcosim.master.results.ResultsFileError` (the file may not be
+    written; nothing started), :class:`railcosim.protocol.errors.CosimError` (solver or
+    connection failure), :class:`railcosim.protocol.testing.ServerStartError` (a local
+    server did not start) and :class:`~railcosim.master.interrupts.RunInterrupted`; in
+    every case the spawned servers are gone, the sessions ended and the results file
+    closed with its status.
     """
     from railcosim.master.cosimulation import Cosimulation
     from railcosim.master.results import ResultsWriter
     from railcosim.master.servers import solver_endpoints
     from railcosim.master.stability import InstabilityAlarm
 
-    path.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as stack:
+        if claim is None:
+            claim = stack.enter_context(ResultsClaim(path, overwrite=overwrite))
+        claim.acquire()
 
-    def run(eps: dict[str, Any]) -> Any:
-        alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
-        sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path),
-                           scenario=sc.to_mapping(), progress=progress, alarm=alarm,
-                           keep_going=keep_going or sc.alarm.keep_going)
-        return sim.run()
+        def run(eps: dict[str, Any]) -> Any:
+            alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
+            sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path, claim=claim),
+                               scenario=sc.to_mapping(), progress=progress, alarm=alarm,
+                               keep_going=keep_going or sc.alarm.keep_going,
+                               keep_record=keep_record)
+            return sim.run()
 
-    if endpoints is not None:
-        return run(endpoints)
-    ep = sc.endpoints
-    with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
-                          connect_timeout=ep.connect_timeout,
-                          step_timeout=ep.step_timeout, wait=wait,
-                          heartbeat_timeout=ep.heartbeat_timeout,
-                          spin_wait=ep.spin_wait) as eps:
-        return run(eps)
+        if endpoints is not None:
+            return run(endpoints)
+        ep = sc.endpoints
+        with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
+                              connect_timeout=ep.connect_timeout,
+                              step_timeout=ep.step_timeout, wait=wait,
+                              heartbeat_timeout=ep.heartbeat_timeout,
+                              spin_wait=ep.spin_wait) as eps:
+            return run(eps)
+
+
+def spawned_servers(sc: Scenario) -> list[str]:
+    """The servers a run of ``sc`` spawns itself (those without an endpoint)."""
+    return [name for name, _ in SERVER_MODULES.values() if getattr(sc.endpoints, name) is None]
 
 
 def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
-           monolithic: bool = False) -> Any:
-    """Read the results back, compute the summary (and errors), store the statistics."""
+           monolithic: bool = False, *, overwrite: bool = False,
+           monolithic_claim: ResultsClaim | None = None) -> Any:
+    """Read the results back, compute the summary (and errors), store the statistics.
+    ``monolithic``: also compute the reference into :func:`monolithic_path` (claimed by
+    the caller, ``monolithic_claim``, or here: refused if it exists unless ``overwrite``)."""
     from railcosim.master.results import add_statistics
 
     from .compare import run_errors
@@ -190,8 +244,9 @@ def report(sc: Scenario, path: Path, references: tuple[Path, ...] = (),
     if monolithic:
         from .reference import write_monolithic
 
-        mono = path.with_name(f"{path.stem}-monolithic.h5")
-        refs.append(read_results(write_monolithic(sc, mono)))
+        mono = write_monolithic(sc, monolithic_path(path), overwrite=overwrite,
+                                claim=monolithic_claim)
+        refs.append(read_results(mono))
     errors = []
     for ref in refs:
         try:
@@ -221,6 +276,7 @@ def run(
     references: tuple[str | Path, ...] = (),
     monolithic: bool = False,
     soil_solver: str = "builtin",
+    overwrite: bool = False,
     **overrides: Any,
 ) -> Any:
     """Run ``scenario`` (a scenario file or a parsed :class:`Scenario`) once and return its
@@ -232,10 +288,13 @@ def run(
     ``coupling``, ``scheme``, ``macro_step``, ``order``, ``soil``, ``soil_integrator``,
     ``vehicle_endpoint``, ``soil_endpoint``, ``heartbeat_timeout``, ``spin_wait``,
     ``iteration``); ``out`` is the results file (default: the scenario's
-    ``outputs.results``). A bad value raises :class:`ScenarioError` (a
-    :class:`~railcosim.protocol.errors.SetupError`) before anything starts; a failing
-    solver or connection a :class:`~railcosim.protocol.errors.CosimError`, the results
-    file closed with every completed step.
+    ``outputs.results``), which must not exist unless ``overwrite`` (nor, with
+    ``monolithic``, the reference beside it). A bad value raises :class:`ScenarioError`
+    (a :class:`~railcosim.protocol.errors.SetupError`) and a file that may not be
+    written a :class:`~railcosim.master.results.ResultsFileError` (one too), before
+    anything starts; a failing solver or connection a
+    :class:`~railcosim.protocol.errors.CosimError`, the results file closed with every
+    completed step.
     """
     from .results_reader import read_results
 
@@ -253,12 +312,15 @@ def run(
     if given or soil_solver != sc.soil_solver:
         sc = sc.with_overrides(**given, soil_solver=soil_solver)
     path = sc.results_path
-    try:
-        execute_run(sc, path, keep_going=keep_going, progress=progress, soil_solver=soil_solver)
-    except CosimError as exc:
-        refused = sc.error_for(exc)  # a solver refusing a key of the scenario
-        if refused is not None:
-            raise refused from exc
-        raise
-    report(sc, path, tuple(Path(p) for p in references), monolithic)
+    with claim_files(path, overwrite=overwrite, monolithic=monolithic) as (claim, mono):
+        try:
+            execute_run(sc, path, keep_going=keep_going, progress=progress,
+                        soil_solver=soil_solver, claim=claim)
+        except CosimError as exc:
+            refused = sc.error_for(exc)  # a solver refusing a key of the scenario
+            if refused is not None:
+                raise refused from exc
+            raise
+        report(sc, path, tuple(Path(p) for p in references), monolithic,
+               monolithic_claim=mono)
     return read_results(path)

@@ -108,8 +108,13 @@ STARTUP = ("auto", "iterate", "reduced")
 MAPPING_CHOICES = (*MAPPINGS, NO_MAPPING)
 SOIL_PRESETS = ("soft", "medium", "hard")  # paper Table 3; railcosim.soil_server.parameters.PRESETS
 
-# Placeholders allowed in output path templates.
-PATH_FIELDS = ("scenario", "name", "coupling", "scheme", "macro_step", "soil", "order")
+#: Placeholders allowed in output path templates (:meth:`Scenario.path`): ``name`` is
+#: :attr:`Scenario.run_name`, ``variant`` its suffix of the non-default options ("" for
+#: the defaults), ``integrator`` the soil's, ``iteration`` the acceleration or "none".
+PATH_FIELDS = ("scenario", "name", "coupling", "scheme", "macro_step", "soil", "order",
+               "integrator", "iteration", "mapping", "variant")
+#: The bundled soil's integrator when its section names none (its schema's default).
+DEFAULT_SOIL_INTEGRATOR = "explicit"
 
 
 class ScenarioError(ConfigError):
@@ -422,7 +427,8 @@ class OutputsSection:
     """[outputs]: the results file, the receiver line, optional derived files.
 
     Path templates may use {scenario}, {name}, {coupling}, {scheme},
-    {macro_step}, {soil}, {order}; relative paths are relative to the working
+    {macro_step}, {soil}, {order}, {integrator}, {iteration}, {mapping},
+    {variant} (:data:`PATH_FIELDS`); relative paths are relative to the working
     directory of the command. Receivers sit on the ground surface at
     (receiver_x, d, 0) for each distance d (m) from the track centre line,
     sampled every ``receiver_sample_every`` soil microsteps.
@@ -690,18 +696,65 @@ class Scenario:
         return m if isinstance(m, str) else "custom"
 
     @property
-    def run_name(self) -> str:
+    def soil_integrator(self) -> str:
+        """The soil's integrator kind as the scenario sets it (its default if unset)."""
+        integ = self.soil_section.get("integrator")
+        kind = integ.get("kind") if isinstance(integ, Mapping) else None
+        return str(kind) if kind is not None else DEFAULT_SOIL_INTEGRATOR
+
+    @property
+    def variant(self) -> str:
+        """The run's options beyond soil, coupling, scheme and H that change its results,
+        as name suffixes; "" with the defaults (see :attr:`run_name`)."""
         r = self.run
-        return f"{self.soil_name}-{r.coupling}-{r.scheme}-H{_fmt_h(r.macro_step)}"
+        parts = []
+        if r.order != 0:
+            parts.append(f"k{r.order}")
+        if r.order >= 2 and r.startup == "reduced":  # "auto" and "iterate" start alike
+            parts.append("reduced-start")
+        if r.scheme == "gauss-seidel" and r.first != "vehicle":
+            parts.append(f"{r.first}-first")
+        if r.mapping not in ("linear", NO_MAPPING):  # "none" maps nothing or is refused
+            parts.append(f"{r.mapping}-mapping")
+        if self.iteration is not None:
+            parts.append(self.iteration.acceleration)
+        if self.soil_integrator != DEFAULT_SOIL_INTEGRATOR:
+            parts.append(self.soil_integrator)
+        if self.soil_solver != "builtin":
+            parts.append(self.soil_solver)
+        return "".join(f"-{p}" for p in parts)
+
+    @property
+    def run_name(self) -> str:
+        """``<soil>-<coupling>-<scheme>-H<H>`` plus :attr:`variant`: one name per set of
+        options that gives other results, so runs of one scenario with other flags never
+        share a default results file (``railcosim run ci.toml`` and ``... --order 2``:
+        ``soft-x-t-gauss-seidel-H0.001`` and ``...-H0.001-k2``).
+
+        The suffixes come only for values other than the defaults — order 0, the
+        "auto" start, the vehicle first, the linear mapping, explicit coupling (no
+        iteration), the soil's explicit integrator, the bundled soil — so the names of
+        default runs, which the documentation and earlier results use, stay what they
+        were. Left out: what does not change the values computed (endpoints, timeouts,
+        spin wait; ``keep_going`` only decides how far an unstable run is recorded, and
+        the file's status says which), and what is the scenario file's own (mesh,
+        t_end, iteration tolerances: another file, another run, whose results are still
+        never overwritten unasked, :mod:`railcosim.master.results`).
+        """
+        r = self.run
+        return (f"{self.soil_name}-{r.coupling}-{r.scheme}-H{_fmt_h(r.macro_step)}"
+                f"{self.variant}")
 
     def path(self, template: str | None) -> Path | None:
-        """An output path template filled in for this run."""
+        """An output path template filled in for this run (:data:`PATH_FIELDS`)."""
         if template is None:
             return None
         r = self.run
         return Path(template.format(
             scenario=self.name, name=self.run_name, coupling=r.coupling, scheme=r.scheme,
             macro_step=_fmt_h(r.macro_step), soil=self.soil_name, order=r.order,
+            integrator=self.soil_integrator, mapping=r.mapping, variant=self.variant,
+            iteration="none" if self.iteration is None else self.iteration.acceleration,
         ))
 
     @property

@@ -5,7 +5,7 @@
     railcosim study scenarios/ci.toml [--coupling x-t --coupling x-x] [--scheme ...]
         [-H 1e-3 -H 1e-4] [--soil-preset soft ...] [-j JOBS] [-d OUT_DIR]
         [--monolithic/--no-monolithic] [--keep-going] [--soil-integrator explicit|hht]
-        [--retries 1] [--resume] [--plot/--no-plot]
+        [--retries 1] [--resume] [--overwrite] [--plot/--no-plot]
         [--iteration none|constant|aitken|iqn-ils]
 
 The matrix is the scenario's ``[study]`` (default: the paper's, X-T/X-X x
@@ -28,6 +28,17 @@ printed, and the paper's figures in ``figures/`` (``railcosim plot``).
 iteration) and runs only the others: an interrupted study goes on where it
 stopped.
 
+Results files are never overwritten unasked, as with ``railcosim run``: before any
+run starts, the study refuses (exit 2, naming them) the files of its plan that are
+already there, unless ``--overwrite`` (every run again) or, with ``--resume``, they
+are the study's own unfinished ones — a results file whose status says it did not
+end ("interrupted", "failed: ...", "running" after a kill) or one cut short
+mid-write — which the resumed runs replace. A finished file that is not the run
+its name says (another iteration, say) and anything that is no results file are
+refused in every case but ``--overwrite``. A run that failed is started again
+over its own file. Each run's name holds every option that changes its results
+(:attr:`railcosim.railway.scenario.Scenario.run_name`).
+
 ``--iteration ACCELERATION`` makes every co-simulation run of the matrix,
 the paper's references included, iterate each macro step to convergence
 (implicit coupling, as ``railcosim run --iteration``; the scenario's
@@ -38,9 +49,12 @@ reference is not a co-simulation and is unaffected.
 A run that fails (exit status other than 0 or 3) is started again up to
 ``--retries`` times (default 1; the first failure is printed and kept in
 ``<name>.log.1``): a study is a long batch on a shared machine, and one lost
-connection should not cost the whole table. Ctrl-C stops every run (each
-stops its servers) and exits 130. Exit status 1 when a run still failed (its
-log is named), else 0 — an unstable run is a finding, not a failure.
+connection should not cost the whole table (a run refused as bad usage, exit 2,
+would be refused again and is not). Ctrl-C (SIGINT) or SIGTERM stops every run:
+each gets the same signal, closes its results file as "interrupted", finalizes
+its sessions and stops its servers; the study exits 130 resp. 143. Exit status 1
+when a run still failed (its log is named), else 0 — an unstable run is a
+finding, not a failure.
 """
 
 from __future__ import annotations
@@ -53,6 +67,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+from railcosim.master.interrupts import RunInterrupted, interrupt_signals
 from railcosim.protocol.errors import InvalidArgument
 
 from .run_command import ITERATION_CHOICES, SOIL_INTEGRATORS, check_soil_solver
@@ -66,6 +81,10 @@ log = logging.getLogger(__name__)
 _RUN = (sys.executable, "-c",
         "from railcosim.railway.cli import main; main()", "--log-level", "WARNING",
         "run")
+
+
+#: The flag of a run (and of a monolithic job) that may replace its results file.
+OVERWRITE = "--overwrite"
 
 
 def _tail(path: Path, n: int = 600) -> str:
@@ -106,14 +125,16 @@ def plan_jobs(
             argv += ["--soil-solver", soil_solver]
         if iteration is not None:
             argv += ["--iteration", iteration]
-        jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env)))
+        jobs.append((c.macro_step, Job(c.name, tuple(argv), out_dir / f"{c.name}.log", env,
+                                       again=(OVERWRITE,))))
     for soil in monolithic_soils:
         name = f"{soil}-monolithic"
         argv = [sys.executable, "-m", "railcosim.railway.reference", str(scenario_path),
                 "--soil-preset", soil, "-o", str(out_dir / f"{name}.h5")]
         if monolithic_H is not None:
             argv += ["-H", repr(monolithic_H)]
-        jobs.append((0.0, Job(name, tuple(argv), out_dir / f"{name}.log", env)))
+        jobs.append((0.0, Job(name, tuple(argv), out_dir / f"{name}.log", env,
+                              again=(OVERWRITE,))))
     jobs.sort(key=lambda j: j[0])  # stable: the finest H (and monolithic) first
     return [j for _, j in jobs]
 
@@ -129,6 +150,10 @@ def _spec(sc: Scenario, couplings: tuple[str, ...], schemes: tuple[str, ...],
         raise click.UsageError(str(exc.located(sc.source, None))) from None
 
 
+def _ended(status: str) -> bool:
+    return status == "completed" or status.startswith("unstable")
+
+
 def _finished(path: Path, cases: tuple[RunCase, ...], iteration: str = "none") -> bool:
     """A results file that ended ("completed"/"unstable") and is the run its name says,
     with the study's ``iteration`` (an acceleration or "none")."""
@@ -140,13 +165,49 @@ def _finished(path: Path, cases: tuple[RunCase, ...], iteration: str = "none") -
         res = read_results(path)
     except Exception:  # unreadable (killed mid-write): run it again
         return False
-    if not (res.status == "completed" or res.status.startswith("unstable")):
+    if not _ended(res.status):
         return False
     if res.kind != "cosimulation":
         return True  # the monolithic reference: its name says its soil
     want = {c.name: (c.coupling, c.scheme, c.macro_step, c.soil) for c in cases}.get(path.stem)
     return want == (res.coupling, res.scheme, res.macro_step, res.soil) and (
         res.iteration == iteration)
+
+
+#: The first bytes of every HDF5 file (without a user block, as ours are written).
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _unfinished(path: Path) -> bool:
+    """A results file of a run that did not end: its status says so, it was cut short
+    mid-write (an HDF5 file that does not open), or it is the empty file of a run killed
+    before it began. What ``--resume`` may run again over; anything else is not."""
+    import h5py
+
+    from .results_reader import read_results
+
+    try:
+        return not _ended(read_results(path).status)
+    except Exception:  # not readable as a results file
+        pass
+    with open(path, "rb") as fh:
+        head = fh.read(len(_HDF5_SIGNATURE))
+    if not head:
+        return True
+    if head != _HDF5_SIGNATURE:
+        return False
+    try:  # an HDF5 file that opens is some other program's, not a cut one
+        with h5py.File(path, "r", locking=False):
+            return False
+    except OSError:
+        return True
+
+
+def _refused(plan: list[Any], out_dir: Path, kept: set[str], resume: bool) -> list[Path]:
+    """Results files of the plan already there that the study may not replace (module
+    doc): every one without ``--resume``, else those that are not its unfinished runs."""
+    paths = [out_dir / f"{j.name}.h5" for j in plan if j.name not in kept]
+    return [p for p in paths if p.exists() and not (resume and _unfinished(p))]
 
 
 def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
@@ -159,14 +220,15 @@ def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
 
     status = run_jobs(plan, parallel, on_done=done)
     for attempt in range(1, retries + 1):
-        again = [j for j in plan if status.get(j.name) not in (0, 3)]
+        # Exit 2 is bad usage (a refused results file, say): it would be refused again.
+        again = [j for j in plan if status.get(j.name) not in (0, 2, 3)]
         if not again:
             break
         for j in again:
             click.echo(f"  {j.name}: starting again (attempt {attempt + 1}) after: "
                        f"{_tail(j.log_file, 300)}")
             j.log_file.replace(j.log_file.with_name(f"{j.log_file.name}.{attempt}"))
-        status.update(run_jobs(again, parallel, on_done=done))
+        status.update(run_jobs([j.restart() for j in again], parallel, on_done=done))
     return status
 
 
@@ -220,7 +282,12 @@ def _collect(out_dir: Path, jobs: list[Any], status: dict[str, int]
 @click.option("--retries", type=click.IntRange(min=0), default=1, show_default=True,
               help="Start a failed run again up to this many times.")
 @click.option("--resume", is_flag=True, default=False,
-              help="Keep the finished results files already in OUT_DIR; run the others.")
+              help="Keep the finished results files already in OUT_DIR; run the others "
+              "(over their unfinished files).")
+@click.option("--overwrite", is_flag=True, default=False,
+              help="Run every run again over its results file if it exists [default: "
+              "refuse the study, exit 2, before any run starts; with --resume only the "
+              "finished ones are kept].")
 @click.option("--plot/--no-plot", default=True, show_default=True,
               help="Draw the paper's figures from the results.")
 @click.option("--iteration", type=click.Choice(ITERATION_CHOICES), default=None,
@@ -232,12 +299,11 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
                   schemes: tuple[str, ...], macro_steps: tuple[float, ...],
                   soils: tuple[str, ...], jobs: int | None, out_dir: Path | None,
                   monolithic: bool | None, keep_going: bool, soil_integrator: str | None,
-                  soil_solver: str, retries: int, resume: bool, plot: bool,
+                  soil_solver: str, retries: int, resume: bool, overwrite: bool, plot: bool,
                   iteration: str | None) -> None:
     """Run the paper's study matrix and print the study table."""
     from .reference import monolithic_unavailable
     from .run_command import load
-    from .study_table import format_table, study_rows, write_table
 
     sc = load(scenario, soil_integrator=soil_integrator, iteration=iteration,
               soil_solver=soil_solver)
@@ -270,14 +336,33 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
 
     kept = {j.name: 0 for j in plan
             if resume and _finished(out_dir / f"{j.name}.h5", cases, accel)}
+    refused = [] if overwrite else _refused(plan, out_dir, set(kept), resume)
+    if refused:
+        raise click.UsageError(
+            f"{len(refused)} results file(s) of this study already exist and are not "
+            f"overwritten: {', '.join(str(p) for p in refused)} (pass --overwrite to run "
+            f"them again{'' if resume else ', or --resume to keep the finished ones'}, or "
+            "choose another -d)")
     if kept:
         click.echo(f"  kept {len(kept)} finished run(s): {', '.join(kept)}")
-    try:
-        status = {**kept, **_execute([j for j in plan if j.name not in kept], parallel,
-                                     retries)}
-    except KeyboardInterrupt:
-        click.echo("interrupted: every run stopped", err=True)
-        ctx.exit(130)
+    todo = [j.restart() if (out_dir / f"{j.name}.h5").exists() else j
+            for j in plan if j.name not in kept]  # only the files allowed just above
+    with interrupt_signals():
+        try:
+            status = {**kept, **_execute(todo, parallel, retries)}
+        except RunInterrupted as exc:
+            click.echo(f"interrupted by {exc.signal_name}: every run stopped (each closed "
+                       "its results file as interrupted, finalized its sessions and stopped "
+                       "its servers)", err=True)
+            ctx.exit(exc.exit_status)
+    _report(ctx, out_dir, plan, status, cases, plot)
+
+
+def _report(ctx: click.Context, out_dir: Path, plan: list[Any], status: dict[str, int],
+            cases: tuple[RunCase, ...], plot: bool) -> None:
+    """The study table (printed and ``study.csv``), the figures, the exit status."""
+    from .study_table import format_table, study_rows, write_table
+
     runs, mono, failed_mono = _collect(out_dir, plan, status)
     refs = {c.soil: runs[c.name] for c in cases
             if c.is_reference and not isinstance(runs.get(c.name), str)}

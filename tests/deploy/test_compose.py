@@ -229,8 +229,10 @@ def test_master_wait_command_sees_both_servers(compose_servers, keys, tmp_path, 
 
 
 @pytest.mark.parametrize("variant", ["plain", "curve"])
-def test_master_run_command_is_valid(keys, tmp_path, variant):
-    _, run = commands(variant)["master"]
+@pytest.mark.parametrize("flags", ["", "--overwrite"])
+def test_master_run_command_is_valid(keys, tmp_path, variant, flags):
+    _, run = commands(variant, {"RUN_FLAGS": flags})["master"]
+    assert ("--overwrite" in run) == bool(flags)  # RUN_FLAGS reaches the run
     args = localize(run, keys, {n: f"tcp://127.0.0.1:{5601 + i}" for i, n in enumerate(SERVERS)},
                     tmp_path)  # fmt: skip
     ctx = cli.main.make_context("railcosim", list(args))

@@ -62,7 +62,7 @@ def test_fuzzed_requests_get_typed_replies_and_the_server_survives(server):
         fuzzer.ping()  # still answering
         if fuzzer.state in ("CONFIGURED", "RUNNING"):  # release the fuzzer's session
             rid = fuzzer._take_id()
-            assert fuzzer.exchange(encode_request(rid, "finalize")).ok
+            assert fuzzer.exchange(encode_request(rid, "finalize", session=fuzzer.session)).ok
         assert not fuzzer.sock.poll(200), "a request got more than one reply"
     finally:
         fuzzer.close()

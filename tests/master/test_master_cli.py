@@ -82,3 +82,30 @@ def test_oscillator_demo_rejects_bad_step(tmp_path):
     )
     assert r.exit_code != 0
     assert "integer multiple" in r.output
+
+
+def test_oscillator_default_names_differ_for_every_option_that_changes_the_run(
+        tmp_path, monkeypatch):
+    from railcosim.master.config import CosimConfig
+    from railcosim.oscillator_server.params import OscillatorParams
+    from railcosim.railway.oscillator_demo import default_path
+
+    def name(params: OscillatorParams | None = None, **kw) -> str:
+        cfg = CosimConfig(**{"t_end": 10.0, "H": 1e-3, "startup": "iterate", **kw})
+        return default_path(cfg, params or OscillatorParams()).name
+
+    assert name() == "oscillator-x-t-gauss-seidel-k0.h5"  # the defaults: the name it had
+    names = {name(), name(H=5e-4), name(t_end=20.0), name(first="lower"), name(order=2),
+             name(order=2, startup="reduced"), name(OscillatorParams(d1=1.0)),
+             name(scheme="jacobi"), name(coupling="x-x")}
+    assert len(names) == 9, names
+    assert name(scheme="jacobi", first="lower") == "oscillator-x-t-jacobi-k0.h5"  # no effect
+    # The command writes there, and refuses to write there again unasked.
+    monkeypatch.chdir(tmp_path)
+    args = ["--log-level", "WARNING", "oscillator", "--t-end", "0.05", "--no-progress"]
+    assert CliRunner().invoke(cli.main, args).exit_code == 0
+    path = tmp_path / "results" / "oscillator-x-t-gauss-seidel-k0-t0.05.h5"
+    assert path.exists()
+    r = CliRunner().invoke(cli.main, args)
+    assert r.exit_code == 2 and f"{path.relative_to(tmp_path)} already exists" in r.output
+    assert CliRunner().invoke(cli.main, [*args, "--overwrite"]).exit_code == 0

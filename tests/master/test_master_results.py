@@ -13,6 +13,7 @@ from master_fakes import DirectEndpoint, ScriptedSolver
 from railcosim.master.config import CosimConfig
 from railcosim.master.cosimulation import Cosimulation
 from railcosim.master.results import ResultsWriter
+from railcosim.protocol.codec import PROTOCOL_VERSION
 from railcosim.protocol.errors import RemoteRunError, SolverFailure
 
 
@@ -58,7 +59,7 @@ def test_layout_units_versions(tmp_path):
     with h5py.File(path, "r") as f:
         assert f.attrs["status"] == "completed"
         assert f.attrs["format"] == "railcosim-results"
-        assert f.attrs["protocol_version"] == "1.3"
+        assert f.attrs["protocol_version"] == ".".join(map(str, PROTOCOL_VERSION))
         assert json.loads(f.attrs["config"])["coupling"] == "x-x"
         assert json.loads(f.attrs["scenario"]) == {"name": "unit"}
         assert json.loads(f.attrs["versions"])["railcosim"]
@@ -130,3 +131,117 @@ def test_file_is_readable_by_another_process_while_running(tmp_path):
     Cosimulation(cfg, eps, results=ResultsWriter(path, flush_interval=0.0), progress=False).run()
     # Gauss-Seidel, upper first: when the lower starts step 3, steps 0-2 are written
     assert seen == [["running", "4"]]
+
+
+# ---- never overwritten unasked, one writer at a time -------------------------------------
+
+
+def test_an_existing_file_is_refused_untouched_unless_overwrite(tmp_path):
+    from railcosim.master.results import ResultsFileError
+
+    path = tmp_path / "run.h5"
+    path.write_text("my notes, not a results file\n")
+    sim, _ = run(tmp_path)
+    with pytest.raises(ResultsFileError) as info:
+        sim.run()
+    assert info.value.reason == "exists" and info.value.path == path
+    assert str(path) in str(info.value) and "overwrite" in str(info.value)
+    assert path.read_text() == "my notes, not a results file\n"
+    assert not [c for c in sim.endpoints["upper"].calls]  # refused before any solver call
+    eps = {"upper": DirectEndpoint("vehicle", ScriptedSolver()),
+           "lower": DirectEndpoint("soil", ScriptedSolver())}
+    Cosimulation(CosimConfig(t_end=0.5, H=0.1), eps, progress=False,
+                 results=ResultsWriter(path, overwrite=True)).run()
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"] == "completed" and f["time"].shape == (6,)
+
+
+def test_a_file_being_written_is_refused_to_a_second_writer_even_with_overwrite(tmp_path):
+    from railcosim.master.results import ResultsClaim, ResultsFileError
+
+    path = tmp_path / "run.h5"
+    holder = (
+        "import sys, time\n"
+        "from railcosim.master.results import ResultsWriter\n"
+        "w = ResultsWriter(sys.argv[1]); w.start({}, {}); print('held', flush=True)\n"
+        "sys.stdin.read(); w.close()\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", holder, str(path)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        for overwrite in (False, True):
+            with pytest.raises(ResultsFileError) as info:
+                ResultsClaim(path, overwrite=overwrite).acquire()
+            assert info.value.reason == ("locked" if overwrite else "exists"), overwrite
+        # A reader, with HDF5's own file locking as h5py's default, still opens it mid-run.
+        with h5py.File(path, "r") as f:
+            assert f.attrs["status"] == "running"
+    finally:
+        proc.communicate("", timeout=30)
+    assert proc.returncode == 0
+    with ResultsClaim(path, overwrite=True):  # the writer is done: free to take over
+        pass
+    assert path.exists()  # a claim does not remove a file it did not create
+
+
+def test_a_claim_that_wrote_nothing_leaves_no_file(tmp_path):
+    from railcosim.master.results import ResultsClaim
+
+    path = tmp_path / "sub" / "run.h5"
+    with ResultsClaim(path) as claim:
+        assert claim.held and path.exists() and path.stat().st_size == 0
+    assert not path.exists()  # the next run is not refused over an empty file
+    writer = ResultsWriter(path)
+    writer.reserve()
+    writer.release()
+    assert not path.exists()
+
+
+# ---- the master's memory does not grow with the run --------------------------------------
+
+
+def _oscillator_run(tmp_path, n: int, keep: bool):
+    """n macro steps of the two-mass oscillator in process, with the peak of the memory
+    Python allocated meanwhile (numpy's arrays included: it reports them to tracemalloc)."""
+    import tracemalloc
+
+    from railcosim.oscillator_server.params import OscillatorParams
+    from railcosim.oscillator_server.solver import OscillatorSolver
+    from railcosim.protocol.local import LocalEndpoint
+
+    model = OscillatorParams().to_mapping()
+    cfg = CosimConfig(t_end=n * 1e-3, H=1e-3, order=1, models={"upper": model, "lower": model})
+    eps = {r: LocalEndpoint(OscillatorSolver(), r) for r in ("upper", "lower")}
+    path = tmp_path / f"osc-{n}-{keep}.h5"
+    tracemalloc.start()
+    try:
+        result = Cosimulation(cfg, eps, results=ResultsWriter(path, max_buffered=64),
+                              progress=False, keep_record=keep).run()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return result, peak
+
+
+def test_a_streamed_record_does_not_grow_and_reads_the_same_run_back(tmp_path):
+    _, peak_short = _oscillator_run(tmp_path, 300, keep=False)
+    long, peak_long = _oscillator_run(tmp_path, 1500, keep=False)
+    kept, peak_kept = _oscillator_run(tmp_path, 1500, keep=True)
+    # Kept: every step in memory (measured 4.1 kB a step); streamed: what 1200 more steps
+    # add stays below a tenth of that (measured 85 kB in all: the writer's 64-step buffer
+    # is full in both runs). HDF5's own buffers (C, not seen here) are bench_memory.py's.
+    assert peak_kept - peak_short > 1200 * 2000, (peak_short, peak_kept)
+    assert peak_long - peak_short < (peak_kept - peak_short) / 10, (peak_short, peak_long)
+    assert long.record.steps == [] and long.record.n_done == kept.record.n_done == 1500
+    rec, ref = long.record, kept.record
+    assert np.array_equal(rec.times, ref.times)
+    for role, var in (("upper", "sleeper_motion"), ("lower", "ground_motion"),
+                      ("upper", "ballast_force")):
+        assert np.array_equal(rec.output(role, var), ref.output(role, var)), (role, var)
+    assert np.array_equal(rec.input("lower", "ballast_force"), ref.input("lower", "ballast_force"))
+    assert np.array_equal(rec.stat("upper", "microsteps"), ref.stat("upper", "microsteps"))
+    assert np.array_equal(rec.monitor("residual"), ref.monitor("residual"))
+    assert np.array_equal(rec.passes, ref.passes)
+    assert long.energy_residual == kept.energy_residual == ref.monitor("residual")[-1]
+    assert (rec.passes_total, rec.passes_max) == (ref.passes_total, ref.passes_max)

@@ -115,3 +115,23 @@ def test_a_solver_refusing_its_model_fails_the_run_at_set_up():
     world.add("lower", OscillatorSolver(), model=MODEL)
     with pytest.raises(SetupError, match="m1"):
         world.run()
+
+
+def test_an_existing_results_file_is_refused_before_any_server_starts(tmp_path):
+    from railcosim.master.results import ResultsFileError
+
+    path = tmp_path / "run.h5"
+    path.write_bytes(b"an earlier run's results, or anything else")
+    marker = tmp_path / "server-started"
+    world = _world(1e-2).add("upper", OscillatorSolver(), model=MODEL)
+    world.add("lower", spawn=[sys.executable, "-c", f"open({str(marker)!r}, 'w')"], model=MODEL)
+    with pytest.raises(ResultsFileError, match="already exists") as info:
+        world.run(results=path)
+    assert info.value.path == path and isinstance(info.value, SetupError)
+    assert not marker.exists(), "a server was spawned for a run whose file is refused"
+    assert path.read_bytes() == b"an earlier run's results, or anything else"
+    local = _world(1e-2).add("upper", OscillatorSolver(), model=MODEL)
+    local.add("lower", OscillatorSolver(), model=MODEL)
+    assert local.run(results=path, overwrite=True).record.n_done == 100
+    with h5py.File(path, "r") as f:
+        assert f.attrs["status"] == "completed"

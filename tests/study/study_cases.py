@@ -54,7 +54,6 @@ def ci_scenario(integrator: str = "explicit", run_out: bool = False) -> Scenario
     return parse_scenario(text, source=str(CI), name="ci")
 
 
-@functools.cache
 def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
            integrator: str = "explicit", run_out: bool = False,
            keep_going: bool = False, iteration: str | None = None,
@@ -62,8 +61,17 @@ def ci_run(coupling: str, scheme: str, H: float, soil: str = "soft", *,
     """One run of the CI scenario (cached), read back from its results file.
 
     ``iteration``: an acceleration (implicit coupling, railcosim.master.iteration) or None;
-    ``order``: the input order (default the scenario's).
+    ``order``: the input order (default the scenario's). However the arguments are
+    spelled (``soil`` given or left out), one run is made once: its file is never
+    written twice (a second write would be refused, as it should be).
     """
+    return _ci_run(coupling, scheme, float(H), soil, integrator, run_out, keep_going,
+                   iteration, order)
+
+
+@functools.cache
+def _ci_run(coupling: str, scheme: str, H: float, soil: str, integrator: str, run_out: bool,
+            keep_going: bool, iteration: str | None, order: int | None) -> Results:
     sc = ci_scenario(integrator, run_out).with_overrides(coupling=coupling, scheme=scheme,
                                                          macro_step=H, soil=soil,
                                                          iteration=iteration, order=order)

@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 import pytest
+from railcosim.master.results import ResultsFileError
 from railcosim.protocol.errors import SetupError
 from railcosim.railway.scenario import ScenarioError
 from study_cases import CI, ROOT, ci_run
@@ -46,6 +47,27 @@ def test_run_accepts_a_parsed_scenario_and_overrides(tmp_path):
     res = railcosim.run(sc, out=tmp_path / "x.h5", macro_step=2e-3, coupling="x-x")
     assert res.macro_step == 2e-3 and res.coupling == "x-x"
     assert res.time.size == round(0.24 / 2e-3) + 1
+    # The file is there now: another run replaces it only when asked to.
+    with pytest.raises(ResultsFileError, match="already exists"):
+        railcosim.run(sc, out=tmp_path / "x.h5", macro_step=4e-3)
+    assert railcosim.read_results(tmp_path / "x.h5").macro_step == 2e-3
+    res = railcosim.run(sc, out=tmp_path / "x.h5", macro_step=4e-3, overwrite=True)
+    assert res.macro_step == 4e-3 and res.time.size == round(0.24 / 4e-3) + 1
+
+
+def test_an_existing_file_is_refused_before_any_server_starts(tmp_path, monkeypatch):
+    import railcosim.master.servers
+
+    def refuse(*a, **k):
+        raise AssertionError("a server was started for a run whose file is refused")
+
+    monkeypatch.setattr(railcosim.master.servers, "solver_endpoints", refuse)
+    out = tmp_path / "earlier.h5"
+    out.write_bytes(b"an earlier result")
+    with pytest.raises(ResultsFileError) as info:
+        railcosim.run(CI, out=out)
+    assert info.value.path == out and info.value.reason == "exists"
+    assert out.read_bytes() == b"an earlier result"
 
 
 @pytest.mark.parametrize(("kwargs", "error", "text"), [

@@ -30,6 +30,7 @@ import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from railcosim.protocol.codec import PROTOCOL_VERSION
 from railcosim.railway.cli import main
 from railcosim.railway.ppv import KB_F0, KB_TAU, V_REF, read_bands_csv, read_ppv_csv
 from railcosim.railway.results_reader import read_results
@@ -92,7 +93,7 @@ def test_run_end_to_end(e2e):
         assert needle in out, (needle, out)
     res = read_results(path)
     assert res.status == "completed" and res.kind == "cosimulation"
-    assert res.versions["railcosim"] and res.versions["protocol"] == [1, 3]
+    assert res.versions["railcosim"] and res.versions["protocol"] == list(PROTOCOL_VERSION)
     assert res.scenario["name"] == "ci" and res.scenario["run"]["macro_step"] == 1e-3
     assert res.config["coupling"] == "x-t" and res.config["scheme"] == "gauss-seidel"
     assert res.iteration == "none"
@@ -440,7 +441,10 @@ def test_unreachable_endpoint_fails_within_seconds_naming_it(tmp_path):
     assert time.monotonic() - t0 < 1.0 + 3.0
 
 
-def test_ctrl_c_stops_the_servers_and_leaves_a_readable_file(tmp_path):
+@pytest.mark.parametrize(("sig", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_the_servers_and_leaves_a_readable_file(tmp_path, sig, status):
+    """Ctrl-C and SIGTERM (docker stop, timeout) alike: the file closed "interrupted",
+    both sessions finalized, the spawned servers stopped, exit 128 + signum."""
     path = tmp_path / "run.h5"
     proc = subprocess.Popen([*CLI, "run", str(CI), "-H", "1e-4", "-o", str(path),
                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -463,21 +467,144 @@ def test_ctrl_c_stops_the_servers_and_leaves_a_readable_file(tmp_path):
                 break
             time.sleep(0.2)
         assert rows > 1, proc.stderr.read() if proc.poll() is not None else (kids, rows)
-        os.kill(proc.pid, signal.SIGINT)
+        os.kill(proc.pid, sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
-    assert "interrupted: servers stopped" in err
+    assert proc.returncode == status, err
+    assert f"interrupted by {signal.Signals(sig).name} after " in err, err
+    assert "vehicle (tcp://" in err and "soil (tcp://" in err and err.count(") finalized") == 2
+    assert "the servers this run spawned (vehicle, soil) stopped" in err
     for pid in kids:
-        assert not _alive(pid), f"server {pid} still running after Ctrl-C"
+        assert not _alive(pid), f"server {pid} still running after {signal.Signals(sig).name}"
     res = read_results(path)
     assert res.status == "interrupted" and res.time.size >= rows
+    assert res.summary["interrupted_by"] == signal.Signals(sig).name
+    assert res.summary["steps"] == res.time.size - 1
+
+
+def test_run_refuses_an_existing_file_before_any_server_starts(tmp_path, no_servers):
+    out = tmp_path / "x.h5"
+    out.write_text("not a results file\n")
+    r = CliRunner().invoke(main, ["run", str(CI), "-o", str(out)])
+    assert r.exit_code == 2, r.output
+    assert f"{out} already exists: not overwritten" in r.output and "--overwrite" in r.output
+    assert out.read_text() == "not a results file\n"
+    from railcosim.railway.reference import monolithic_unavailable
+
+    if monolithic_unavailable() is None:  # the reference beside it is a results file too
+        (tmp_path / "y-monolithic.h5").write_text("kept\n")
+        r = CliRunner().invoke(main, ["run", str(CI), "-o", str(tmp_path / "y.h5"),
+                                      "--monolithic"])
+        assert r.exit_code == 2 and "y-monolithic.h5 already exists" in r.output, r.output
+        assert not (tmp_path / "y.h5").exists()  # nothing claimed is left behind
 
 
 # ---- study -------------------------------------------------------------------------------
+
+
+def _results_file(path: Path, case, status: str = "completed") -> None:
+    """A results file that says it is ``case``'s run, with ``status``."""
+    from railcosim.master.results import write_reference
+
+    write_reference(path, kind="cosimulation", time=np.zeros(1), outputs={},
+                    config={"coupling": case.coupling, "scheme": case.scheme,
+                            "H": case.macro_step}, scenario={"soil": {"material": case.soil}})
+    with h5py.File(path, "a") as f:
+        f.attrs["status"] = status
+
+
+def test_study_files_are_not_overwritten_unasked_and_resume_reruns_only_its_own(
+        tmp_path, no_servers, monkeypatch):
+    from railcosim.railway import study
+
+    planned: list[list] = []
+    monkeypatch.setattr(study, "_execute",
+                        lambda plan, parallel, retries: planned.append(plan) or {})
+    monkeypatch.setattr(study, "_report", lambda *a, **k: None)
+    args = ["study", str(CI), "--coupling", "x-t", "--scheme", "jacobi", "--scheme",
+            "gauss-seidel", "-H", "1e-3", "--soil-preset", "soft", "--no-monolithic",
+            "-d", str(tmp_path)]
+    from railcosim.railway.scenario import load_scenario
+
+    cases = {c.name: c for c in study._spec(load_scenario(CI), ("x-t",), ("jacobi",
+             "gauss-seidel"), (1e-3,), ("soft",))}
+    # The paper's reference (GS 1e-4) finished, GS 1e-3 interrupted, J 1e-3 no results file.
+    done, cut, notes = (tmp_path / f"{n}.h5" for n in sorted(cases))
+    _results_file(done, cases[done.stem])
+    _results_file(cut, cases[cut.stem], status="interrupted")
+    notes.write_text("somebody's notes\n")
+
+    r = CliRunner().invoke(main, args)  # every file there is refused, before any run
+    assert r.exit_code == 2 and not planned, r.output
+    assert all(str(p) in r.output for p in (done, cut, notes)) and "--resume" in r.output
+    r = CliRunner().invoke(main, [*args, "--resume"])  # not the notes, not even so
+    assert r.exit_code == 2 and not planned, r.output
+    assert str(notes) in r.output and str(cut) not in r.output
+
+    notes.unlink()
+    r = CliRunner().invoke(main, [*args, "--resume"])
+    assert r.exit_code == 0, r.output
+    assert f"kept 1 finished run(s): {done.stem}" in r.output
+    todo = {j.name: j.argv for j in planned.pop()}
+    assert set(todo) == {cut.stem, notes.stem}
+    assert todo[cut.stem][-1] == "--overwrite"  # the interrupted run, run over its file
+    assert "--overwrite" not in todo[notes.stem]  # a new file: created exclusively
+    assert done.exists() and cut.exists()
+
+    r = CliRunner().invoke(main, [*args, "--overwrite"])
+    assert r.exit_code == 0, r.output
+    todo = {j.name: j.argv for j in planned.pop()}
+    assert set(todo) == set(cases)
+    assert ["--overwrite" in todo[n] for n in sorted(cases)] == [True, True, False]
+
+
+def test_sigterm_stops_the_study_and_every_run_closes_its_file(tmp_path):
+    out = tmp_path / "study"
+    tag = f"study-{os.getpid()}-{time.monotonic_ns()}"
+    proc = subprocess.Popen([*CLI, "study", str(CI), "--coupling", "x-t", "--scheme",
+                             "gauss-seidel", "-H", "1e-4", "--soil-preset", "soft",
+                             "--no-monolithic", "--no-plot", "-j", "1", "-d", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "RAILCOSIM_TEST_TAG": tag})
+    path = out / "soft-x-t-gauss-seidel-H0.0001.h5"
+    try:
+        deadline = time.monotonic() + 120
+        rows = 0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if path.exists():
+                try:
+                    with h5py.File(path, "r", locking=False) as f:
+                        rows = f["time"].shape[0] if "time" in f else 0
+                except OSError:
+                    rows = 0
+                if rows > 1:
+                    break
+            time.sleep(0.2)
+        assert rows > 1, proc.communicate()[1][-3000:] if proc.poll() is not None else rows
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, err
+    assert "interrupted by SIGTERM: every run stopped" in err
+    log = (out / "soft-x-t-gauss-seidel-H0.0001.log").read_text()
+    assert "interrupted by SIGTERM after " in log and log.count(") finalized") == 2, log
+    res = read_results(path)
+    assert res.status == "interrupted" and res.time.size >= rows
+    needle = f"RAILCOSIM_TEST_TAG={tag}".encode()
+    left = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and needle in (entry / "environ").read_bytes():
+                left.append(entry.name)
+        except OSError:
+            continue
+    assert not left, f"processes of the study left behind: {left}"
 
 
 def test_study_runs_the_matrix_and_writes_the_table(tmp_path):

@@ -8,12 +8,15 @@ and on an interrupt no job left running.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
+from railcosim.master.interrupts import RunInterrupted, interrupt_signals
 from railcosim.railway.jobs import Job, run_jobs
 from railcosim.railway.study import _execute
 
@@ -64,6 +67,20 @@ def test_study_retry_starts_a_failed_run_again(tmp_path, capsys):
     assert _execute([_job(tmp_path, "flaky2", code)], 1, retries=0) == {"flaky2": 1}
 
 
+def test_a_restart_runs_over_its_own_file_and_bad_usage_is_not_retried(tmp_path, capsys):
+    argv_file = tmp_path / "argv"
+    code = (f"import pathlib, sys; p = pathlib.Path({str(argv_file)!r}); "
+            "seen = p.exists(); p.write_text(' '.join(sys.argv[1:])); sys.exit(0 if seen else 1)")
+    job = Job("run", (PY, "-c", code), tmp_path / "run.log", again=("--overwrite",))
+    assert job.restart().argv == (*job.argv, "--overwrite") and job.restart().restart() == \
+        job.restart()
+    assert _execute([job], 1, retries=1) == {"run": 0}
+    assert argv_file.read_text() == "--overwrite"  # the retry may replace the failed file
+    refused = _job(tmp_path, "refused", "import sys; print('already exists'); sys.exit(2)")
+    assert _execute([refused], 1, retries=3) == {"refused": 2}
+    assert "starting again" not in capsys.readouterr().out.split("refused:")[-1]
+
+
 def test_interrupt_stops_every_running_job(tmp_path):
     jobs = [_timed(tmp_path, f"long{i}", 60.0) for i in range(2)]
     started: list[int] = []
@@ -85,3 +102,21 @@ def test_interrupt_stops_every_running_job(tmp_path):
     for i in range(2):
         pid = int((tmp_path / f"long{i}.pid").read_text())
         assert not Path(f"/proc/{pid}").exists()
+
+
+def test_sigterm_is_passed_on_to_every_running_job(tmp_path):
+    got = [tmp_path / f"got{i}" for i in range(2)]
+    code = ("import signal, sys, time\n"
+            "def stop(s, f):\n"
+            "    open(sys.argv[1], 'w').write(str(s)); sys.exit(0)\n"
+            "signal.signal(signal.SIGTERM, stop); signal.signal(signal.SIGINT, stop)\n"
+            "time.sleep(60)\n")
+    jobs = [Job(f"long{i}", (PY, "-c", code, str(got[i])), tmp_path / f"long{i}.log")
+            for i in range(2)]
+    threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    t0 = time.monotonic()
+    with interrupt_signals(), pytest.raises(RunInterrupted) as info:
+        run_jobs(jobs, 2, grace=5.0)
+    assert info.value.signum == signal.SIGTERM
+    assert time.monotonic() - t0 < 10.0
+    assert [p.read_text() for p in got] == [str(int(signal.SIGTERM))] * 2

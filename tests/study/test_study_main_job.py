@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import main_job  # noqa: E402  (scripts/ is not a package)
 
 
-def test_main_job_command_is_a_valid_run_of_the_quick_scenario():
-    args, out = main_job.results_path([])
+def test_main_job_command_is_a_valid_run_of_the_quick_scenario(tmp_path):
+    args, out = main_job.results_path([], root=tmp_path)
     assert (args, out) == (["--out", "results/quick/main-job.h5"], "results/quick/main-job.h5")
     argv = ["run", main_job.SCENARIO, *args]
     ctx = cli.main.make_context("railcosim", list(argv))
@@ -39,6 +39,14 @@ def test_main_job_command_is_a_valid_run_of_the_quick_scenario():
     assert main_job.results_path(["--scheme", "jacobi", "-o", "x.h5"]) == (
         ["--scheme", "jacobi", "-o", "x.h5"], "x.h5")
     assert main_job.results_path(["--out=y.h5"])[1] == "y.h5"
+
+
+def test_a_rerun_of_the_main_job_writes_a_new_file_beside_the_first(tmp_path):
+    (tmp_path / "results" / "quick").mkdir(parents=True)
+    (tmp_path / "results/quick/main-job.h5").write_bytes(b"earlier results")
+    assert main_job.results_path([], root=tmp_path)[1] == "results/quick/main-job-2.h5"
+    (tmp_path / "results/quick/main-job-2.h5").write_bytes(b"")
+    assert main_job.default_out(tmp_path) == "results/quick/main-job-3.h5"
 
 
 @pytest.mark.slow

@@ -114,7 +114,7 @@ def test_receivers_are_every_sample_concatenated(tmp_path):
     eps = {"upper": LocalEndpoint(VehicleSolver(), "vehicle"),
            "lower": LocalEndpoint(SoilSolver(), "soil")}
     path = tmp_path / "short.h5"
-    result = execute_run(sc, path, progress=False, endpoints=eps)
+    result = execute_run(sc, path, progress=False, endpoints=eps, keep_record=True)
     steps = result.record.steps
     v = np.concatenate([s.outputs["lower"]["receiver_velocity"] for s in steps])
     t = np.concatenate([s.outputs["lower"]["receiver_times"] for s in steps])

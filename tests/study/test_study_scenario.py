@@ -178,6 +178,52 @@ def test_overrides_apply_and_revalidate():
         sc.with_overrides(soil_endpoint="localhost:5602")
 
 
+@pytest.mark.parametrize("name", SHIPPED)
+def test_default_names_differ_for_every_option_that_changes_the_results(name):
+    """``railcosim run ci.toml`` and ``... --order 2`` (or another iteration, soil
+    integrator, ...) never share a default results file; the defaults keep their name."""
+    sc = load_scenario(SCENARIOS / f"{name}.toml")
+    r = sc.run
+    base = f"{sc.soil_name}-{r.coupling}-{r.scheme}-H{r.macro_step:g}"
+    assert sc.run_name == base and sc.variant == ""  # the documented names stand
+    variants = {
+        "order 1": sc.with_overrides(order=1),
+        "order 2": sc.with_overrides(order=2),
+        "iqn-ils": sc.with_overrides(iteration="iqn-ils"),
+        "aitken": sc.with_overrides(iteration="aitken"),
+        "hht": sc.with_overrides(soil_integrator="hht"),
+        "order 2 + hht": sc.with_overrides(order=2, soil_integrator="hht"),
+        "jacobi": sc.with_overrides(scheme="jacobi"),
+    }
+    paths = {what: v.results_path for what, v in variants.items()}
+    paths["default"] = sc.results_path
+    assert len(set(paths.values())) == len(paths), paths
+    assert variants["order 2"].run_name == f"{base}-k2"
+    assert variants["iqn-ils"].run_name == f"{base}-iqn-ils"
+    assert variants["order 2 + hht"].run_name == f"{base}-k2-hht"
+    # Options a scenario file sets, not a flag, too.
+    text = (SCENARIOS / f"{name}.toml").read_text()
+    gs_soil_first = parse_scenario(text.replace('scheme = "gauss-seidel"', 'scheme = '
+                                                '"gauss-seidel"\nfirst = "soil"', 1),
+                                   source=f"{name}.toml", name=name)
+    assert gs_soil_first.run_name == f"{base}-soil-first"
+    nearest = parse_scenario(text.replace("\n[run]\n", '\n[run]\nmapping = "nearest"\n', 1),
+                             source=f"{name}.toml", name=name)
+    assert nearest.run_name == f"{base}-nearest-mapping"
+    # A variant that changes nothing computed: the same name.
+    assert sc.with_overrides(heartbeat_timeout=5.0).results_path == sc.results_path
+
+
+def test_path_templates_may_name_each_option():
+    text = _base(results='results = "r/{soil}-{order}-{integrator}-{iteration}{variant}.h5"')
+    sc = parse_scenario(text, source="s.toml")
+    assert sc.results_path == Path("r/soft-0-explicit-none.h5")
+    o = sc.with_overrides(order=2, iteration="iqn-ils", soil_integrator="hht")
+    assert o.results_path == Path("r/soft-2-hht-iqn-ils-k2-iqn-ils-hht.h5")
+    with pytest.raises(ScenarioError, match=r"unknown placeholder\(s\) \['seed'\]"):
+        parse_scenario(_base(results='results = "r/{seed}.h5"'), source="s.toml")
+
+
 # ---- bad input: key and line ------------------------------------------------------------------
 
 
