@@ -40,8 +40,9 @@ deadline (a long-lived server takes the next master at once), the spawned server
 are stopped, and what was done is printed.
 
 Exit status: 0 done and stable, 3 the alarm found the run unstable, 1 a
-failure (solver error, unreachable server), 2 bad usage (a refused results file
-too), 130 interrupted by SIGINT, 143 by SIGTERM.
+failure (solver error, unreachable server, a results file the system does not let
+it write), 2 bad usage (a results file that exists or another run is writing too),
+130 interrupted by SIGINT, 143 by SIGTERM.
 """
 
 from __future__ import annotations
@@ -124,6 +125,9 @@ def _with_security_options(f: Any) -> Any:
               help="Macro step H (s) [default: run.macro_step].")
 @click.option("--order", type=click.Choice([str(k) for k in ORDERS]), default=None,
               help="Input extrapolation order (0 = ZOH) [default: run.order].")
+@click.option("--max-steps", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Refuse a run of more macro steps than N ((t_end - t0) / H) "
+              "[default: run.max_steps, 1000000].")
 @click.option("--soil-preset", type=click.Choice(SOIL_PRESETS), default=None,
               help="Soil material preset (paper Table 3) [default: soil.material].")
 @click.option("--soil-integrator", type=click.Choice(SOIL_INTEGRATORS), default=None,
@@ -168,7 +172,8 @@ def _with_security_options(f: Any) -> Any:
 @click.pass_context
 def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None,
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,
-                macro_step: float | None, order: str | None, soil_preset: str | None,
+                macro_step: float | None, order: str | None, max_steps: int | None,
+                soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
                 overwrite: bool,
                 keep_going: bool, iteration: str | None, heartbeat_timeout: float | None,
@@ -182,7 +187,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
               soil_integrator=soil_integrator, vehicle_endpoint=vehicle_endpoint,
               soil_endpoint=soil_endpoint, heartbeat_timeout=heartbeat_timeout,
               spin_wait=spin_wait, iteration=iteration,
-              results=None if out is None else str(out), soil_solver=soil_solver)
+              results=None if out is None else str(out), soil_solver=soil_solver,
+              max_steps=max_steps)
     if monolithic:
         from .reference import monolithic_unavailable
 
@@ -206,6 +212,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
             click.echo(rep.format())
             click.echo(f"  results: {path}")
         except ResultsFileError as exc:  # refused before anything started
+            if exc.reason == "os":  # the system's refusal (a directory, no permission): I/O
+                raise click.ClickException(refusal_message(exc)) from None
             raise click.UsageError(refusal_message(exc)) from None
         except RunInterrupted as exc:
             click.echo(interrupt_message(exc, path, spawned_servers(sc), ended), err=True)

@@ -287,7 +287,7 @@ def run(
     ``overrides`` are those of :meth:`Scenario.with_overrides` (:data:`OVERRIDES`:
     ``coupling``, ``scheme``, ``macro_step``, ``order``, ``soil``, ``soil_integrator``,
     ``vehicle_endpoint``, ``soil_endpoint``, ``heartbeat_timeout``, ``spin_wait``,
-    ``iteration``); ``out`` is the results file (default: the scenario's
+    ``iteration``, ``max_steps``); ``out`` is the results file (default: the scenario's
     ``outputs.results``), which must not exist unless ``overwrite`` (nor, with
     ``monolithic``, the reference beside it). A bad value raises :class:`ScenarioError`
     (a :class:`~railcosim.protocol.errors.SetupError`) and a file that may not be

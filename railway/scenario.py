@@ -322,9 +322,19 @@ def _choice(key: str, value: Any, allowed: tuple[Any, ...]) -> None:
 
 
 def _steps(span: float, H: float) -> int | None:
-    """Number of macro steps if ``span`` is an integer multiple of ``H``, else None."""
+    """Number of macro steps if ``span`` is an integer multiple of ``H``, else None (also
+    when the quotient is not finite: ``H`` so small that ``span / H`` overflows)."""
     n = span / H
+    if not math.isfinite(n):
+        return None
     return round(n) if abs(n - round(n)) <= 1e-9 * max(1.0, n) and round(n) >= 1 else None
+
+
+#: The most macro steps a run takes unless told otherwise (``[run] max_steps``,
+#: ``--max-steps``): ten times the paper's longest run (0.7 s at 1e-4 s is 7,000) a
+#: hundred times over. A mistyped H (``-H 1e-12``) would otherwise start a run of 10^12
+#: steps without a word.
+DEFAULT_MAX_STEPS = 1_000_000
 
 
 # ---- sections -------------------------------------------------------------------------
@@ -345,19 +355,33 @@ class RunSection:
     first: str = "vehicle"
     startup: str = "auto"
     mapping: str = "linear"
+    max_steps: int = DEFAULT_MAX_STEPS
 
     def __post_init__(self) -> None:
         _choice("run.coupling", self.coupling, COUPLINGS)
         _choice("run.mapping", self.mapping, MAPPING_CHOICES)
         _choice("run.scheme", self.scheme, SCHEMES)
         _choice("run.order", self.order, ORDERS)
+        for name in ("macro_step", "t_end", "t0"):
+            v = getattr(self, name)
+            _check(math.isfinite(v), f"run.{name}", f"must be a finite number of s, got {v!r}")
         _check(self.macro_step > 0.0, "run.macro_step", f"must be > 0 s, got {self.macro_step!r}")
         _check(self.t_end > self.t0, "run.t_end",
                f"must be > t0 = {self.t0!r} s, got {self.t_end!r}")
-        if _steps(self.t_end - self.t0, self.macro_step) is None:
+        _check(self.max_steps >= 1, "run.max_steps", f"must be >= 1, got {self.max_steps!r}")
+        span = self.t_end - self.t0
+        n = span / self.macro_step
+        if not n <= self.max_steps * (1 + 1e-9):  # NaN and inf too
             raise _fail(
                 "run.macro_step",
-                f"t_end - t0 = {self.t_end - self.t0!r} s is not an integer multiple of "
+                f"t_end - t0 = {span!r} s at macro_step = {self.macro_step!r} s is "
+                f"{n:.3g} macro steps, over run.max_steps = {self.max_steps}: check H and "
+                "t_end, or raise the limit (--max-steps, [run] max_steps)",
+            )
+        if _steps(span, self.macro_step) is None:
+            raise _fail(
+                "run.macro_step",
+                f"t_end - t0 = {span!r} s is not an integer multiple of "
                 f"macro_step = {self.macro_step!r} s",
             )
         _choice("run.first", self.first, tuple(FIRST))
@@ -790,10 +814,12 @@ class Scenario:
         iteration: str | None = None,
         results: str | None = None,
         soil_solver: str | None = None,
+        max_steps: int | None = None,
     ) -> Scenario:
         """A copy with command-line overrides applied and re-validated."""
         run_kw: dict[str, Any] = {k: v for k, v in (("coupling", coupling), ("scheme", scheme),
-                                    ("macro_step", macro_step), ("order", order))
+                                    ("macro_step", macro_step), ("order", order),
+                                    ("max_steps", max_steps))
                   if v is not None}
         ep_kw: dict[str, Any] = {
             k: v for k, v in (("vehicle", vehicle_endpoint), ("soil", soil_endpoint),
@@ -859,9 +885,16 @@ def load_scenario(path: str | Path, *, soil_solver: str = "builtin",
     spawns (module doc); the others' at set-up."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        raw = p.read_bytes()
     except OSError as exc:
         raise ScenarioError(f"cannot read scenario: {exc.strerror or exc}", file=str(p)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 (TOML 1.0): say where it is not
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ScenarioError(f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                            f"{exc.start}): a scenario is a TOML file, which is UTF-8",
+                            file=str(p), line=line) from None
     return parse_scenario(text, source=str(p), name=p.stem, soil_solver=soil_solver,
                           vehicle_endpoint=vehicle_endpoint, soil_endpoint=soil_endpoint)
 
@@ -914,7 +947,8 @@ def _parse(data: dict[str, Any], index: LineIndex, source: str | None, text: str
             raise _fail(f"soil.{key}", f"not set here: {_SOIL_DERIVED[key]}")
     sc = _assemble(name, source, text, run, endpoints, outputs, alarm, study, vehicle, soil,
                    iteration, soil_solver)
-    study.expand(sc)  # refuse a matrix the time grid cannot carry, before anything runs
+    if "study" in data:  # refuse a matrix the time grid cannot carry, before anything runs
+        study.expand(sc)  # (the default matrix is checked by `railcosim study` itself)
     return sc
 
 
@@ -930,9 +964,12 @@ _FIELD_KEYS = {
         ("model", "soil"),
         # The soil refusing the vehicle's coupling points: they come from its sleepers.
         ("coupling.interface.element", "vehicle.ballast"),
+        ("coupling.interface.coordinates", "vehicle.sleeper.n_coupling"),
         ("coupling.interface", "vehicle.sleeper"),
     ),
 }
+#: Solver fields whose every part is the one scenario key they map to.
+_WHOLE_KEYS = frozenset({"coupling.interface.coordinates"})
 #: The server name each role gets when this application runs it (runs.SERVER_MODULES).
 ROLE_SECTIONS = {"upper": "vehicle", "lower": "soil"}
 
@@ -943,6 +980,8 @@ def scenario_key(role: str, field_name: str) -> str | None:
     for src, dst in _FIELD_KEYS[role]:
         if field_name == src or field_name.startswith(src + ".") or field_name.startswith(
                 src + "["):
+            if src in _WHOLE_KEYS:  # one point's coordinates come from the sleeper count
+                return dst
             return dst + field_name[len(src):]
     return None
 

@@ -137,7 +137,7 @@ def _third_octave_edges(f_lo: float, f_hi: float) -> np.ndarray:
 def test_ppv_matches_an_independent_computation(e2e, tmp_path):
     _, path = e2e
     csv_path, bands_path = tmp_path / "ppv.csv", tmp_path / "bands.csv"
-    r = CliRunner().invoke(main, ["ppv", str(path), "--csv", str(csv_path),
+    r = CliRunner().invoke(main, ["ppv", str(path), "-o", str(csv_path),
                                   "--bands-csv", str(bands_path)])
     assert r.exit_code == 0, r.output
     assert "PPV max|v_z|" in r.output and "KB_Fmax" in r.output
@@ -485,6 +485,27 @@ def test_a_signal_stops_the_servers_and_leaves_a_readable_file(tmp_path, sig, st
     assert res.summary["steps"] == res.time.size - 1
 
 
+def test_a_step_count_no_one_means_is_refused_at_once(tmp_path, no_servers):
+    for args, match in ((["-H", "1e-12"], "2.4e+11 macro steps, over run.max_steps"),
+                        (["-H", "1e-320"], "inf macro steps"),
+                        (["--max-steps", "100"], "240 macro steps, over run.max_steps = 100")):
+        t0 = time.monotonic()
+        r = CliRunner().invoke(main, ["run", str(CI), *args, "-o", str(tmp_path / "x.h5")])
+        assert r.exit_code == 2 and match in r.output, r.output
+        assert "Traceback" not in r.output and time.monotonic() - t0 < 5.0
+    assert not (tmp_path / "x.h5").exists()
+    r = CliRunner().invoke(main, ["run", str(CI), "--max-steps", "0"])
+    assert r.exit_code == 2 and "--max-steps" in r.output, r.output
+
+
+def test_a_results_path_the_system_refuses_is_an_io_error(tmp_path, no_servers):
+    (tmp_path / "file").write_text("a file, not a directory\n")
+    r = CliRunner().invoke(main, ["run", str(CI), "-o", str(tmp_path / "file" / "x.h5")])
+    assert r.exit_code == 1, r.output
+    assert f"cannot write results file {tmp_path / 'file' / 'x.h5'}" in r.output
+    assert (tmp_path / "file").read_text() == "a file, not a directory\n"
+
+
 def test_run_refuses_an_existing_file_before_any_server_starts(tmp_path, no_servers):
     out = tmp_path / "x.h5"
     out.write_text("not a results file\n")
@@ -639,3 +660,64 @@ def test_study_runs_the_matrix_and_writes_the_table(tmp_path):
     assert (out / "figures" / "fig10_ppv.png").exists()
     for name in byname:
         assert read_results(out / f"{name}.h5").status == "completed"
+
+
+# ---- one meaning per option name ------------------------------------------------------------
+
+
+def _visible_options() -> dict[str, list[tuple[str, object]]]:
+    """Option name -> [(command, click.Option)] over every ``railcosim`` command."""
+    import click
+    from railcosim.railway.cli import COMMANDS, _load
+
+    found: dict[str, list[tuple[str, object]]] = {}
+    for name, target in COMMANDS.items():
+        cmd = _load(name, target)
+        for sub in cmd.commands.values() if isinstance(cmd, click.Group) else [cmd]:
+            for p in sub.params:
+                if isinstance(p, click.Option) and not p.hidden:
+                    for opt in p.opts:
+                        found.setdefault(opt, []).append((f"{name} {sub.name}", p))
+    return found
+
+
+def test_option_names_mean_one_thing_on_every_command():
+    """``-o/--out`` is the file a command writes, ``-d/--out-dir`` the directory it writes
+    into, ``--soil`` a soil server's endpoint, ``--soil-preset`` a soil material preset;
+    an option shared by several commands takes the same choices on each."""
+    import click
+
+    found = _visible_options()
+    for opt, uses in found.items():
+        choices = {tuple(sorted(p.type.choices)) for _, p in uses
+                   if isinstance(p.type, click.Choice)}
+        assert len(choices) <= 1, (opt, [c for c, _ in uses], choices)
+    for _, p in found["-o"]:
+        assert "--out" in p.opts and isinstance(p.type, click.Path) and not p.type.dir_okay
+    for _, p in found["--out"]:
+        assert "-o" in p.opts
+    for _, p in found["-d"] + found["--out-dir"]:
+        assert {"-d", "--out-dir"} <= set(p.opts)
+        assert isinstance(p.type, click.Path) and not p.type.file_okay
+    for _, p in found["--soil"]:
+        assert p.metavar == "ENDPOINT", p.opts
+    presets = {tuple(sorted(p.type.choices)) for _, p in found["--soil-preset"]}
+    assert presets == {("hard", "medium", "soft")}
+    writers = {c.split()[0] for c, _ in found["-o"]}
+    assert writers == {"run", "oscillator", "monolithic", "ppv"}
+    assert {c.split()[0] for c, _ in found["-d"]} == {"study", "plot"}
+    assert {c.split()[0] for c, _ in found["--soil-preset"]} == {"run", "study", "monolithic"}
+    ppv_out = next(p for c, p in found["-o"] if c.startswith("ppv "))
+    assert "--csv" in ppv_out.opts  # the older name of the same option
+
+
+def test_a_planted_second_meaning_is_found(monkeypatch):
+    """The check above fails when a command gives ``--soil`` another meaning again."""
+    import click
+    from railcosim.railway import monolithic_command as mc
+
+    planted = click.Option(["--soil"], type=click.Choice(["soft", "medium", "hard"]))
+    monkeypatch.setattr(mc.monolithic_command, "params",
+                        [*mc.monolithic_command.params, planted])
+    with pytest.raises(AssertionError):
+        test_option_names_mean_one_thing_on_every_command()

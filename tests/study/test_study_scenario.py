@@ -332,6 +332,18 @@ def test_error_family():
         (_base(macro_step="macro_step = 7e-3"), "run.macro_step", "macro_step",
          "not an integer multiple"),
         (_base(order="order = 3"), "run.order", "order =", "must be one of [0, 1, 2]"),
+        # a step count no one means: refused before anything is built
+        (_base(macro_step="macro_step = 1e-12"), "run.macro_step", "macro_step",
+         "2.4e+11 macro steps, over run.max_steps = 1000000"),
+        (_base(macro_step="macro_step = 1e-320"), "run.macro_step", "macro_step",
+         "inf macro steps, over run.max_steps"),
+        (_base(order="order = 0\nmax_steps = 100"), "run.macro_step", "macro_step",
+         "240 macro steps, over run.max_steps = 100"),
+        (_base(order="order = 0\nmax_steps = 0"), "run.max_steps", "max_steps",
+         "must be >= 1"),
+        (_base(t_end="t_end = inf"), "run.t_end", "t_end", "must be finite"),
+        (_base(macro_step="macro_step = nan"), "run.macro_step", "macro_step",
+         "must be finite"),
         (_base(coupling='coupling = "x-y"'), "run.coupling", "coupling", "must be one of"),
         (_base(order='order = 0\nmapping = "cubic"'), "run.mapping", "mapping",
          "must be one of ['nearest', 'linear', 'none']"),
@@ -397,6 +409,26 @@ def test_unreadable_file(tmp_path):
         load_scenario(tmp_path / "absent.toml")
 
 
+def test_a_file_that_is_not_utf8_names_the_byte_and_line(tmp_path):
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(_base(order='order = 0\n# d\xe9but').encode("utf-8").replace(
+        "\xe9".encode(), b"\xe9"))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(bad)
+    err = info.value
+    assert (err.file, err.line) == (str(bad), 6), str(err)
+    assert "not UTF-8 text (byte 0xe9" in str(err)
+
+
+def test_max_steps_is_a_limit_not_a_change():
+    sc = parse_scenario(_base(order="order = 0\nmax_steps = 240"), source="ok.toml")
+    assert (sc.run.max_steps, sc.run.n_steps) == (240, 240)  # exactly at the limit: taken
+    assert sc.with_overrides(max_steps=10**9).run.n_steps == 240
+    with pytest.raises(ScenarioError, match=r"over run\.max_steps = 240"):
+        sc.with_overrides(macro_step=5e-4)
+    assert sc.with_overrides(macro_step=5e-4, max_steps=480).run.n_steps == 480
+
+
 def test_line_index():
     text = (
         "a = 1\n"
@@ -443,3 +475,20 @@ def test_iteration_section_reaches_the_run_config():
     swapped = q.with_overrides(iteration="constant").cosim_config().iteration
     assert swapped == IterationConfig(acceleration="constant", tolerance=1e-6, reuse=0)
     assert q.with_overrides(iteration="none").cosim_config().iteration is None
+
+
+def test_a_solver_field_maps_to_the_scenario_key_that_sets_it():
+    from railcosim.railway.scenario import scenario_key
+
+    assert scenario_key("upper", "model.rail.E") == "vehicle.rail.E"
+    assert scenario_key("lower", "model.mesh.depth") == "soil.mesh.depth"
+    assert scenario_key("lower", "model.receivers.distances[2]") == \
+        "outputs.receiver_distances[2]"
+    # The soil refusing the coupling points the vehicle's sleepers give it.
+    assert scenario_key("lower", "coupling.interface.coordinates") == \
+        "vehicle.sleeper.n_coupling"
+    assert scenario_key("lower", "coupling.interface.coordinates[40]") == \
+        "vehicle.sleeper.n_coupling"
+    assert scenario_key("lower", "coupling.interface.spacing") == "vehicle.sleeper.spacing"
+    assert scenario_key("lower", "coupling.interface.element.k") == "vehicle.ballast.k"
+    assert scenario_key("lower", "coupling.order") is None
