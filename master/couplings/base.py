@@ -6,9 +6,10 @@ A coupling type (paper §3; Busch 2016) is data plus a few checks:
   output of one solver that is the input of the other;
 * :attr:`CouplingType.MONITORED`: further outputs each role must return
   (for the results and the energy monitor), never inputs;
-* :attr:`CouplingType.POWER`: for each role, which force and which velocity
+* :attr:`CouplingType.POWER`: for each role, which force and which motion
   (own output or received input) give the power exchanged through the
-  coupling element *as that side sees it* (the energy residual monitor).
+  coupling element *as that side sees it*, and whether the side computes that
+  force itself with the element (the energy residual monitor).
 
 Public methods do the bookkeeping and checks, hooks (``_*_impl``) the
 type-specific part; most types need no hook at all.
@@ -44,13 +45,21 @@ class PowerTerm:
     """Power through the coupling element as seen by one side.
 
     P = sum_points force * velocity, with ``force`` a force variable
-    (positive downward on the lower subsystem) and ``velocity`` the rate
-    component ([..., 1]) of a motion variable (positive upward); each is
+    (positive downward on the lower subsystem) and ``velocity`` a motion
+    variable [q, dq/dt] (positive upward) whose motion the force works on; each is
     taken from the side's own ``"output"`` or received ``"input"``.
+
+    ``element``: the side computes the force itself, with the coupling element
+    (the stiffness k and damping d of the upper's declared interface) between two
+    motions, (lower end, upper end): f = k (q_lower - q_upper) + d (v_lower - v_upper).
+    The energy monitor (:mod:`railcosim.master.energy`) then integrates the spring part
+    on the displacement the side uses and the damper part on its velocity channel,
+    jumps of a held displacement included. None: the force is ``force`` as it is.
     """
 
     force: tuple[str, str]  # (variable, "input" | "output")
     velocity: tuple[str, str]
+    element: tuple[tuple[str, str], tuple[str, str]] | None = None
 
 
 @dataclass(frozen=True)
@@ -212,8 +221,8 @@ class CouplingType:
         f = np.asarray(src[term.force[1]][term.force[0]]).reshape(-1)
         v = np.asarray(src[term.velocity[1]][term.velocity[0]])[..., 1].reshape(-1)
         # Both read the strided rate column in place (no temporary of n points). A short
-        # dot product is one single-threaded BLAS call (1.1 us for 81 points against
-        # einsum's 4.4, 2026-12-17); a long one may be handed to BLAS worker threads,
+        # dot product is one single-threaded BLAS call (about a quarter of einsum's time
+        # for 81 points); a long one may be handed to BLAS worker threads,
         # which einsum never uses.
         if f.size <= DOT_LIMIT:
             return float(f.dot(v))

@@ -28,8 +28,10 @@ class XT(CouplingType):
     )
     MONITORED: ClassVar[Mapping[str, tuple[str, ...]]] = {"upper": ("sleeper_motion",)}
     POWER: ClassVar[Mapping[str, PowerTerm]] = {
-        # upper: its own force times the ground velocity it received
-        "upper": PowerTerm(("ballast_force", "output"), ("ground_motion", "input")),
+        # upper: its own element's force, between the ground motion it received and its
+        # own sleeper, on that received ground motion
+        "upper": PowerTerm(("ballast_force", "output"), ("ground_motion", "input"),
+                           element=(("ground_motion", "input"), ("sleeper_motion", "output"))),
         # lower: the force it received times its own ground velocity
         "lower": PowerTerm(("ballast_force", "input"), ("ground_motion", "output")),
     }

@@ -32,7 +32,10 @@ class XX(CouplingType):
         "lower": ("soil_ballast_force",),
     }
     POWER: ClassVar[Mapping[str, PowerTerm]] = {
-        "upper": PowerTerm(("ballast_force", "output"), ("ground_motion", "input")),
-        # lower: its own copy of the force times its own ground velocity
-        "lower": PowerTerm(("soil_ballast_force", "output"), ("ground_motion", "output")),
+        "upper": PowerTerm(("ballast_force", "output"), ("ground_motion", "input"),
+                           element=(("ground_motion", "input"), ("sleeper_motion", "output"))),
+        # lower: its own copy's force, between its ground and the sleeper motion it
+        # received, on its own ground motion (the copy's energy is the upper's element's)
+        "lower": PowerTerm(("soil_ballast_force", "output"), ("ground_motion", "output"),
+                           element=(("ground_motion", "output"), ("sleeper_motion", "input"))),
     }

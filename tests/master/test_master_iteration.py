@@ -106,19 +106,21 @@ def test_iteration_removes_most_of_the_explicit_coupling_error():
 
 @pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("coupling", sorted(COUPLING_TYPES))
-def test_converged_iteration_balances_the_interface_energy(coupling, order):
-    # Energy balance as the reference: once the outputs at t+H equal the values
-    # the inputs interpolated through, both sides see the same force and
-    # velocity at both ends of every step (order >= 1 interpolates from the
-    # committed t_n value), so the residual W_upper - W_lower is rounding
-    # (measured 6e-14 and 5e-12 J against a work of 3.6e3 J; explicit coupling:
-    # 6.6 and 0.6 J). Order 0 holds the t+H value over the whole step and is
-    # not energy-consistent (measured 201 J): not claimed here.
+def test_converged_iteration_creates_far_less_interface_energy(coupling, order):
+    # Once the outputs at t+H equal the values the inputs interpolated through, both
+    # sides agree at both ends of every step; inside the step the input polynomial
+    # still differs from the other side's trajectory by O(H^(k+2)), so the coupling
+    # still creates a little energy (the residual is the exact energy change,
+    # tests/master/test_master_energy_exact.py). Measured max |R| against the explicit
+    # coupling's at H = 2 ms: X-T 0.58 / 13.5 J (k = 1), 0.051 / 1.1 J (k = 2); X-X
+    # 0.51 / 11 J, 0.013 / 0.81 J, with a work of 3.6e3 J: asserted a factor 10.
+    explicit = run(H=2e-3, coupling=coupling, order=order)
     res = run(H=2e-3, coupling=coupling, order=order,
               iteration={"acceleration": "iqn-ils", "tolerance": 1e-12})
     work = np.max(np.abs(res.record.monitor("work_lower")))
     residual = np.max(np.abs(res.record.monitor("residual")))
-    assert work > 1e3 and residual < 1e-10 * work, (residual, work)
+    before = np.max(np.abs(explicit.record.monitor("residual")))
+    assert work > 1e3 and residual < before / 10, (residual, before, work)
 
 
 @pytest.mark.parametrize(("scheme", "m"), [("gauss-seidel", 2), ("jacobi", 3)])

@@ -396,7 +396,10 @@ def test_the_mapping_adds_no_interface_energy(name):
     n_u, n_l = SLEEPERS.size, COVERING["twice as dense, offset"].size
     outs = []
     for t in (0.0, 0.1, 0.2):
-        gm = np.column_stack([np.sin(3 * t + np.arange(n_l)), np.cos(2 * t - np.arange(n_l))])
+        # a motion that the polynomial through two outputs and the monitor's Hermite
+        # reconstruction of the lower's own motion agree on (linear in t)
+        rate = np.cos(2.0 * np.arange(n_l))
+        gm = np.column_stack([np.sin(np.arange(n_l)) + t * rate, rate])
         outs.append({"upper": {"ballast_force": 1e4 * np.cos(t + np.arange(n_u))},
                      "lower": {"ground_motion": gm}})
     work = 0.0

@@ -70,8 +70,9 @@ def test_jacobi_xt_soft_is_flagged_unstable():
 
     Measured: after the wheel has left the coupling zone the ground velocity grows like
     exp(11 t) (0.37 m/s at 0.18 s, 10.5 m/s at 0.46 s with --keep-going) and the alarm
-    stops the run at t = 0.247 s — the coupling has created half the energy it carried
-    (energy criterion)."""
+    stops the run at t = 0.215 s — the coupling has created half the energy it carried
+    (energy criterion; the energy it created then grows like exp(23 t), twice the
+    amplitudes' rate: 2.5 kJ at 0.215 s, 173 kJ at 0.4 s)."""
     res = ci_run("x-t", "jacobi", 1e-3, integrator="hht", run_out=True)
     v = res.verdict
     assert res.unstable and res.status == f"unstable: {v.describe()}"
@@ -80,7 +81,10 @@ def test_jacobi_xt_soft_is_flagged_unstable():
     # The evidence: a growth rate of the coupling variables near the measured 11 1/s (the
     # fitted envelope over the last window), and the ground moving faster at the stop than
     # when the wheel had just left (the physical response decays there: GS, X-X below).
-    assert 5.0 < v.evidence["amplitude_rate"] < 30.0, v.evidence
+    if v.reason == "growth":
+        assert 5.0 < v.evidence["amplitude_rate"] < 30.0, v.evidence
+    else:  # flagged on the energy created, before the pass has left the growth window
+        assert v.evidence["energy_ratio"] > 0.5 and v.evidence["energy_residual"] > 0.0
     assert _max_ground_velocity(res, v.t_detected - 0.01, v.t_detected) > \
         _max_ground_velocity(res, 0.17, 0.19)
 
@@ -138,7 +142,7 @@ def test_gauss_seidel_xt_ppv_within_15_percent_of_fine_step():
     fine = ppv_of(ci_run("x-t", "gauss-seidel", 1e-4))
     np.testing.assert_allclose(coarse.distance, fine.distance)
     rel = np.abs(coarse.ppv_z - fine.ppv_z) / fine.ppv_z
-    # 15 %: the issue's acceptance bound (paper §7: "comparable results").
+    # 15 %: the acceptance bound of the study (paper §7: "comparable results").
     assert np.all(rel <= 0.15), dict(zip(coarse.distance.tolist(), rel.tolist(), strict=True))
 
 
@@ -192,7 +196,7 @@ def test_errors_against_the_paper_reference():
 
 
 def test_gauss_seidel_xt_converges_to_the_monolithic_reference():
-    """Issue 5: the error against the monolithic solution of the same discretisation shrinks
+    """The error against the monolithic solution of the same discretisation shrinks
     by at least 3x from H = 1e-3 to 1e-4 s (GS X-T). A first-order (ZOH) coupling error
     gives 10x; measured about 9-10x for PPV, mid-sleeper soil velocity and vehicle
     displacement (the floor left at 1e-4, below 2 %, is the two time integrators: explicit
