@@ -118,9 +118,10 @@ from railcosim.protocol.errors import (
 from railcosim.protocol.ops import protocol_failure
 from railcosim.protocol.solver import COUPLING_ROLES, CouplingSpec, Interface
 
+from .checkpoint import Checkpoint, RunCheckpoints, checkpoint_path
 from .config import CosimConfig
 from .couplings import COUPLING_TYPES, CouplingType, SolverInfo
-from .energy import EnergyMonitor
+from .energy import EnergyMonitor, initial_inputs
 from .extrapolation import EXTRAPOLATIONS
 from .history import OutputHistory
 from .interrupts import RunInterrupted, deferred
@@ -167,9 +168,11 @@ class Cosimulation:
 
     ``endpoints`` maps each role to an :class:`Endpoint`; the caller owns them
     (opens, closes, shuts servers down). ``results``: an optional
-    :class:`ResultsWriter` (not yet started). ``progress``: None = a bar on
-    stderr when it is a terminal. ``alarm``: an :class:`InstabilityAlarm`
-    fed every step (module doc); ``keep_going``: report an instability but
+    :class:`ResultsWriter` (not yet started). ``progress``: None = a display on
+    stderr when it is a terminal (:class:`~railcosim.master.progress.ProgressBar`: the
+    set-up phases, then the steps), True / False = always / never, or a ProgressBar
+    of the caller's, which may already show the caller's own phases. ``alarm``: an
+    :class:`InstabilityAlarm` fed every step (module doc); ``keep_going``: report an instability but
     do not stop. ``interrupt_timeout`` (s): how long an interrupted run waits for
     the finalize replies of its sessions (module doc). ``keep_record``: keep every
     step in memory (:class:`~railcosim.master.record.RunRecord`); False streams them to
@@ -185,11 +188,14 @@ class Cosimulation:
         *,
         results: ResultsWriter | None = None,
         scenario: Mapping[str, Any] | None = None,
-        progress: bool | None = None,
+        progress: bool | ProgressBar | None = None,
         alarm: InstabilityAlarm | None = None,
         keep_going: bool = False,
         interrupt_timeout: float = 2.0,
         keep_record: bool = True,
+        checkpoint_every: int | None = None,
+        resume_from: Checkpoint | None = None,
+        application: Mapping[str, Any] | None = None,
     ):
         missing = [r for r in COUPLING_ROLES if r not in endpoints]
         if missing:
@@ -202,10 +208,26 @@ class Cosimulation:
         self.results = results
         self.scenario = scenario
         self.progress = progress
+        # One display from set-up to the last step (a caller may pass its own, already
+        # showing its phases: starting the servers).
+        self._bar = progress if isinstance(progress, ProgressBar) else ProgressBar(
+            config.n_steps, label=run_label(config),
+            enabled=None if progress is None else bool(progress))
         self.alarm = alarm
         self.keep_going = keep_going
         self.interrupt_timeout = float(interrupt_timeout)
         self.keep_record = keep_record or results is None
+        # Checkpoints (master/checkpoint.py): every N booked steps, and the one a resumed
+        # run goes on from; both need the results file (its rows are part of them).
+        self._checkpoints: RunCheckpoints | None = None
+        if checkpoint_every is not None or resume_from is not None:
+            if results is None:
+                raise SetupError("checkpoints need a results file (they hold its rows)")
+            self._checkpoints = RunCheckpoints(
+                checkpoint_path(results.path), every=checkpoint_every,
+                application=application, resume_from=resume_from)
+            if resume_from is not None:  # the steps before it are in the file only
+                self.keep_record = False
         # Roles whose configure was sent (a session may exist there) and those whose
         # session this run ended: what an interrupt or a failure still has to finalize.
         self._sessions: set[str] = set()
@@ -239,11 +261,14 @@ class Cosimulation:
         for role in COUPLING_ROLES:
             ep = self.endpoints[role]
             ep.macro_step = None
+            self._bar.phase(f"connecting to {ep.name}")
             rep = ep.hello()
             self._hello[role] = dict(rep.result)
             caps = rep.result.get("capabilities") or {}
             self.solvers[role] = SolverInfo(role, ep.name, ep.address, caps)
         self.coupling.check_capabilities(self.solvers, cfg.order)
+        if self._checkpoints is not None:
+            self._checkpoints.require_solvers(self.endpoints, self.solvers)
         self._rollback = all(bool(s.capabilities.get("rollback")) for s in self.solvers.values())
         if cfg.startup == "iterate" and cfg.order >= 2:
             self._require_rollback(
@@ -259,6 +284,7 @@ class Cosimulation:
         for role in COUPLING_ROLES:  # upper first: its interface goes on to the lower
             ep = self.endpoints[role]
             self._sessions.add(role)
+            self._bar.phase(f"configuring {ep.name}")
             rep = ep.configure(cfg.models[role], self._spec(role, interface))
             self._configure[role] = rep
             declared = self._declared_interface(role, rep)
@@ -414,13 +440,18 @@ class Cosimulation:
     def run(self) -> RunResult:
         cfg = self.config
         wall0 = time.perf_counter()
-        if self.results is not None:
+        if self.results is not None and self._resuming:
+            self._checkpoints.reopen(self.results, cfg.to_mapping())  # type: ignore[union-attr]
+        elif self.results is not None:
             self.results.start(cfg.to_mapping(), self.scenario)
         try:
-            if not self.solvers:
-                self.setup()
-            self._write_solvers()
-            record, summaries = self._run_loop()
+            try:
+                if not self.solvers:
+                    self.setup()
+                self._write_solvers()
+                record, summaries = self._run_loop()
+            finally:
+                self._bar.close()  # the display's line ends before any message
         except CosimError as exc:
             if self.results is not None:
                 self.results.fail(str(exc))
@@ -440,6 +471,8 @@ class Cosimulation:
         if verdict is not None and not verdict.stable and record.n_done < cfg.n_steps:
             status = f"unstable: {verdict.describe()}"
         self._close_results(status, record, summaries, wall, verdict)
+        if self._checkpoints is not None:
+            self._checkpoints.finished()
         return RunResult(cfg, record, dict(self.solvers), summaries, wall, verdict, status)
 
     def _interrupted(self, exc: RunInterrupted, wall0: float) -> RunInterrupted:
@@ -469,6 +502,9 @@ class Cosimulation:
         summary: dict[str, Any] = {
             "wall_time": wall,
             "energy_residual": self.monitor.residual,
+            "energy_exchanged": self.monitor.exchanged,
+            "energy_created_fraction": (None if math.isnan(self.monitor.created_fraction)
+                                        else self.monitor.created_fraction),
             "steps": record.n_done,
             "steps_planned": self.config.n_steps,
             "solver_time": dict(self._solver_time),
@@ -492,6 +528,7 @@ class Cosimulation:
         history = OutputHistory(COUPLING_ROLES)
         initial: dict[str, Mapping[str, np.ndarray]] = {}
         for role in COUPLING_ROLES:
+            self._bar.phase(f"initializing {self.endpoints[role].name}")
             rep = self.endpoints[role].initialize(cfg.t0)
             problem = self.coupling.check_outputs(role, rep.arrays, self._n_points[role])
             if problem is not None:
@@ -504,12 +541,15 @@ class Cosimulation:
                 )
             initial[role] = dict(rep.arrays)
             history.commit(role, cfg.t0, initial[role])
-        if self.results is not None:
+        if self.results is not None and not self._resuming:
             self.results.write_initial(cfg.t0, initial)
         record = self._record = RunRecord(
             cfg.t0, initial, keep=self.keep_record,
             source=None if self.results is None else self.results.path)
-        self.monitor = EnergyMonitor(self.coupling)
+        declared = {r: self._declared_interface(r, self._configure[r]) for r in COUPLING_ROLES}
+        self.monitor = EnergyMonitor(
+            self.coupling, {r: i.element for r, i in declared.items() if i is not None},
+            initial_inputs(self.coupling, initial, self.mapping))
         if self.alarm is not None:
             self.alarm.update(cfg.t0, coupling_series(initial), 0.0, 0.0)
         iterate = cfg.startup in ("iterate", "auto") and cfg.order >= 2
@@ -523,15 +563,15 @@ class Cosimulation:
                 "reduced order (one-off O(H^2) error)"
             )
             iterate = False
-        bar = self._bar = ProgressBar(
-            cfg.n_steps, label=f"{cfg.scheme} {cfg.coupling} k={cfg.order}", enabled=self.progress
-        )
+        bar = self._bar
         # Each step's bookkeeping (record, energy monitor, results file, alarm, bar) is
         # done while the solvers compute the next step (MacroStep.idle, module doc).
         self._left_over = None
         self._stop_at = None
+        # A resumed run: both solvers and the master as they were at the checkpoint.
+        start = self._checkpoints.resume(self, history) if self._checkpoints else 0
         try:
-            for n in range(cfg.n_steps):
+            for n in range(start, cfg.n_steps):
                 passes = cfg.order + 1 if iterate and n < cfg.order - 1 else 1
                 if cfg.iteration is not None:
                     passes = cfg.iteration.max_iterations
@@ -572,6 +612,14 @@ class Cosimulation:
         if self._stop_at is not None:
             return False
         self._left_over = book
+        ckpt = self._checkpoints
+        if ckpt is not None and ckpt.due(n + 1, self.config.n_steps):
+            self._run_left_over()  # the checkpoint holds step n booked
+            if self._stop_at is not None:
+                return False
+            ckpt.take(self, n + 1, history)
+        if ckpt is not None:
+            ckpt.after_step(n + 1)
         return True
 
     def _macro_step(self, n: int, history: OutputHistory, passes: int) -> Callable[[], None]:
@@ -738,12 +786,44 @@ class Cosimulation:
                 done[label] = _not_finalized(exc)
         return done
 
+    # ---- what a checkpoint takes of the run (railcosim.master.checkpoint) ---------------
+
+    @property
+    def _resuming(self) -> bool:
+        return self._checkpoints is not None and self._checkpoints.resume_from is not None
+
+    def hello_of(self, role: str) -> Mapping[str, Any]:
+        """The hello result of ``role``'s server."""
+        return self._hello[role]
+
+    def record_state(self) -> dict[str, Any]:
+        return self._record.state_dict()
+
+    def load_record_state(self, state: Mapping[str, Any]) -> None:
+        self._record.load_state_dict(state)
+
+    @property
+    def solver_time(self) -> dict[str, float]:
+        """Solver time over every pass, by role (s; the summary's)."""
+        return self._solver_time
+
+    @property
+    def critical_time(self) -> float:
+        return self._critical_time
+
+    @critical_time.setter
+    def critical_time(self, value: float) -> None:
+        self._critical_time = float(value)
+
     def _write_solvers(self) -> None:
         if self.results is None:
             return
         for role in COUPLING_ROLES:
             info = self.solvers[role]
             rep = self._configure[role]
+            if self._resuming:  # written by the run resumed; the units are needed again
+                self.results.note_outputs(role, dict(rep.result))
+                continue
             self.results.write_solver(
                 role,
                 server=info.server,
@@ -752,6 +832,16 @@ class Cosimulation:
                 configure=dict(rep.result),
                 point_positions=info.point_positions,
             )
+
+
+def run_label(config: CosimConfig) -> str:
+    """What a run is, in words, for its progress display: "Gauss-Seidel X-T, order 0"."""
+    scheme = {"jacobi": "Jacobi", "gauss-seidel": "Gauss-Seidel"}.get(config.scheme,
+                                                                       config.scheme)
+    text = f"{scheme} {config.coupling.upper()}, order {config.order}"
+    if config.iteration is not None:
+        text += f", {config.iteration.acceleration}"
+    return text
 
 
 def _not_finalized(exc: CosimError) -> str:

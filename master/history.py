@@ -48,6 +48,20 @@ class OutputHistory:
         """The newest committed (t, outputs) of ``role``."""
         return self._committed[role][-1]
 
+    def state_dict(self) -> dict[str, list[tuple[float, dict[str, np.ndarray]]]]:
+        """The committed points by role, oldest first (a checkpoint is taken between steps:
+        nothing is provisional then)."""
+        return {r: [(t, dict(o)) for t, o in d] for r, d in self._committed.items()}
+
+    def load_state_dict(self, state: Mapping[str, list[tuple[float, Mapping[str, np.ndarray]]]]
+                        ) -> None:
+        if set(state) != set(self._committed):
+            raise ValueError(f"history state for roles {sorted(state)}, this history has "
+                             f"{sorted(self._committed)}")
+        self._committed = {r: deque(((float(t), o) for t, o in pts), maxlen=self._depth)
+                           for r, pts in state.items()}
+        self._provisional.clear()
+
     def __len__(self) -> int:
         """Number of committed macro times (the same for every role)."""
         return min(len(d) for d in self._committed.values())

@@ -67,6 +67,7 @@ from railcosim.protocol.solver import COUPLING_ROLES
 
 from .acceleration import ACCELERATIONS, IQNILS
 from .config_error import ConfigError, known_keys_only
+from .state import StateCaptureError, capture, restore
 
 __all__ = ["DIVERGENCE", "CouplingIteration", "InterfaceVector", "IterationConfig", "PassVerdict"]
 
@@ -182,6 +183,9 @@ class InterfaceVector:
         return out
 
 
+STATE_CLASSES: tuple[type, ...] = (InterfaceVector, *ACCELERATIONS.values())
+
+
 class CouplingIteration:
     """The per-macro-step iteration state: :meth:`begin`, then :meth:`judge` after each pass."""
 
@@ -201,6 +205,20 @@ class CouplingIteration:
         self.vector = InterfaceVector(tuple(self._reader))
         self.unconverged_steps = 0
         self.begin()
+
+    def state_dict(self) -> dict[str, Any]:
+        """What carries over between macro steps (the variables' scales, the unconverged
+        count, the acceleration's kept columns), captured generically
+        (:mod:`railcosim.master.state`); the configuration is the run's."""
+        return capture(self, exclude=("config",), classes=STATE_CLASSES)
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        acc = state.get("acceleration")
+        if type(acc) is not type(self.acceleration):
+            raise StateCaptureError(
+                f"CouplingIteration: the checkpoint's acceleration is "
+                f"{type(acc).__name__}, this run's {type(self.acceleration).__name__}")
+        restore(self, state, exclude=("config",), classes=STATE_CLASSES)
 
     def begin(self) -> None:
         """A new macro step: forget the last one's iterates."""

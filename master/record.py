@@ -84,6 +84,24 @@ class RunRecord:
         if self.keep:
             self.steps.append(rec)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The totals a checkpoint keeps (the steps themselves are in the results file)."""
+        return {"n_done": self._n, "passes_total": self.passes_total,
+                "passes_max": self.passes_max, "master_step_time": self.master_step_time,
+                "last_monitor": dict(self.last_monitor)}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Continue after the checkpoint's steps; a record that keeps its steps cannot (the
+        steps before it are in the results file only)."""
+        if self.keep:
+            raise ValueError("a resumed run's record cannot keep its steps: the steps before "
+                             "the checkpoint are in the results file only")
+        self._n = int(state["n_done"])
+        self.passes_total = int(state["passes_total"])
+        self.passes_max = int(state["passes_max"])
+        self.master_step_time = float(state["master_step_time"])
+        self.last_monitor = dict(state["last_monitor"])
+
     @property
     def n_done(self) -> int:
         return self._n

@@ -1,10 +1,13 @@
 """One self-describing HDF5 results file per run, written while the run goes.
 
-Layout (every dataset has a ``units`` attribute)::
+Layout (every dataset has a ``units`` attribute: one unit, or one per component along
+the last axis for a variable whose components differ, ``["m", "m/s"]``; and named
+dimensions, :mod:`railcosim.master.dimensions`, so netCDF tools read it)::
 
     /                      attrs: format, format_version, status, created,
                                   railcosim_version, protocol_version,
-                                  config (JSON), scenario (JSON), summary (JSON)
+                                  config (JSON), scenario (JSON), summary (JSON),
+                                  scenario_source (the scenario file's text, when given)
     /solvers/<role>        attrs: server, address, hello (JSON), configure (JSON),
                                   summary (JSON, at finalize); point_positions
     /time                  (N+1,)  s    macro grid t_0..t_N of the outputs
@@ -79,8 +82,10 @@ __all__ = [
     "RECEIVER_OUTPUTS",
     "ResultsClaim",
     "ResultsFileError",
+    "ResultsResumeError",
     "ResultsWriter",
     "add_statistics",
+    "attr_json",
     "read_status",
     "versions",
     "write_reference",
@@ -134,9 +139,36 @@ def _json(obj: Any) -> str:
     return json.dumps(obj, default=default, sort_keys=True)
 
 
+def attr_json(obj: Any) -> str:
+    """``obj`` as the JSON text of a results file's attribute (``config``, ``scenario``)."""
+    return _json(obj)
+
+
 def read_status(path: str | Path) -> str:
     with h5py.File(path, "r") as f:
         return str(f.attrs["status"])
+
+
+def unit_attribute(unit: str) -> str | np.ndarray:
+    """A dataset's ``units`` attribute: one unit, or for a variable of several components
+    with different units (the catalogue's "m, m/s" for [value, rate]) one unit per
+    component along the last axis, as an array of strings that a tool parses entry by
+    entry (``["m", "m/s"]``)."""
+    parts = [u.strip() for u in str(unit).split(",")]
+    if len(parts) == 1:
+        return parts[0]
+    return np.array(parts, dtype=h5py.string_dtype())
+
+
+def _label(f: h5py.File) -> None:
+    """Named dimensions (:mod:`railcosim.master.dimensions`); a file is never lost over
+    them: a failure is logged and the file closed as it is."""
+    from .dimensions import label_dimensions
+
+    try:
+        label_dimensions(f)
+    except Exception as exc:  # the results matter more than their labels
+        log.warning("results: dimension scales not written to %s: %s", f.filename, exc)
 
 
 class ResultsFileError(SetupError):
@@ -274,13 +306,24 @@ class _Series:
             dtype=dtype,
             chunks=(chunk_rows, *row_shape),
         )
-        self.ds.attrs["units"] = units
+        self.ds.attrs["units"] = unit_attribute(units)
         for k, v in attrs.items():
             self.ds.attrs[k] = v
         self.row_shape = row_shape
         self.dtype = self.ds.dtype  # h5py's property is slow: read once, not per row
         self.buffer: list[np.ndarray] = []  # blocks of rows (k, *row_shape)
         self.broken = False
+
+    @classmethod
+    def existing(cls, ds: h5py.Dataset) -> _Series:
+        """A series continuing the resizable dataset ``ds`` (a resumed file)."""
+        self = cls.__new__(cls)
+        self.ds = ds
+        self.row_shape = tuple(ds.shape[1:])
+        self.dtype = ds.dtype
+        self.buffer = []
+        self.broken = False
+        return self
 
     def add(self, row: Any) -> None:
         a = np.asarray(row, dtype=self.dtype)
@@ -326,8 +369,9 @@ class ResultsWriter:
 
     def __init__(self, path: str | Path, *, flush_interval: float = 1.0,
                  overwrite: bool = False, claim: ResultsClaim | None = None,
-                 max_buffered: int = 1024):
+                 max_buffered: int = 1024, source_text: str | None = None):
         self.path = Path(path)
+        self.source_text = source_text  # the scenario file's text: attrs scenario_source
         self.max_buffered = max(1, int(max_buffered))
         self._buffered = 0  # steps appended since the last write
         self.claim = claim if claim is not None else ResultsClaim(self.path, overwrite=overwrite)
@@ -372,6 +416,8 @@ class ResultsWriter:
         f.attrs["versions"] = _json(v)
         f.attrs["config"] = _json(config)
         f.attrs["scenario"] = _json(scenario or {})
+        if self.source_text is not None:
+            f.attrs["scenario_source"] = self.source_text
         for g in ("solvers", "outputs", "inputs", "stats", "steps", "monitor"):
             f.create_group(g)
         f.flush()
@@ -391,12 +437,7 @@ class ResultsWriter:
         g.attrs["address"] = address
         g.attrs["hello"] = _json(hello)
         g.attrs["configure"] = _json(configure)
-        for name, info in (configure.get("outputs") or {}).items():
-            unit = info.get("unit") if isinstance(info, Mapping) else None
-            self._units[(role, name)] = str(unit) if unit else self._catalogue_unit(name)
-            shape = info.get("shape") if isinstance(info, Mapping) else None
-            if shape and shape[0] == -1:
-                self._sampled.add((role, name))
+        self.note_outputs(role, configure)
         if point_positions is not None:
             ds = g.create_dataset("point_positions", data=np.asarray(point_positions, float))
             ds.attrs["units"] = "m"
@@ -406,6 +447,101 @@ class ResultsWriter:
                 self._file, info["receiver_names"], info["receiver_positions"], role
             )
         self._file.flush()
+
+    def note_outputs(self, role: str, configure: Mapping[str, Any]) -> None:
+        """The units of ``role``'s outputs, and which vary in length, from its configure
+        result (:meth:`write_solver` does it; a resumed file has the solvers written)."""
+        for name, info in (configure.get("outputs") or {}).items():
+            unit = info.get("unit") if isinstance(info, Mapping) else None
+            self._units[(role, name)] = str(unit) if unit else self._catalogue_unit(name)
+            shape = info.get("shape") if isinstance(info, Mapping) else None
+            if shape and shape[0] == -1:
+                self._sampled.add((role, name))
+
+    # ---- checkpoints: the rows written, and a file reopened at them ----------------
+
+    def sync(self) -> dict[str, list[int]]:
+        """Write and flush every buffered row and make the file durable (fsync); the rows of
+        every series now, ``path -> [rows, broken]``, for a checkpoint."""
+        self._flush_all()
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        return {path: [int(se.ds.shape[0]), int(se.broken)]
+                for path, se in self._series.items()}
+
+    def resume(self, rows: Mapping[str, Any], *, created: str, config: str, steps: int) -> None:
+        """Reopen the file a checkpoint was taken of (instead of :meth:`start`): the claim
+        taken, every series cut back to the checkpoint's ``rows`` (what was written after
+        it is computed again), series begun after it removed, the appending continued.
+        ``created`` / ``config``: the file's attributes the checkpoint recorded; ``steps``:
+        the macro steps done. Raises :class:`ResultsResumeError` naming the file when it
+        cannot be opened or does not match, having changed nothing. The file exists: this
+        writer's own claim takes it over (a caller's claim must allow ``overwrite``)."""
+        if self._own_claim:
+            self.claim.overwrite = True
+        self.claim.acquire()
+        try:
+            f = self._open_for_resume()
+        except BaseException:
+            self.release()
+            raise
+        try:
+            self._check_resumable(f, rows, created, config)
+        except BaseException:
+            f.close()
+            self.release()
+            raise
+        self._f = f
+        for path in _series_paths(f):
+            if path not in rows:
+                del f[path]  # begun after the checkpoint
+        for path, (n, broken) in rows.items():
+            se = _Series.existing(f[path])
+            se.ds.resize(int(n), axis=0)
+            se.broken = bool(broken)
+            self._series[path] = se
+        self.rows = int(steps)
+        self._buffered = 0
+        f.attrs["status"] = "running"
+        resumed = json.loads(str(f.attrs.get("resumed_at_steps", "[]")))
+        f.attrs["resumed_at_steps"] = _json([*resumed, int(steps)])
+        self._flush_all()
+
+    def _open_for_resume(self) -> h5py.File:
+        try:
+            return h5py.File(self.path, "r+", locking=False, **_CHUNK_CACHE)
+        except (OSError, ValueError) as exc:
+            raise ResultsResumeError(
+                f"results file {self.path} cannot be opened to resume ({exc}): a kill while "
+                "it was being written can leave an HDF5 file unreadable; nothing was changed",
+                details={"path": str(self.path), "reason": "unreadable"}) from None
+
+    def _check_resumable(self, f: h5py.File, rows: Mapping[str, Any], created: str,
+                         config: str) -> None:
+        def refuse(why: str) -> ResultsResumeError:
+            return ResultsResumeError(
+                f"results file {self.path} does not match the checkpoint: {why}; nothing was "
+                "changed", details={"path": str(self.path), "reason": "mismatch"})
+
+        if f.attrs.get("format") != FORMAT or f.attrs.get("kind") != "cosimulation":
+            raise refuse("it is not a co-simulation results file")
+        status = str(f.attrs.get("status", ""))
+        if status == "completed" or status.startswith("unstable"):
+            raise refuse(f"its run has ended ({status}): there is nothing to resume")
+        if str(f.attrs.get("created", "")) != created:
+            raise refuse(f"it was created at {f.attrs.get('created')!r}, the checkpoint's "
+                         f"run at {created!r} (another run's file)")
+        if str(f.attrs.get("config", "")) != config:
+            raise refuse("its run configuration differs from the checkpoint's")
+        for path, (n, _) in rows.items():
+            if path not in f or not isinstance(f[path], h5py.Dataset):
+                raise refuse(f"it lacks the series {path!r}")
+            if f[path].shape[0] < int(n):
+                raise refuse(f"series {path!r} has {f[path].shape[0]} rows, fewer than the "
+                             f"checkpoint's {int(n)}")
 
     def write_initial(self, t0: float, outputs: Mapping[str, Mapping[str, np.ndarray]]) -> None:
         f = self._file
@@ -481,6 +617,7 @@ class ResultsWriter:
                 self._f.attrs["summary"] = _json(summary)
             for role, s in (solver_summaries or {}).items():
                 self._f.require_group(f"solvers/{role}").attrs["summary"] = _json(s)
+            _label(self._f)
             self._f.flush()
         finally:
             self._f.close()
@@ -492,6 +629,14 @@ class ResultsWriter:
         self.close(status=f"failed: {message}")
 
     # ---- helpers ------------------------------------------------------------------
+
+    @property
+    def is_open(self) -> bool:
+        return self._f is not None
+
+    def attribute(self, name: str) -> Any:
+        """An attribute of the open file's root (``config``, ``created``, ...)."""
+        return self._file.attrs[name]
 
     @property
     def _file(self) -> h5py.File:
@@ -605,6 +750,43 @@ class ResultsWriter:
         return {"sign": v.sign, "description": v.description} if v is not None else {}
 
 
+class ResultsResumeError(SetupError):
+    """A results file a resumed run cannot continue: ``reason`` is "unreadable" (HDF5
+    cannot open it) or "mismatch" (not the file of the checkpoint's run, or fewer rows than
+    it recorded); ``path`` names it. Raised before anything in the file changes."""
+
+    @property
+    def path(self) -> Path:
+        return Path(self.details["path"])
+
+    @property
+    def reason(self) -> str:
+        return str(self.details["reason"])
+
+
+#: The groups whose datasets are series appended per step (resumable).
+_SERIES_GROUPS = ("time", "outputs", "inputs", "stats", "steps", "monitor", "receivers",
+                  "samples")
+
+
+def _series_paths(f: h5py.File) -> list[str]:
+    """Every resizable (appended) dataset of a results file, by path."""
+    out: list[str] = []
+
+    def visit(name: str, obj: Any) -> None:
+        if isinstance(obj, h5py.Dataset) and obj.maxshape and obj.maxshape[0] is None:
+            out.append(name)
+
+    for g in _SERIES_GROUPS:
+        if g in f:
+            obj = f[g]
+            if isinstance(obj, h5py.Dataset):
+                visit(g, obj)
+            else:
+                obj.visititems(lambda n, o, g=g: visit(f"{g}/{n}", o))
+    return out
+
+
 def _write_receiver_positions(
     f: h5py.File, names: Any, positions: Any, role: str = "lower"
 ) -> None:
@@ -629,7 +811,8 @@ def add_statistics(path: str | Path, values: Mapping[str, Any], units: Mapping[s
             if name in g:
                 del g[name]
             ds = g.create_dataset(name, data=np.asarray(value, dtype=np.float64))
-            ds.attrs["units"] = units[name]
+            ds.attrs["units"] = unit_attribute(units[name])
+        _label(f)
 
 
 def write_reference(
@@ -649,10 +832,12 @@ def write_reference(
     units: Mapping[str, str] | None = None,
     overwrite: bool = False,
     claim: ResultsClaim | None = None,
+    source_text: str | None = None,
 ) -> Path:
     """A complete results file, in the layout above, for a run computed at once (the
     monolithic reference): ``kind`` names it; no inputs, step statistics or monitors.
-    ``units``: output name -> unit for outputs outside the variable catalogue.
+    ``units``: output name -> unit for outputs outside the variable catalogue;
+    ``source_text``: the scenario file's text, kept as ``scenario_source``.
 
     Claimed like a run's file (module doc): an existing file is refused unless
     ``overwrite``; ``claim``: one the caller acquired already (before a long
@@ -681,7 +866,7 @@ def write_reference(
                 for var, arr in outs.items():
                     ds = g.create_dataset(var, data=np.asarray(arr, dtype=np.float64))
                     unit = (units or {}).get(var) or ResultsWriter._catalogue_unit(var)
-                    ds.attrs["units"] = unit
+                    ds.attrs["units"] = unit_attribute(unit)
                     for k, val in ResultsWriter._var_attrs(var).items():
                         ds.attrs[k] = val
             if point_positions is not None:
@@ -697,5 +882,8 @@ def write_reference(
                 if receiver_positions is not None:
                     _write_receiver_positions(f, receiver_names or [], receiver_positions)
             f.attrs["summary"] = _json(summary or {})
+            if source_text is not None:
+                f.attrs["scenario_source"] = source_text
+            _label(f)
             f.attrs["status"] = "completed"
     return p

@@ -123,7 +123,8 @@ def solver_endpoints(
         connect=connect_timeout,
         step=step_timeout,
         default=max(10.0, connect_timeout),
-        per_op={"configure": setup, "initialize": setup, "finalize": max(60.0, connect_timeout)},
+        per_op={"configure": setup, "initialize": setup, "finalize": max(60.0, connect_timeout),
+                "export": setup, "import": setup},
     )
     remote = {s.name: s.address for s in specs.values() if s.address is not None}
     if wait is not None and remote:

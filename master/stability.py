@@ -45,7 +45,8 @@ background. Series that start from exact rest and may see such onsets
 should get a ``floors`` entry (a physically negligible amplitude).
 
 **Interface energy.** Given the energy residual R (J; energy created by the
-coupling, ``railcosim.master.energy``: R = W_upper - W_lower) and the cumulative work
+coupling, ``railcosim.master.energy``: R = W_upper - W_lower, the work of each jump of a
+held displacement included, so what a zeroth-order hold creates) and the cumulative work
 W through the interface as one side sees it, the alarm keeps the exchanged
 energy E = sum_n |W_n - W_{n-1}| (the energy that crossed the interface, both
 directions) and flags when, after the first window, R > ``energy_bound`` * E:
@@ -69,6 +70,7 @@ import numpy as np
 from railcosim.protocol.variables import VARIABLES
 
 from .config_error import ConfigError
+from .state import capture, restore
 
 __all__ = ["AlarmCriteria", "InstabilityAlarm", "Verdict", "coupling_series", "fit_growth"]
 
@@ -255,6 +257,14 @@ class InstabilityAlarm:
         self.energy_residual = 0.0
         self._verdict = Verdict()
 
+    def state_dict(self) -> dict[str, Any]:
+        """Every attribute but the criteria (the run's configuration), captured generically
+        (:mod:`railcosim.master.state`): block envelopes, counters, fits, the verdict."""
+        return capture(self, exclude=("criteria",), classes=STATE_CLASSES)
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        restore(self, state, exclude=("criteria",), classes=STATE_CLASSES)
+
     @property
     def verdict(self) -> Verdict:
         return self._verdict
@@ -265,13 +275,20 @@ class InstabilityAlarm:
         return {k: s.last_fit.rate for k, s in self._series.items() if s.last_fit is not None}
 
     def indicator(self) -> str:
-        """A short live status for a progress bar."""
+        """A short live status for a progress bar, in words: "UNSTABLE"; "checking
+        stability" before a full window; "suspect growth (k of n windows)" while a
+        variable's growth meets every criterion in k consecutive windows, fewer than the
+        ``persistence`` n that make the verdict; else "stable so far". (A start-up
+        transient fits large positive rates that fail the other criteria: a rate alone
+        would alarm for nothing.)"""
         if not self._verdict.stable:
             return "UNSTABLE"
-        r = self.rates
-        if not r:
-            return "stable?"
-        return f"stable (max growth {max(r.values()):+.3g}/s)"
+        if not self.rates:
+            return "checking stability"
+        passed = max((s.passed for s in self._series.values()), default=0)
+        if passed:
+            return f"suspect growth ({passed} of {self.criteria.persistence} windows)"
+        return "stable so far"
 
     def update(
         self,
@@ -393,6 +410,10 @@ class InstabilityAlarm:
     def _set(self, verdict: Verdict) -> Verdict:
         self._verdict = verdict
         return verdict
+
+
+#: The classes an alarm's state holds besides plain data (a checkpoint rebuilds them).
+STATE_CLASSES: tuple[type, ...] = (_Series, GrowthFit, Verdict)
 
 
 def coupling_series(

@@ -143,6 +143,7 @@ class OscillatorSolver(Solver):
         coupling={"x-t": ("upper", "lower"), "x-x": ("upper", "lower")},
         input_orders=(0, 1, 2),
         rollback=True,
+        checkpoint=True,
         description="one mass of the two-mass oscillator, exact expm integration",
         model_schema=MODEL_SCHEMA,
         extra={"conformance": example_configure("x-t", "upper", 1)},

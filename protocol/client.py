@@ -88,7 +88,8 @@ class Timeouts:
 
     Defaults: configure and initialize may assemble and factorise an FE model,
     so they get two minutes, and so does validate, which checks the same model
-    (a solver may have to mesh it to count its coupling points); a step one minute.
+    (a solver may have to mesh it to count its coupling points), and export and import,
+    which carry a whole state (an FE soil's is large); a step one minute.
     """
 
     connect: float = 10.0
@@ -96,7 +97,7 @@ class Timeouts:
     default: float = 10.0
     per_op: Mapping[str, float] = field(
         default_factory=lambda: {"validate": 120.0, "configure": 120.0, "initialize": 120.0,
-                                 "finalize": 60.0}
+                                 "finalize": 60.0, "export": 120.0, "import": 120.0}
     )
 
     def __post_init__(self) -> None:

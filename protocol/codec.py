@@ -50,6 +50,7 @@ from .errors import ErrorCode, NonFinite, SolverError
 from .finite import all_finite
 
 __all__ = [
+    "CHECKPOINT_MINOR",
     "DTYPES",
     "MAX_SESSION_LEN",
     "PROTOCOL_VERSION",
@@ -91,7 +92,7 @@ _F8 = np.dtype(np.float64) if np.dtype(np.float64) == DTYPES["float64"] else Non
 _BOOL = DTYPES["bool"]
 
 #: (major, minor) of the protocol this package speaks (PROTOCOL.md §12).
-PROTOCOL_VERSION: tuple[int, int] = (1, 3)
+PROTOCOL_VERSION: tuple[int, int] = (1, 4)
 
 #: The first minor version with packed arrays (PROTOCOL.md §4.1): a peer may be sent packed
 #: messages only if it speaks at least (1, PACKED_MINOR).
@@ -106,13 +107,17 @@ VALIDATE_MINOR = 2
 #: at least (1, SESSION_MINOR) starts a session whose token every later session op carries.
 SESSION_MINOR = 3
 
+#: The first minor version with the ``export`` and ``import`` ops (PROTOCOL.md §5.11): a client
+#: sends them only to a server that negotiated at least (1, CHECKPOINT_MINOR).
+CHECKPOINT_MINOR = 4
+
 #: Longest ``session`` header value a receiver takes (the Python server issues 32 characters).
 MAX_SESSION_LEN = 128
 
 #: Largest array payload the encoder packs into one frame. Packing copies the arrays (the
 #: copy of 64 KiB: 1.7 us, hot) and saves the receiver a frame per array (about 3 us each,
-#: hot; docs/performance.md §8); beyond this the copy is not worth it and the arrays go
-#: zero-copy, one frame each.
+#: hot; docs/performance.md, "Packed arrays"); beyond this the copy is not worth it and
+#: the arrays go zero-copy, one frame each.
 PACK_MAX_BYTES = 64 * 2**10
 
 #: Offsets of packed arrays are multiples of this (every wire dtype's itemsize divides it).
@@ -218,7 +223,7 @@ class EncodeError(ValueError):
 
 
 # Named tuples, not frozen dataclasses: as immutable, and built in half the time (one of
-# each per message; docs/performance.md §7).
+# each per message; docs/performance.md, "Per-message code runs cold").
 class Request(NamedTuple):
     version: tuple[int, int]
     id: int

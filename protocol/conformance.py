@@ -63,6 +63,7 @@ import zmq
 
 from . import schema
 from .codec import (
+    CHECKPOINT_MINOR,
     PACKED_MINOR,
     PROTOCOL_VERSION,
     SESSION_MINOR,
@@ -134,6 +135,8 @@ RULES: dict[str, str] = {
     "I3": "the owner's last reply and id survive requests from many other peers",
     "R1": "save -> step -> restore -> step is bit-identical, also after the tag is saved "
           "again; unknown tag gets UNKNOWN_TAG",
+    "X1": "export (1.4) of a saved state, imported into a new session and restored, steps "
+          "bit-identically; a foreign or malformed state is refused naming its field",
     "Q3": "validate by the owner and by a second peer answers as configure did and leaves "
           "the running session as it was",
     "P1": "pipelined requests (step, outputs, ping sent at once) are answered in order",
@@ -1341,6 +1344,92 @@ class _Kit:
         self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of an unknown tag")
         self.restore_exact = True
         return ""
+
+    def rule_x1(self) -> str:
+        self.need(self.running, "initialize (N2)")
+        minor = self.negotiated_minor()
+        if minor < CHECKPOINT_MINOR:
+            raise RuleSkippedError(f"hello negotiated protocol 1.{minor}: no export/import")
+        caps = self.hello.get("capabilities") or {}
+        if caps.get("checkpoint") is not True:
+            bad = [f"{op} -> {_describe(rep)}" for op, rep in (
+                ("export", self.peer.call("export", {"tag": "kit-x"})),
+                ("import", self.peer.call("import", {"tag": "kit-x", "state": {}})))
+                if _code(rep) != ErrorCode.UNSUPPORTED]
+            expect(not bad, "checkpoint is not declared, but " + "; ".join(bad))
+            return "checkpoint not declared: export and import refused with UNSUPPORTED"
+        self.need(self.restore_exact, "exact rollback (R1)")
+        rep = self.peer.call("export", {"tag": "kit-never-saved"})
+        self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "export of an unknown tag")
+        state, arrays = self._exported(caps)
+        t_a, index_a = self.t, self.step_index
+        step, _ = self._step()
+        expect(step.ok, f"step after the export refused: {_describe(step)}")
+        reference = _bytes(step.arrays)
+        self.t, self.step_index = float(step.result["t"]), self.step_index + 1
+        self._set_up("RUNNING", "RUNNING")  # a new session: nothing of the old one is left
+        self._foreign_states_refused(state, arrays, caps)
+        rep = self.peer.call("import", {"tag": "kit-y", "state": state}, arrays)
+        expect(rep.ok, f"import of the exported state refused: {_describe(rep)}")
+        self.expect_time("import (it must not change the solver)")
+        back = self.peer.call("restore", {"tag": "kit-y"})
+        expect(back.ok and back.result.get("t") == t_a,
+               f"restore of the imported state: {_describe(back)}, t = "
+               f"{back.result.get('t')!r} (expected the exported state's {t_a!r})")
+        self.t, self.step_index = t_a, index_a
+        again, _ = self._step()
+        expect(again.ok, f"step from the imported state refused: {_describe(again)}")
+        self.t, self.step_index = float(again.result["t"]), self.step_index + 1
+        diff = _bitwise_differences(reference, again.arrays)
+        expect(not diff, f"the step from the imported state differs bitwise in {diff} from "
+               "the same step in the exporting session (the state is incomplete, or the "
+               "import was not used)")
+        return f"{len(arrays)} array(s)"
+
+    def _exported(self, caps: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Save and export ``kit-x`` now; the state's meta (its top-level keys checked)."""
+        rep = self.peer.call("save", {"tag": "kit-x"})
+        expect(rep.ok, f"save refused: {_describe(rep)}")
+        rep = self.peer.call("export", {"tag": "kit-x"})
+        expect(rep.ok, f"export refused: {_describe(rep)}")
+        state = rep.result.get("state")
+        expect(isinstance(state, dict), f"export result.state must be a map, got {state!r}")
+        assert isinstance(state, dict)
+        for key, typ in (("format", str), ("format_version", int), ("solver", str),
+                         ("fingerprint", str), ("t", float)):
+            expect(isinstance(state.get(key), typ) and not isinstance(state.get(key), bool),
+                   f"export result.state.{key} must be a {typ.__name__}, "
+                   f"got {state.get(key)!r}")
+        expect(state["solver"] == caps.get("name"),
+               f"state.solver {state['solver']!r} is not capabilities.name {caps.get('name')!r}")
+        expect(state["t"] == self.t and rep.result.get("t") == self.t,
+               f"export at t = {self.t!r} answered t = {rep.result.get('t')!r}, state.t = "
+               f"{state['t']!r}")
+        return state, {k: np.array(a) for k, a in rep.arrays.items()}
+
+    def _foreign_states_refused(self, state: Mapping[str, Any],
+                                arrays: Mapping[str, np.ndarray], caps: Mapping[str, Any]) -> None:
+        """A state of another format, version, solver or configure, and one array short:
+        INVALID_ARGUMENT, naming ``args.state.<key>`` for the first four; nothing changes."""
+        for key, value in (("format", f"{state['format']}-other"),
+                           ("format_version", state["format_version"] + 1000),
+                           ("solver", f"{caps.get('name')}-other"),
+                           ("fingerprint", "0" * 64)):
+            rep = self.peer.call("import", {"tag": "kit-y", "state": {**state, key: value}},
+                                 arrays)
+            what = f"import of a state with another {key}"
+            self.expect_error(rep, ErrorCode.INVALID_ARGUMENT, what)
+            expect(_field(rep) == f"args.state.{key}",
+                   f"{what}: details.field is {_field(rep)!r}, not 'args.state.{key}'")
+        if arrays:
+            short = dict(arrays)
+            short.pop(sorted(short)[-1])
+            rep = self.peer.call("import", {"tag": "kit-y", "state": state}, short)
+            self.expect_error(rep, ErrorCode.INVALID_ARGUMENT, "import with an array left out")
+        self.expect_time("the refused imports")
+        rep = self.peer.call("restore", {"tag": "kit-y"})
+        self.expect_error(rep, ErrorCode.UNKNOWN_TAG, "restore of a tag only refused imports "
+                          "named")
 
     def rule_q3(self) -> str:
         self.need(self.running and self.configure_reply is not None, "a running session (N2)")

@@ -15,8 +15,9 @@ a single infinity or NaN raises no flag.
 
 Large arrays take the exact test directly: BLAS may hand a long dot product
 to worker threads, which would compete with the solvers for the cores.
-Measured on the development VM (2026-12-17, 162 floats): 1.5 us against
-2.4 us, and several times that in a live server (docs/performance.md §7).
+For 162 floats the dot product takes about two thirds of the exact test's time in
+a hot loop, and both take several times that in a live server (docs/performance.md,
+"Per-message code runs cold").
 """
 
 from __future__ import annotations

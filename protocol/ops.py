@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .codec import PACKED_MINOR, PROTOCOL_VERSION, VALIDATE_MINOR
+from .codec import CHECKPOINT_MINOR, PACKED_MINOR, PROTOCOL_VERSION, VALIDATE_MINOR
 from .endpoint import Reply
 from .errors import SETUP_OPS, CosimError, ErrorCode, RunError, SetupError
 from .signals import MAX_ORDER
@@ -58,6 +58,9 @@ class EndpointMethods:
     pack_arrays: bool = False
     #: Whether the server takes ``validate``: set by :meth:`hello` (negotiated minor >= 2).
     validates: bool = False
+    #: Whether the server takes ``export`` / ``import``: set by :meth:`hello` (negotiated
+    #: minor >= 4 and ``capabilities.checkpoint``).
+    checkpoints: bool = False
     #: The token of the session this endpoint's last configure started (protocol 1.3), sent
     #: with every later request; None before, and with a server that issues none. A secret:
     #: never logged, never in a Reply.
@@ -109,6 +112,9 @@ class EndpointMethods:
         # Packed arrays (1.1) only to a server that negotiated them (PROTOCOL.md §4.1).
         self.pack_arrays = theirs[1] >= PACKED_MINOR
         self.validates = theirs[1] >= VALIDATE_MINOR
+        caps = reply.result.get("capabilities")
+        self.checkpoints = theirs[1] >= CHECKPOINT_MINOR and isinstance(caps, Mapping) and (
+            caps.get("checkpoint") is True)
         return reply
 
     def validate(self, model: Mapping[str, Any], coupling: CouplingSpec | None = None) -> Reply:
@@ -156,6 +162,35 @@ class EndpointMethods:
 
     def restore(self, tag: str) -> Reply:
         return self.call("restore", {"tag": tag})
+
+    def export_state(self, tag: str) -> Reply:
+        """The state saved under ``tag`` (PROTOCOL.md §5.11): ``result["state"]`` (a map) and
+        the reply's arrays. Sent only to a server that negotiated 1.4 and declares
+        ``checkpoint``; otherwise a :class:`RunError` with ``code`` UNSUPPORTED is raised
+        here, what such a server answers."""
+        self._require_checkpoints("export")
+        return self.call("export", {"tag": tag})
+
+    def import_state(self, tag: str, state: Mapping[str, Any],
+                     arrays: Mapping[str, np.ndarray]) -> Reply:
+        """Store an exported state under ``tag`` (PROTOCOL.md §5.11); ``restore(tag)`` then
+        puts it back. The same condition as :meth:`export_state`."""
+        self._require_checkpoints("import")
+        return self.call("import", {"tag": tag, "state": dict(state)}, arrays)
+
+    def _require_checkpoints(self, op: str) -> None:
+        if self.checkpoints:
+            return
+        proto = (self.server_hello or {}).get("protocol")
+        why = ("before hello" if proto is None else
+               f"to a server that negotiated {proto} and declares checkpoint = "
+               f"{((self.server_hello or {}).get('capabilities') or {}).get('checkpoint')!r}")
+        raise RunError(
+            f"{op} not sent {why}: it needs protocol {PROTOCOL_VERSION[0]}.{CHECKPOINT_MINOR} "
+            "and the capability checkpoint",
+            server=self.name, endpoint=self.address, op=op, code=ErrorCode.UNSUPPORTED,
+            macro_step=self.macro_step,
+        )
 
     def outputs(self) -> Reply:
         return self.call("outputs")

@@ -22,6 +22,8 @@ protocol promises independently of the transport (PROTOCOL.md §7-10):
 * shutdown: from the session's owner, or from anyone while no session is
   owned when the server allows it (``allow_remote_shutdown``), else
   UNSUPPORTED naming ``shutdown``;
+* ``export`` / ``import`` (1.4): a saved state out as meta + arrays, and back in under a
+  tag, for a solver that declares ``checkpoint``;
 * the state machine (:data:`ALLOWED`), enforced here and not by each solver,
   with WRONG_STATE (300) naming the state and the allowed ones;
 * every :class:`~railcosim.protocol.errors.SolverError` becomes an error reply with its
@@ -54,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from .codec import (
+    CHECKPOINT_MINOR,
     PACKED_MINOR,
     PROTOCOL_VERSION,
     SESSION_MINOR,
@@ -122,6 +125,8 @@ ALLOWED: dict[str, frozenset[State]] = {
     "step": frozenset({State.RUNNING}),
     "save": frozenset({State.RUNNING}),
     "restore": frozenset({State.RUNNING}),
+    "export": frozenset({State.RUNNING}),
+    "import": frozenset({State.RUNNING}),
     "outputs": frozenset({State.RUNNING}),
     "finalize": frozenset({State.CONFIGURED, State.RUNNING}),
 }
@@ -133,7 +138,8 @@ _READ_ONLY_OPS = frozenset({"hello", "ping", "validate"})
 
 #: Ops a later minor version added -> that minor: a request whose ``v`` is older gets
 #: UNKNOWN_OP, as from a server of its own version (PROTOCOL.md §12).
-OP_MINOR: dict[str, int] = {"validate": VALIDATE_MINOR}
+OP_MINOR: dict[str, int] = {"validate": VALIDATE_MINOR, "export": CHECKPOINT_MINOR,
+                            "import": CHECKPOINT_MINOR}
 
 
 class VersionError(SolverError):
@@ -283,6 +289,8 @@ class SolverRuntime:
             "step": self._op_step,
             "save": self._op_save,
             "restore": self._op_restore,
+            "export": self._op_export,
+            "import": self._op_import,
             "outputs": self._op_outputs,
             "finalize": self._op_finalize,
             "ping": self._op_ping,
@@ -647,6 +655,30 @@ class SolverRuntime:
             raise UnknownTag(f"no state saved under tag {tag!r}; saved: {sorted(saved)}", tag=tag)
         self.solver.restore(saved[tag])
         return {"tag": tag, "t": self.solver.time}, {}
+
+    def _op_export(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
+        # The state saved under the tag, as meta + arrays (PROTOCOL.md 5.11); nothing changes.
+        tag = _str_arg(req.args, "tag")
+        saved = self._session.saved
+        if tag not in saved:
+            self.solver._require_checkpoint("export")  # UNSUPPORTED before UNKNOWN_TAG
+            raise UnknownTag(f"no state saved under tag {tag!r}; saved: {sorted(saved)}", tag=tag)
+        meta, arrays = self.solver.export_state(saved[tag])
+        return {"tag": tag, "t": self.solver.time, "state": meta}, arrays
+
+    def _op_import(self, req: Request, peer: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+        # An exported state stored under the tag, for restore; the solver itself unchanged.
+        tag = _str_arg(req.args, "tag")
+        meta = _map_arg(req.args, "state")
+        saved = self._session.saved
+        if tag not in saved and len(saved) >= self.max_saved_states:
+            raise InvalidArgument(
+                "args.tag",
+                f"at most {self.max_saved_states} saved states; reuse a tag to overwrite",
+            )
+        state = self.solver.import_state(meta, req.arrays)
+        saved[tag] = state
+        return {"tag": tag, "t": self.solver.time, "state_t": state[0]}, {}
 
     def _op_outputs(self, req: Request, peer: bytes) -> tuple[dict[str, Any], Any]:
         return {"t": self.solver.time}, self.solver.outputs()

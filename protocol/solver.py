@@ -9,6 +9,8 @@ against PROTOCOL.md.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import time
 from abc import ABC, abstractmethod
@@ -30,11 +32,14 @@ from .errors import (
 )
 from .finite import all_finite
 from .signals import MAX_ORDER, InputSignal
+from .state_tree import check_like, decode, encode
 from .variables import VARIABLES, variable_shape
 
 __all__ = [
     "COUPLING_KEYS",
     "COUPLING_ROLES",
+    "STATE_FORMAT",
+    "STATE_FORMAT_VERSION",
     "Capabilities",
     "ConfigureResult",
     "CouplingSpec",
@@ -43,6 +48,7 @@ __all__ = [
     "Solver",
     "StepResult",
     "check_role_variables",
+    "configure_fingerprint",
 ]
 
 COUPLING_ROLES = ("upper", "lower")
@@ -54,7 +60,9 @@ class Capabilities:
 
     ``coupling`` maps a coupling type ("x-t", "x-x") to the roles the solver
     can play in it ("upper" = owns the sleepers/vehicle side, "lower" = owns
-    the ground). ``rollback`` is True when save/restore is exact.
+    the ground). ``rollback`` is True when save/restore is exact; ``checkpoint`` (1.4)
+    when a saved state can also be exported and imported into another session or process
+    (PROTOCOL.md §5.11; it needs ``rollback``).
     ``model_schema``: the JSON Schema of the configure ``model`` map
     (:mod:`railcosim.protocol.schema`), None when the solver publishes none.
     """
@@ -67,6 +75,12 @@ class Capabilities:
     description: str = ""
     extra: Mapping[str, Any] = field(default_factory=dict)
     model_schema: Mapping[str, Any] | None = None
+    checkpoint: bool = False
+
+    def __post_init__(self) -> None:
+        if self.checkpoint and not self.rollback:
+            raise ValueError("Capabilities: checkpoint=True needs rollback=True (an exported "
+                             "state is a saved one)")
 
     def to_wire(self) -> dict[str, Any]:
         out = {
@@ -75,6 +89,7 @@ class Capabilities:
             "coupling": {k: list(v) for k, v in self.coupling.items()},
             "input_orders": list(self.input_orders),
             "rollback": self.rollback,
+            "checkpoint": self.checkpoint,
             "description": self.description,
             "extra": dict(self.extra),
         }
@@ -337,6 +352,26 @@ class StepResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
+#: The layout of the states :meth:`Solver.export_state` writes (PROTOCOL.md §5.11): the
+#: meta of :mod:`railcosim.protocol.state_tree`, this version of it.
+STATE_FORMAT = "railcosim.state-tree"
+STATE_FORMAT_VERSION = 1
+
+#: Array names of the saved outputs in an exported state (the inner state's: ``s.<i>``).
+_OUTPUTS_PREFIX = "o."
+_INNER_PREFIX = "s."
+
+
+def configure_fingerprint(model: Mapping[str, Any], coupling: CouplingSpec) -> str:
+    """A digest of what a configure built (its ``model`` and ``coupling``): an exported
+    state is imported only into a session whose configure has the same (PROTOCOL.md §5.11).
+    SHA-256 of the canonical JSON of both (sorted keys; floats by their shortest repr, so
+    equal values give equal digests)."""
+    text = json.dumps({"model": model, "coupling": coupling.to_wire()}, sort_keys=True,
+                      separators=(",", ":"), default=repr, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _time_matches(a: float, b: float) -> bool:
     d = a - b
     return d == 0.0 or abs(d) <= 1e-9 * max(1.0, abs(a), abs(b))
@@ -413,6 +448,17 @@ class Solver(ABC):
        a hot loop). Your state after the raise does not matter: the session ends with the
        process. One compiled call that runs for minutes cannot be interrupted: split it
        into calls of a fraction of a second and check between them.
+    12. Checkpoints (``checkpoint=True``, protocol 1.4): :meth:`export_state` turns a state
+       ``save`` made into a msgpack-able meta map and arrays, and :meth:`import_state`
+       turns those back into a state, refusing one of another solver, format or
+       configure (INVALID_ARGUMENT naming ``args.state.<key>``). The inner part (what
+       ``_save_impl`` returns) goes through ``_export_impl(inner) -> (meta, arrays)`` and
+       ``_import_impl(meta, arrays) -> inner``; the defaults encode a tree of tuples,
+       lists, dicts, arrays and plain values (:mod:`railcosim.protocol.state_tree`) and
+       check an imported tree against the live state's shape (:func:`check_like`), so a
+       solver whose state is such a tree gets checkpoints by declaring them. The state
+       must be complete: everything a step reads that an earlier step changed. What
+       configure rebuilds (factorisations, caches) need not be in it.
     """
 
     #: Set by subclasses, or override the property.
@@ -430,6 +476,7 @@ class Solver(ABC):
         self._input_shapes: dict[str, tuple[int, ...]] = {}
         self.counters: dict[str, float] = {}
         self._reset_counters()
+        self._fingerprint = ""  # of the configure that built the model (rule 12)
 
     # ---- declared capabilities ------------------------------------------------
 
@@ -467,6 +514,7 @@ class Solver(ABC):
         self._check_result(result, coupling)
         self.coupling = coupling
         self.config = result
+        self._fingerprint = configure_fingerprint(model, coupling)
         # What every step's inputs must look like, computed once (the per-step check compares).
         self._input_shapes = {v: variable_shape(v, result.n_points) for v in coupling.inputs}
         self.time = None
@@ -586,6 +634,72 @@ class Solver(ABC):
         self.last_outputs = dict(outputs)
         self.counters = dict(counters)
 
+    def export_state(self, state: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """``(meta, arrays)`` of a state :meth:`save` returned (rule 12, PROTOCOL.md §5.11)."""
+        self._require_checkpoint("export")
+        t, outputs, counters, inner = state
+        out_meta, out_arrays = encode(dict(outputs), prefix=_OUTPUTS_PREFIX,
+                                      path="state.outputs")
+        inner_meta, inner_arrays = self._export_impl(inner)
+        clash = sorted(set(out_arrays) & set(inner_arrays))
+        if clash or any(n.startswith(_OUTPUTS_PREFIX) for n in inner_arrays):
+            raise SolverFailure(f"_export_impl named arrays {sorted(inner_arrays)} in the "
+                                f"saved outputs' namespace {_OUTPUTS_PREFIX!r}")
+        caps = self.capabilities
+        meta = {
+            "format": STATE_FORMAT,
+            "format_version": STATE_FORMAT_VERSION,
+            "solver": caps.name,
+            "solver_version": caps.version,
+            "fingerprint": self._fingerprint,
+            "t": float(t),
+            "counters": dict(counters),
+            "outputs": out_meta,
+            "inner": inner_meta,
+        }
+        return meta, {**out_arrays, **inner_arrays}
+
+    def import_state(self, meta: Mapping[str, Any],
+                     arrays: Mapping[str, np.ndarray]) -> Any:
+        """The state ``meta`` and ``arrays`` (an :meth:`export_state` of a session configured
+        alike) describe, for :meth:`restore`; INVALID_ARGUMENT naming ``args.state.<key>`` or
+        ``arrays.<name>`` for a malformed or foreign one (rule 12). Changes nothing."""
+        self._require_checkpoint("import")
+        caps = self.capabilities
+        for key, want in (("format", STATE_FORMAT), ("format_version", STATE_FORMAT_VERSION),
+                          ("solver", caps.name)):
+            got = meta.get(key)
+            if got != want or type(got) is not type(want):
+                raise InvalidArgument(f"args.state.{key}", f"must be {want!r} (this server's "
+                                      f"{key}), got {got!r}")
+        if meta.get("fingerprint") != self._fingerprint:
+            raise InvalidArgument("args.state.fingerprint", "the state is of a session "
+                                  "configured otherwise (another model or coupling): a state "
+                                  "is imported only into a session of the same configure")
+        t = meta.get("t")
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+            raise InvalidArgument("args.state.t", f"must be a finite number (s), got {t!r}")
+        counters = meta.get("counters")
+        if not (isinstance(counters, Mapping) and set(counters) == set(self.counters) and all(
+                isinstance(v, int | float) and not isinstance(v, bool)
+                for v in counters.values())):
+            raise InvalidArgument("args.state.counters", f"must map {sorted(self.counters)} "
+                                  f"to numbers, got {counters!r}")
+        out_arrays = {k: a for k, a in arrays.items() if k.startswith(_OUTPUTS_PREFIX)}
+        inner_arrays = {k: a for k, a in arrays.items() if not k.startswith(_OUTPUTS_PREFIX)}
+        outputs = decode(meta.get("outputs"), out_arrays, path="args.state.outputs")
+        if not isinstance(outputs, dict) or set(outputs) != set(self.last_outputs) or not all(
+                isinstance(a, np.ndarray) for a in outputs.values()):
+            raise InvalidArgument("args.state.outputs", f"must map the outputs "
+                                  f"{sorted(self.last_outputs)} to arrays")
+        inner = self._import_impl(meta.get("inner"), inner_arrays)
+        return (float(t), outputs, dict(counters), inner)
+
+    def _require_checkpoint(self, op: str) -> None:
+        self._require_running(op)
+        if not self.capabilities.checkpoint:
+            raise Unsupported(op, "this solver declared checkpoint=False")
+
     def outputs(self) -> dict[str, np.ndarray]:
         self._require_running("outputs")
         return self.last_outputs
@@ -624,6 +738,20 @@ class Solver(ABC):
     def _save_into(self, previous: Any) -> Any:
         """``_save_impl()`` reusing ``previous``'s buffers where it can (rule 7)."""
         return self._save_impl()
+
+    def _export_impl(self, inner: Any) -> tuple[Any, dict[str, np.ndarray]]:
+        """``(meta, arrays)`` of the inner state ``_save_impl`` made (rule 12); arrays named
+        ``s.<i>``. The default encodes a tree (:func:`railcosim.protocol.state_tree.encode`)."""
+        return encode(inner, prefix=_INNER_PREFIX, path="state.inner")
+
+    def _import_impl(self, meta: Any, arrays: Mapping[str, np.ndarray]) -> Any:
+        """The inner state of an exported one (rule 12). The default decodes the tree and
+        holds it against the live state's (:func:`railcosim.protocol.state_tree.check_like`):
+        the same containers, keys, array shapes and dtypes, or INVALID_ARGUMENT naming the
+        first difference."""
+        tree = decode(meta, arrays, path="args.state.inner")
+        check_like(tree, self._save_impl(), path="args.state.inner")
+        return tree
 
     def _finalize_impl(self) -> dict[str, Any]:
         return {}

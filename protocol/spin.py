@@ -29,8 +29,8 @@ budget, then blocks again: the timer's wake-up happens while the solver is
 still computing. A reply that comes sooner is taken at once (the blocking
 poll returns for it); one that comes later than the spin only costs the
 spin. The CPU spent is bounded by the budget per request, as for fast
-servers. Measured with a raw exchange and a 10 ms server (2026-12-17): 255 us
-less per round trip, six of six interleaved blocks.
+servers. With a raw exchange and a 10 ms server this saves a few hundred
+microseconds per round trip on a VM whose idle vCPUs halt.
 
 Nothing here changes what is waited for or for how long: deadlines,
 heartbeats and the monitor's lost-connection events work as before (the

@@ -179,8 +179,8 @@ def is_loopback(endpoint: str) -> bool:
 
 # pyzmq's Socket.send_multipart is Python: it type-checks every part, then calls the
 # Python-level Socket.send for each, which calls the compiled backend send. For a
-# 12-frame vehicle reply that layer cost 22-25 us against 6.9 us for the backend's send
-# called directly (2026-12-17, inproc, hot): the same C call, the same copy_threshold
+# 12-frame vehicle reply that layer costs three to four times the backend's send
+# called directly (inproc, hot): the same C call, the same copy_threshold
 # rule (small frames copied, large ones sent without a copy), none of the wrappers.
 _backend_send = zmq.backend.Socket.send
 
@@ -207,8 +207,8 @@ def recv_frames(socket: zmq.Socket, flags: int = 0) -> list[zmq.Frame]:
     """Receive one multipart message as zmq.Frame objects (no copy).
 
     What ``socket.recv_multipart(flags, copy=False)`` does, through the backend's
-    recv and RCVMORE test directly (pyzmq's Python layer again: ~17 % of a 12-frame
-    receive, 2026-12-17).
+    recv and RCVMORE test directly (pyzmq's Python layer again: about a sixth of a
+    12-frame receive).
     """
     parts = [_backend_recv(socket, flags, False)]
     while _backend_get(socket, zmq.RCVMORE):

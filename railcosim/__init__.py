@@ -29,6 +29,7 @@ except metadata.PackageNotFoundError:  # a checkout that is not installed
 #: The public API, loaded on first use (PEP 562): name -> module.
 _API = {
     "run": "railcosim.railway.runs",
+    "resume": "railcosim.railway.resume",
     "read_results": "railcosim.railway.results_reader",
     "Results": "railcosim.railway.results_reader",
     "load_scenario": "railcosim.railway.scenario",

@@ -8,10 +8,12 @@
     railcosim keys generate NAME      a CurveZMQ key pair (railcosim.protocol.security)
     railcosim wait ENDPOINT...        block until servers answer hello (railcosim.protocol.wait)
     railcosim run SCENARIO [...]      one co-simulation of a scenario (.run_command)
+    railcosim resume RESULTS [...]    continue a killed run from its checkpoint
     railcosim study SCENARIO [...]    the paper's matrix of runs + study table (.study)
     railcosim plot RESULTS...         the paper's Figs. 7-11 (railcosim.railway.plot_command)
     railcosim ppv RESULTS             PPV vs distance, KB_Fmax, 1/3-octave levels
     railcosim monolithic SCENARIO     the monolithic reference (.monolithic_command)
+    railcosim stability SCENARIO      rho of the co-simulation map, before any run
 
 Subcommands are named here as "module:attribute" and imported only when
 used, so a solver package that is missing or broken does not break the
@@ -43,10 +45,12 @@ COMMANDS: dict[str, str] = {
     "keys": "railcosim.protocol.security:keys_command",
     "wait": "railcosim.protocol.wait:wait_command",
     "run": "railcosim.railway.run_command:run_command",
+    "resume": "railcosim.railway.resume_command:resume_command",
     "study": "railcosim.railway.study:study_command",
     "plot": "railcosim.railway.plot_command:plot_command",
     "ppv": "railcosim.railway.ppv_command:ppv_command",
     "monolithic": "railcosim.railway.monolithic_command:monolithic_command",
+    "stability": "railcosim.railway.stability_command:stability_command",
 }
 
 
@@ -98,9 +102,12 @@ class LazyGroup(click.Group):
 @click.version_option(package_name="railcosim")
 def main(log_level: str) -> None:
     """railcosim: distributed co-simulation of railway ground-borne vibration."""
+    from railcosim.master.progress import LiveLogHandler
+
+    # A record written while a progress display is shown goes above it, not into it.
     logging.basicConfig(
         level=log_level.upper(),
-        stream=sys.stderr,
+        handlers=[LiveLogHandler(sys.stderr)],
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
 

@@ -8,6 +8,7 @@
         [--iteration none|constant|aitken|iqn-ils]
         [--vehicle tcp://host:5601] [--soil tcp://host:5602] [--wait-for-servers S]
         [--keep-going] [--reference FILE ...] [--monolithic] [--overwrite]
+        [--checkpoint-every N]
 
 1. The scenario is parsed once (:func:`railcosim.railway.scenario.load_scenario`) and the
    flags applied (:meth:`Scenario.with_overrides`); a malformed scenario or
@@ -144,6 +145,10 @@ def _with_security_options(f: Any) -> Any:
               "if it exists [default: refuse it, exit 2, before any server starts].")
 @click.option("--keep-going", is_flag=True, default=False,
               help="Do not stop a run the instability alarm finds unstable.")
+@click.option("--checkpoint-every", type=click.IntRange(min=0), default=None, metavar="N",
+              help="Write a checkpoint every N macro steps beside the results file, which "
+              "`railcosim resume FILE` goes on from after a kill; 0 = none [default: "
+              "run.checkpoint_every, 0].")
 @click.option("--heartbeat-timeout", type=float, default=None, metavar="SECONDS",
               help="Silence after which a server connection counts as lost (ZMTP heartbeat) "
               "[default: endpoints.heartbeat_timeout, 2 s]; remote servers need the same "
@@ -176,7 +181,8 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
                 soil_preset: str | None,
                 soil_integrator: str | None, soil_solver: str, out: Path | None,
                 overwrite: bool,
-                keep_going: bool, iteration: str | None, heartbeat_timeout: float | None,
+                keep_going: bool, checkpoint_every: int | None, iteration: str | None,
+                heartbeat_timeout: float | None,
                 spin_wait: float | None,
                 wait: float | None,
                 references: tuple[Path, ...], monolithic: bool, progress: bool | None,
@@ -203,6 +209,7 @@ def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None
         try:
             with claim_files(path, overwrite=overwrite, monolithic=monolithic) as (claim, mono):
                 result = _run(sc, path, claim, keep_going=keep_going, wait=wait,
+                              checkpoint_every=checkpoint_every,
                               progress=progress, security=security, soil_solver=soil_solver)
                 ended = True
                 try:

@@ -39,7 +39,7 @@ from __future__ import annotations
 import contextlib
 import inspect
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,7 @@ from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
 from .scenario import Scenario, load_scenario
 
 __all__ = [
+    "RESUME_DATA_VERSION",
     "SERVER_MODULES",
     "SOIL_SOLVERS",
     "check_soil_solver",
@@ -56,6 +57,7 @@ __all__ = [
     "execute_run",
     "monolithic_path",
     "report",
+    "resume_data",
     "run",
     "soil_solver_unavailable",
     "spawned_servers",
@@ -173,6 +175,8 @@ def execute_run(
     overwrite: bool = False,
     claim: ResultsClaim | None = None,
     keep_record: bool = False,
+    checkpoint_every: int | None = None,
+    resume_from: Any = None,
 ) -> Any:
     """Run ``sc`` into the results file ``path``; the :class:`RunResult`.
 
@@ -183,7 +187,11 @@ def execute_run(
     (:func:`claim_files`), which keeps it; else it is claimed here, ``overwrite``
     allowing an existing one, before any server starts. The steps go to the file
     only (the master's memory does not grow with the run; the result's record reads
-    them back from it) unless ``keep_record``.
+    them back from it) unless ``keep_record``. ``checkpoint_every`` (default
+    ``run.checkpoint_every``, 0 none): a checkpoint every that many macro steps, beside the
+    results file (:mod:`railcosim.master.checkpoint`; :func:`resume` goes on from it);
+    ``resume_from``: a :class:`~railcosim.master.checkpoint.Checkpoint` this run continues
+    (the file is then reopened, not created: ``claim`` must allow overwriting).
 
     Raises :class:`~railcosim.master.results.ResultsFileError` (the file may not be
     written; nothing started), :class:`railcosim.protocol.errors.CosimError` (solver or
@@ -192,7 +200,8 @@ def execute_run(
     every case the spawned servers are gone, the sessions ended and the results file
     closed with its status.
     """
-    from railcosim.master.cosimulation import Cosimulation
+    from railcosim.master.cosimulation import Cosimulation, run_label
+    from railcosim.master.progress import ProgressBar
     from railcosim.master.results import ResultsWriter
     from railcosim.master.servers import solver_endpoints
     from railcosim.master.stability import InstabilityAlarm
@@ -202,23 +211,72 @@ def execute_run(
             claim = stack.enter_context(ResultsClaim(path, overwrite=overwrite))
         claim.acquire()
 
+        cfg = sc.cosim_config()
+        every = checkpoint_every if checkpoint_every is not None else (
+            sc.run.checkpoint_every or None)
+        every = every or None  # 0: none
+        bar = ProgressBar(cfg.n_steps, label=run_label(cfg),
+                          enabled=None if progress is None else bool(progress))
+
         def run(eps: dict[str, Any]) -> Any:
             alarm = InstabilityAlarm(sc.alarm.criteria()) if sc.alarm.enabled else None
-            sim = Cosimulation(sc.cosim_config(), eps, results=ResultsWriter(path, claim=claim),
-                               scenario=sc.to_mapping(), progress=progress, alarm=alarm,
+            writer = ResultsWriter(path, claim=claim, source_text=sc.text)
+            sim = Cosimulation(cfg, eps, results=writer, scenario=sc.to_mapping(),
+                               progress=bar, alarm=alarm,
                                keep_going=keep_going or sc.alarm.keep_going,
-                               keep_record=keep_record)
+                               keep_record=keep_record, checkpoint_every=every,
+                               resume_from=resume_from,
+                               application=None if every is None else resume_data(
+                                   sc, soil_solver=soil_solver, keep_going=keep_going,
+                                   checkpoint_every=every))
             return sim.run()
 
         if endpoints is not None:
             return run(endpoints)
         ep = sc.endpoints
+        spawned = spawned_servers(sc)
+        if spawned:  # a first run's servers compile their kernels: say so
+            bar.phase(f"starting the {' and '.join(spawned)} server"
+                      f"{'s' if len(spawned) > 1 else ''} (a first run compiles kernels)")
+        stack.callback(bar.close)  # a server that does not start ends the phase line
         with solver_endpoints(_specs(sc, path, security or {}, soil_solver),
                               connect_timeout=ep.connect_timeout,
                               step_timeout=ep.step_timeout, wait=wait,
                               heartbeat_timeout=ep.heartbeat_timeout,
                               spin_wait=ep.spin_wait) as eps:
             return run(eps)
+
+
+#: The layout of :func:`resume_data` (a checkpoint's ``application``).
+RESUME_DATA_VERSION = 1
+
+
+def resume_data(sc: Scenario, *, soil_solver: str, keep_going: bool,
+                checkpoint_every: int | None) -> dict[str, Any]:
+    """What a checkpoint must hold to start ``sc``'s run again (module doc): JSON data."""
+    integ = sc.soil_section.get("integrator")
+    kind = integ.get("kind") if isinstance(integ, Mapping) else None
+    material = sc.soil_section.get("material")
+    ep = sc.endpoints
+    return {
+        "version": RESUME_DATA_VERSION,
+        "scenario_text": sc.text,
+        "scenario_source": sc.source,
+        "scenario_name": sc.name,
+        "soil_solver": soil_solver,
+        "keep_going": bool(keep_going),
+        "checkpoint_every": checkpoint_every,
+        "overrides": {
+            "coupling": sc.run.coupling, "scheme": sc.run.scheme,
+            "macro_step": sc.run.macro_step, "order": sc.run.order,
+            "soil": material if isinstance(material, str) else None,
+            "soil_integrator": kind,
+            "iteration": "none" if sc.iteration is None else sc.iteration.acceleration,
+            "vehicle_endpoint": ep.vehicle, "soil_endpoint": ep.soil,
+            "heartbeat_timeout": ep.heartbeat_timeout, "spin_wait": ep.spin_wait,
+            "results": sc.outputs.results,
+        },
+    }
 
 
 def spawned_servers(sc: Scenario) -> list[str]:
@@ -277,6 +335,7 @@ def run(
     monolithic: bool = False,
     soil_solver: str = "builtin",
     overwrite: bool = False,
+    checkpoint_every: int | None = None,
     **overrides: Any,
 ) -> Any:
     """Run ``scenario`` (a scenario file or a parsed :class:`Scenario`) once and return its
@@ -289,7 +348,9 @@ def run(
     ``vehicle_endpoint``, ``soil_endpoint``, ``heartbeat_timeout``, ``spin_wait``,
     ``iteration``, ``max_steps``); ``out`` is the results file (default: the scenario's
     ``outputs.results``), which must not exist unless ``overwrite`` (nor, with
-    ``monolithic``, the reference beside it). A bad value raises :class:`ScenarioError`
+    ``monolithic``, the reference beside it). ``checkpoint_every``: a checkpoint every that
+    many macro steps (default ``run.checkpoint_every``), which ``railcosim.resume(out)``
+    goes on from after a kill. A bad value raises :class:`ScenarioError`
     (a :class:`~railcosim.protocol.errors.SetupError`) and a file that may not be
     written a :class:`~railcosim.master.results.ResultsFileError` (one too), before
     anything starts; a failing solver or connection a
@@ -315,7 +376,8 @@ def run(
     with claim_files(path, overwrite=overwrite, monolithic=monolithic) as (claim, mono):
         try:
             execute_run(sc, path, keep_going=keep_going, progress=progress,
-                        soil_solver=soil_solver, claim=claim)
+                        soil_solver=soil_solver, claim=claim,
+                        checkpoint_every=checkpoint_every)
         except CosimError as exc:
             refused = sc.error_for(exc)  # a solver refusing a key of the scenario
             if refused is not None:

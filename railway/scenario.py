@@ -356,8 +356,11 @@ class RunSection:
     startup: str = "auto"
     mapping: str = "linear"
     max_steps: int = DEFAULT_MAX_STEPS
+    checkpoint_every: int = 0  # macro steps between checkpoints, 0: none (railway.runs)
 
     def __post_init__(self) -> None:
+        _check(self.checkpoint_every >= 0, "run.checkpoint_every",
+               f"must be >= 0 macro steps (0: no checkpoints), got {self.checkpoint_every!r}")
         _choice("run.coupling", self.coupling, COUPLINGS)
         _choice("run.mapping", self.mapping, MAPPING_CHOICES)
         _choice("run.scheme", self.scheme, SCHEMES)

@@ -213,6 +213,7 @@ class VehicleSolver(Solver):
         coupling={"x-t": ("upper",), "x-x": ("upper",)},
         input_orders=(0, 1, 2),
         rollback=True,
+        checkpoint=True,
         description="2D vehicle/track (upper) subsystem: Newmark trapezoidal, adaptive "
         "microstep, Hertz contact; " + STATIC_STATEMENT,
         extra={"conformance": example_configure("x-t", 1), "static": STATIC_STATEMENT},

@@ -3,9 +3,9 @@
 Imported by name (``from master_servers import ...``; pytest puts this
 folder on sys.path for its test modules). There is deliberately no
 conftest.py here: several test folders may have one, and which module
-``import conftest`` finds then depends on the collection order. There is no
-tests/__init__.py either: a package named "master" there would shadow the
-real one.
+``import conftest`` finds then depends on the collection order. Nor is tests/
+a package (no ``__init__`` module there): a package named "master" there would
+shadow the real one.
 """
 
 from __future__ import annotations

@@ -70,7 +70,8 @@ def test_layout_units_versions(tmp_path):
         for name, ds in all_datasets(f):
             assert "units" in ds.attrs, name
         np.testing.assert_allclose(f["time"][:], np.arange(6) * 0.1)
-        assert f["outputs/lower/ground_motion"].attrs["units"] == "m, m/s"
+        # One parseable unit per component of [value, rate].
+        assert list(f["outputs/lower/ground_motion"].attrs["units"]) == ["m", "m/s"]
         assert f["outputs/upper/ballast_force"].attrs["units"] == "N"
         np.testing.assert_array_equal(
             f["outputs/lower/ground_motion"][:], res.record.output("lower", "ground_motion")
@@ -82,6 +83,47 @@ def test_layout_units_versions(tmp_path):
         assert f["stats/upper/wall_end"].shape == (5,)
         assert f["monitor/residual"].attrs["units"] == "J"
         np.testing.assert_allclose(f["monitor/residual"][:], res.record.monitor("residual"))
+
+
+def test_netcdf_tools_see_named_dimensions_and_the_time_coordinate(tmp_path):
+    xr = pytest.importorskip("xarray")
+    pytest.importorskip("h5netcdf")
+    sim, path = run(tmp_path)
+    sim.run()
+    dt = xr.open_datatree(path, engine="h5netcdf")
+    for node in dt.subtree:  # every axis of every dataset has a name, none is phony
+        dims = node.to_dataset(inherit=False).sizes
+        assert not [d for d in dims if str(d).startswith("phony")], (node.path, dict(dims))
+    gm = dt["outputs/lower"]["ground_motion"]
+    assert gm.dims == ("time", "lower_point", "pair")
+    np.testing.assert_allclose(gm.coords["time"].values, np.arange(6) * 0.1)
+    sm = dt["inputs/lower"]["sleeper_motion"]
+    assert sm.dims == ("step", "input_sample", "lower_point", "pair")
+    np.testing.assert_allclose(sm.coords["step"].values, np.arange(5) * 0.1)  # step starts
+    assert dt["monitor"]["residual"].dims == ("step",)
+    assert dt["stats/upper"]["wall_end"].dims == ("step",)
+    assert dt["outputs/upper"]["ballast_force"].attrs["units"] == "N"
+
+
+def test_dimension_labels_are_idempotent_and_follow_a_file_that_grew(tmp_path):
+    from railcosim.master.dimensions import label_dimensions
+
+    sim, path = run(tmp_path)
+    sim.run()
+    with h5py.File(path, "a") as f:
+        before = {n: [d.label or (d[0].name if len(d) else "") for d in ds.dims]
+                  for n, ds in all_datasets(f)}
+        label_dimensions(f)  # again: nothing new, nothing doubled
+        assert {n: [d.label or (d[0].name if len(d) else "") for d in ds.dims]
+                for n, ds in all_datasets(f)} == before
+        assert all(len(ds.dims[k]) == 1 for n, ds in all_datasets(f) for k in range(ds.ndim)
+                   if "/" in n)
+        # A resumed run appends steps: the copied step scale follows its source.
+        t = f["steps/t_start"]
+        t.resize((7,))
+        t[5:] = [0.5, 0.6]
+        label_dimensions(f)
+        np.testing.assert_allclose(f["step"][:], np.arange(7) * 0.1)
 
 
 def test_failure_marks_file_and_keeps_completed_steps(tmp_path):

@@ -217,6 +217,24 @@ class StaleResaveSolver(DecaySolver):
         return (previous[0], self.steps_taken)  # x of the first save, not the current one
 
 
+class ExportOmitsStateSolver(DecaySolver):
+    """Exports only its step count: an imported state takes x from the live session."""
+
+    def _export_impl(self, inner: Any) -> tuple[Any, dict[str, Any]]:
+        return {"steps": inner[1]}, {}
+
+    def _import_impl(self, meta: Any, arrays: Mapping[str, Any]) -> Any:
+        return (self.x.copy(), meta["steps"])
+
+
+class IgnoresImportSolver(DecaySolver):
+    """Accepts an imported state but stores the live one under the tag instead."""
+
+    def import_state(self, meta: Mapping[str, Any], arrays: Mapping[str, Any]) -> Any:
+        super().import_state(meta, arrays)  # the same checks and refusals
+        return self.save()
+
+
 class ConfigureTakesUnknownKeysSolver(DecaySolver):
     """Configure drops the model keys it does not know instead of refusing them (validate
     still refuses them: only the configure side is broken)."""

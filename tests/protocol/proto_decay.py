@@ -112,6 +112,7 @@ class DecaySolver(Solver):
         coupling={"x-t": ("lower",), "x-x": ("lower",)},
         input_orders=(0, 1, 2),
         rollback=True,
+        checkpoint=True,
         description="dx/dt = -a x + u per point, exact (protocol test solver)",
         model_schema=DECAY_SCHEMA,
         extra={

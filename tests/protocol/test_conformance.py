@@ -334,8 +334,8 @@ def test_a_protocol_1_2_server_passes_with_the_token_rule_skipped():
     with threaded_server(DecaySolver(), runtime=OneTwoRuntime) as ep:
         results = _by_id(run_checks(ep, timeout=2))
     assert all(r.passed for r in results.values()), [r.line() for r in results.values()]
-    assert {rid for rid, r in results.items() if r.skipped} == {"O1"}
-    assert "no session token" in results["O1"].reason
+    assert {rid for rid, r in results.items() if r.skipped} == {"O1", "X1"}
+    assert "no session token" in results["O1"].reason and "1.2" in results["X1"].reason
     assert results["I3"].passed and not results["I3"].skipped  # every version keeps it
 
 

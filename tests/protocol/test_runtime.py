@@ -254,12 +254,12 @@ def test_session_owner_busy_and_idle_drop(caplog):
 def test_version_rules():
     raw = Raw(SolverRuntime(DecaySolver()))
     rep = raw("hello", {"protocol": [2, 0]})
-    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 3]
+    assert rep.error["code"] == ErrorCode.VERSION and rep.error["details"]["server"] == [1, 4]
     rep = raw("ping", version=(2, 0))
     assert rep.error["code"] == ErrorCode.VERSION
     assert raw.runtime.state is State.NEW
     rep = raw("hello", {"protocol": [1, 7]}, version=(1, 7))  # newer minor: negotiated down
-    assert rep.ok and rep.result["protocol"] == [1, 3]
+    assert rep.ok and rep.result["protocol"] == [1, 4]
     rep = raw("hello", {"protocol": [1, 0]}, version=(1, 0))  # an older minor: it is theirs
     assert rep.ok and rep.result["protocol"] == [1, 0]
     caps = rep.result["capabilities"]
@@ -701,7 +701,7 @@ def test_validate_is_an_op_of_protocol_1_2_and_recorded_like_every_op():
 
 
 def test_endpoint_validate_negotiates_and_raises_the_setup_family():
-    assert PROTOCOL_VERSION == (1, 3)
+    assert PROTOCOL_VERSION == (1, 4)
     ep = LocalEndpoint(DecaySolver(), "decay-1")
     with pytest.raises(SetupError, match="before hello") as info:
         ep.validate(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)

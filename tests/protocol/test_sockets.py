@@ -100,7 +100,7 @@ def _session(c, **model):
 
 def test_normal_sequence_over_sockets(client):
     hello = client.hello().result
-    assert hello["protocol"] == [1, 3] and hello["limits"]["max_message_bytes"] == MAX_BYTES
+    assert hello["protocol"] == [1, 4] and hello["limits"]["max_message_bytes"] == MAX_BYTES
     assert hello["limits"]["heartbeat_ivl"] > 0
     rep = client.configure(CONFORMANCE_MODEL, CONFORMANCE_COUPLING)
     assert rep.result["n_points"] == N
