@@ -20,7 +20,7 @@ integrator.py      the integrators' common interface (Forcing, StepRecord)
 explicit.py        central differences, lumped mass, matrix-free (default)
 hht.py             HHT-alpha, factorised once
 linear_solver.py   PARDISO (pypardiso) or SuperLU
-analytic.py        Pekeris (Lamb's problem, nu = 1/4) and Boussinesq
+analytic.py        Pekeris (Lamb's problem, nu = 1/4), Boussinesq, rigid-rectangle stiffness
 snapshots.py       surface velocity VTU files for ParaView (meshio)
 solver.py          SoilSolver: the Solver served over the protocol
 cli.py             ``railcosim serve soil`` / ``python -m railcosim.soil_server``

@@ -11,7 +11,7 @@ The configure ``model`` mapping of the soil server (SI units)::
      "receivers":  {"distances", "x", "sample_every"},
      "integrator": {"kind": "explicit" | "hht", "safety", "alpha", "dt",
                     "linear_solver", "max_velocity", "max_microsteps"},
-     "snapshots":  {"every", "directory"}}
+     "snapshots":  {"every", "directory", "volume"}}
 
 Every key is optional (defaults beside each class: the paper's Table 2/3 values
 and a mesh that lets PPV be read out to 20 m from the track); unknown keys are
@@ -50,6 +50,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from railcosim.protocol.errors import InvalidArgument
+
+from .confined_path import snapshot_directory
 
 if TYPE_CHECKING:
     from railcosim.protocol.solver import Interface
@@ -405,16 +407,23 @@ class IntegratorParameters:
 
 @dataclass(frozen=True)
 class SnapshotParameters:
-    """Surface velocity snapshots for ParaView every ``every`` macro steps (0 = off)."""
+    """ParaView snapshots every ``every`` macro steps (0 = off): the ground surface, and
+    with ``volume`` the whole box (:mod:`railcosim.soil_server.snapshots`), into
+    ``directory``, relative to the server's snapshot root and inside it."""
 
     every: int = 0
     directory: str = "soil_snapshots"
+    volume: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.every, bool) or not (isinstance(self.every, int) and self.every >= 0):
             raise InvalidArgument(
                 "model.snapshots.every", f"must be an integer >= 0, got {self.every!r}"
             )
+        if not isinstance(self.volume, bool):
+            raise InvalidArgument("model.snapshots.volume",
+                                  f"must be true or false, got {self.volume!r}")
+        snapshot_directory(".", self.directory)  # relative, inside: refused at validate too
 
 
 @dataclass(frozen=True)

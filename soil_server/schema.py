@@ -178,8 +178,11 @@ def _snapshots() -> dict[str, Any]:
     return obj({
         "every": integer("macro steps between surface snapshots; 0: none", default=s.every,
                          minimum=0),
-        "directory": string("where the ParaView files go", default=s.directory),
-    }, "surface velocity snapshots for ParaView")
+        "directory": string("where the ParaView files go: relative to the server's snapshot "
+                            "root (serve soil --snapshot-root), inside it", default=s.directory),
+        "volume": boolean("also the whole box, not only the ground surface",
+                          default=s.volume),
+    }, "displacement and velocity snapshots for ParaView")
 
 
 def model_schema() -> dict[str, Any]:

@@ -45,6 +45,7 @@ import logging
 import math
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,6 +62,7 @@ from railcosim.protocol.solver import (
     check_role_variables,
 )
 
+from .confined_path import snapshot_directory
 from .explicit import ExplicitIntegrator
 from .hht import HHTIntegrator
 from .integrator import Integrator
@@ -68,7 +70,7 @@ from .mesh import achievable_frequency
 from .parameters import SoilParameters, own_points
 from .receivers import check_on_nodes
 from .schema import MODEL_SCHEMA
-from .snapshots import SurfaceSnapshots
+from .snapshots import Snapshots
 from .system import SoilGeometry, SoilSystem, build_geometry
 
 __all__ = ["INTEGRATORS", "SoilSolver", "check_step"]
@@ -95,7 +97,7 @@ CONFORMANCE_MODEL: dict[str, Any] = {
     "receivers": {"distances": [0.0, 1.2, 2.4], "x": 0.0, "sample_every": 1},
     "integrator": {"kind": "explicit", "safety": 0.9, "alpha": -0.05, "dt": None,
                    "linear_solver": "auto", "max_velocity": 100.0, "max_microsteps": 1000},
-    "snapshots": {"every": 0, "directory": "soil_snapshots"},
+    "snapshots": {"every": 0, "directory": "soil_snapshots", "volume": False},
 }
 
 STATIC_STATEMENT = (
@@ -224,7 +226,8 @@ def _info(params: SoilParameters, geometry: SoilGeometry, ctype: str | None) -> 
                      "c_s": mat.c_s, "c_p": mat.c_p},
         "ballast": {"k": params.ballast.k, "d": params.ballast.d, "owned": ctype == "x-x"},
         "static_equilibrium": STATIC_STATEMENT,
-        "warnings": _resolution_warnings(params),
+        **geometry.rigid.info(),
+        "warnings": _resolution_warnings(params) + geometry.rigid.warnings(),
     }
 
 
@@ -256,6 +259,7 @@ class SoilSolver(Solver):
         coupling={"x-t": ("lower",), "x-x": ("lower",)},
         input_orders=(0, 1, 2),
         rollback=True,
+        checkpoint=True,
         description="3D finite-element soil half model: 8-node hexahedra, Lysmer-Kuhlemeyer "
         "dashpots, rigid sleeper footprints; explicit (matrix-free) or HHT-alpha",
         extra={
@@ -272,18 +276,23 @@ class SoilSolver(Solver):
         model_schema=MODEL_SCHEMA,
     )
 
-    def __init__(self, memory_cap: float | None = None) -> None:
+    def __init__(self, memory_cap: float | None = None,
+                 snapshot_root: str | Path | None = None) -> None:
         """``memory_cap`` (bytes): the most memory any model may take on this server
         (``railcosim serve soil --memory-cap``); None: 80 % of the memory available at
-        each configure or validate. A model's ``mesh.memory_limit`` can only lower it."""
+        each configure or validate. A model's ``mesh.memory_limit`` can only lower it.
+        ``snapshot_root``: the directory every model's ``snapshots.directory`` lies in
+        (``--snapshot-root``; None: the working directory), which no peer can leave
+        (:mod:`railcosim.soil_server.snapshots`)."""
         super().__init__()
+        self.snapshot_root = Path.cwd() if snapshot_root is None else Path(snapshot_root)
         if memory_cap is not None and not (math.isfinite(memory_cap) and memory_cap > 0):
             raise ValueError(f"memory_cap must be a number of bytes > 0, got {memory_cap!r}")
         self.memory_cap = memory_cap
         self.params: SoilParameters | None = None
         self.system: SoilSystem | None = None
         self.integrator: Integrator | None = None
-        self.snapshots: SurfaceSnapshots | None = None
+        self.snapshots: Snapshots | None = None
         self._type = "x-t"
         self._steps = 0
 
@@ -303,9 +312,9 @@ class SoilSolver(Solver):
             k_x, d_x = np.zeros(n), np.zeros(n)
         integrator = INTEGRATORS[params.integrator.kind](system, params.integrator, k_x, d_x)
         if params.snapshots.every > 0:
-            self.snapshots = SurfaceSnapshots(
-                system.mesh, params.snapshots.directory, params.snapshots.every
-            )
+            self.snapshots = Snapshots(
+                system.mesh, snapshot_directory(self.snapshot_root, params.snapshots.directory),
+                params.snapshots.every, volume=params.snapshots.volume)
         self.params, self.system, self.integrator, self._type = params, system, integrator, ctype
         info = _info(params, geometry, ctype)
         for msg in info["warnings"]:
@@ -390,7 +399,8 @@ class SoilSolver(Solver):
             ) + params.ballast.d * (gm[:, 1] - qs[:, 1])
         self._steps += 1
         if self.snapshots is not None:
-            self.snapshots.maybe_write(self._steps, t_end, integ.velocity())
+            self.snapshots.maybe_write(self._steps, t_end, integ.displacement(),
+                                       integ.velocity())
         return StepResult(
             outputs,
             microsteps=record.microsteps,
@@ -400,17 +410,31 @@ class SoilSolver(Solver):
 
     def _save_impl(self) -> Any:
         _, integ, _ = self._running()
-        return (integ.save(), self._steps)
+        return (integ.save(), self._steps, self._written())
 
     def _save_into(self, previous: Any) -> Any:
         _, integ, _ = self._running()
-        return (integ.save(reuse=previous[0]), self._steps)
+        return (integ.save(reuse=previous[0]), self._steps, self._written())
 
     def _restore_impl(self, state: Any) -> None:
+        # The integrator's state (its microstep count is the receivers' sampling phase),
+        # the macro-step count (the snapshots' phase) and the snapshots written so far (the
+        # .pvd collection lists them): a restored or imported run samples and writes on.
         _, integ, _ = self._running()
-        inner, steps = state
+        inner, steps, written = state
         integ.restore(inner)
         self._steps = steps
+        if self.snapshots is not None:
+            self.snapshots.written = {"surface": [], "volume": []}
+            for kind, t, name in written:
+                self.snapshots.written[str(kind)].append((float(t), str(name)))
+
+    def _written(self) -> list[tuple[str, float, str]]:
+        """(collection, time, file) of every snapshot written so far."""
+        if self.snapshots is None:
+            return []
+        return [(kind, t, name) for kind, rows in self.snapshots.written.items()
+                for t, name in rows]
 
     def _finalize_impl(self) -> dict[str, Any]:
         summary: dict[str, Any] = {}

@@ -63,11 +63,13 @@ def run_lamb(
     boundary: str = "free",
     H: float = 1e-3,
     dt: float | None = None,
+    rho: float = RHO,
 ) -> LambRun:
-    """Run the quarter-model Lamb case; return the upward displacement at each macro-step end."""
+    """Run the quarter-model Lamb case; return the upward displacement at each macro-step end.
+    ``rho``: the soil's density (a wrong one shows what the tests detect)."""
     Lx, Ly, Lz = box
     model = {
-        "material": {"E": E, "nu": NU, "rho": RHO, "beta": 0.0},
+        "material": {"E": E, "nu": NU, "rho": rho, "beta": 0.0},
         "mesh": {
             "element_size": h,
             "margin_x": Lx,

@@ -307,17 +307,69 @@ def test_superlu_fallback_matches_pardiso():
 
 def test_surface_snapshots_for_paraview(tmp_path):
     meshio = pytest.importorskip("meshio")
-    s = SoilSolver()
-    s.configure(model(snapshots__every=2, snapshots__directory=str(tmp_path)), XT)
+    s = SoilSolver(snapshot_root=tmp_path)
+    s.configure(model(snapshots__every=2, snapshots__directory="snaps"), XT)
     s.initialize(0.0)
     run(s, 4)
-    files = sorted(p.name for p in tmp_path.glob("*.vtu"))
-    assert files == ["surface_000002.vtu", "surface_000004.vtu"]
-    assert "surface_000004.vtu" in (tmp_path / "surface.pvd").read_text()
-    m = meshio.read(tmp_path / "surface_000004.vtu")
+    out = tmp_path / "snaps"
+    files = sorted(p.name for p in out.glob("*.vtu"))
+    assert files == ["surface_000002.vtu", "surface_000004.vtu"]  # no volume unless asked
+    m = meshio.read(out / "surface_000004.vtu")
     v = s.integrator.velocity()[:, -1].reshape(3, -1).T
-    np.testing.assert_allclose(m.point_data["velocity"], v)
+    u = s.integrator.displacement()[:, -1].reshape(3, -1).T
+    np.testing.assert_array_equal(m.point_data["velocity [m/s]"], v)
+    np.testing.assert_array_equal(m.point_data["displacement [m]"], u)
+    assert np.max(np.abs(u[:, 2])) > 0.0  # the load did move the surface
     np.testing.assert_allclose(m.points[:, 2], 0.0)
+    # The collection is the whole time series, each file at its macro step's end.
+    import xml.etree.ElementTree as ET
+
+    sets = ET.parse(out / "surface.pvd").getroot().findall("./Collection/DataSet")
+    H = 1e-3
+    assert [d.get("file") for d in sets] == ["surface_000002.vtu", "surface_000004.vtu"]
+    assert [float(d.get("timestep")) for d in sets] == pytest.approx([2 * H, 4 * H], rel=1e-9)
+    assert not list(out.glob(".*.tmp"))  # written by rename: no leftovers
+
+
+def test_volume_snapshots_hold_every_node_with_hexahedra(tmp_path):
+    meshio = pytest.importorskip("meshio")
+    s = SoilSolver(snapshot_root=tmp_path)
+    s.configure(model(snapshots__every=3, snapshots__volume=True), XT)
+    s.initialize(0.0)
+    run(s, 3)
+    out = tmp_path / "soil_snapshots"
+    m = meshio.read(out / "volume_000003.vtu")
+    mesh = s.system.mesh
+    np.testing.assert_array_equal(m.points, mesh.coordinates())
+    np.testing.assert_array_equal(m.point_data["velocity [m/s]"],
+                                  s.integrator.velocity().reshape(3, -1).T)
+    hexa = m.cells_dict["hexahedron"]
+    assert hexa.shape == (mesh.n_elements, 8)
+    # VTK's order: the bottom face counter-clockwise seen from above, then the top one;
+    # every cell then has a positive volume (the signed volume of a box element).
+    p = m.points[hexa]
+    edges = p[:, [1, 3, 4]] - p[:, [0, 0, 0]]
+    assert np.all(np.einsum("ij,ij->i", np.cross(edges[:, 0], edges[:, 1]), edges[:, 2]) > 0)
+    assert "volume_000003.vtu" in (out / "volume.pvd").read_text()
+
+
+@pytest.mark.parametrize("directory", ["/tmp/elsewhere", "../up", "a/../../b", "C:\\x", ""])
+def test_a_peer_cannot_send_the_snapshots_outside_the_servers_root(tmp_path, directory):
+    s = SoilSolver(snapshot_root=tmp_path)
+    with pytest.raises(InvalidArgument) as info:
+        s.configure(model(snapshots__every=1, snapshots__directory=directory), XT)
+    assert info.value.field == "model.snapshots.directory"
+    assert not any(tmp_path.parent.glob("elsewhere")) and not (tmp_path.parent / "up").exists()
+
+
+def test_a_symbolic_link_out_of_the_root_is_refused(tmp_path):
+    pytest.importorskip("meshio")
+    root = tmp_path / "root"
+    root.mkdir()
+    (root / "link").symlink_to(tmp_path)
+    s = SoilSolver(snapshot_root=root)
+    with pytest.raises(InvalidArgument, match="leads outside"):
+        s.configure(model(snapshots__every=1, snapshots__directory="link/x"), XT)
 
 
 def test_explicit_and_hht_agree_with_stiffness_damping_and_dashpots():
