@@ -27,7 +27,15 @@ data flow is the master's (master/schemes, master/couplings):
 
 * Jacobi: the upper side steps with y_n, the lower with s_n (both from t_n);
 * Gauss-Seidel (upper first): the upper side steps with y_n, then the lower
-  with s_{n+1} (order 0: the newest value held).
+  with s_{n+1} (order 0: the newest value held); lower first: the lower side
+  steps with s_n, then the upper with y_{n+1}.
+
+Only zeroth-order hold (the paper's order 0) is a map of this state: a higher
+order extrapolates from older outputs, which the state does not hold.
+
+:func:`growth_spectrum` finds the dominant eigenvalues of any such map applied
+matrix-free: dense for a small state, else ARPACK on T^m, m macro steps per
+operator application (module doc of the function).
 
 The upper output at t_{n+1} uses the input it held over the step, exactly as
 railcosim.vehicle_server.solver does: f = k_b (u_q - dq_s) + d_b (u_v - dq_s').
@@ -36,7 +44,7 @@ railcosim.vehicle_server.solver does: f = k_b (u_q - dq_s) + d_b (u_v - dq_s').
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,10 +58,13 @@ from railcosim.soil_server.system import SoilSystem
 from railcosim.vehicle_server.model import VehicleModel
 from scipy.sparse.linalg import LinearOperator, eigs
 
-__all__ = ["CosimMap", "LinearVehicle", "SoilOperator", "SpectralResult"]
+__all__ = ["CosimMap", "GrowthSpectrum", "LinearVehicle", "SoilOperator", "SpectralResult",
+           "growth_spectrum"]
 
 SCHEMES = ("jacobi", "gauss-seidel")
 COUPLINGS = ("x-t", "x-x")
+#: Which side a Gauss-Seidel macro step runs first (the master's CosimConfig.first).
+FIRSTS = ("upper", "lower")
 
 
 class LinearVehicle:
@@ -209,7 +220,8 @@ class CosimMap:
 
     ``vehicle_model``: the vehicle configure map; ``soil``: soil parameters (the
     integrator kind and microstep included); ``level``: the vehicle's microstep
-    level, h = H / 2^level; ``x_contact``: where the wheel is frozen (m).
+    level, h = H / 2^level; ``x_contact``: where the wheel is frozen (m);
+    ``first``: the side a Gauss-Seidel step runs first ("upper", "lower").
     """
 
     def __init__(
@@ -223,12 +235,17 @@ class CosimMap:
         level: int = 5,
         x_contact: float = 0.0,
         restart: str = "as-is",
+        first: str = "upper",
     ):
         if coupling not in COUPLINGS:
             raise InvalidArgument("coupling", f"must be one of {list(COUPLINGS)}, got {coupling!r}")
         if scheme not in SCHEMES:
             raise InvalidArgument("scheme", f"must be one of {list(SCHEMES)}, got {scheme!r}")
-        self.coupling, self.scheme, self.H = coupling, scheme, float(H)
+        if first not in FIRSTS:
+            raise InvalidArgument("first", f"must be one of {list(FIRSTS)}, got {first!r}")
+        if not (math.isfinite(H) and H > 0.0):
+            raise InvalidArgument("macro_step", f"must be > 0 s, got {H!r}")
+        self.coupling, self.scheme, self.H, self.first = coupling, scheme, float(H), first
         vm = VehicleModel.from_mapping(vehicle_model)
         self.vehicle = LinearVehicle(vm, self.H, level, x_contact)
         self.soil = SoilOperator(soil, coupling, restart)
@@ -278,9 +295,12 @@ class CosimMap:
         if self.scheme == "jacobi":
             qv1, s1 = self._upper(qv, y)
             x1, y1 = self._lower(x, s)
-        else:
+        elif self.first == "upper":
             qv1, s1 = self._upper(qv, y)
             x1, y1 = self._lower(x, s1)
+        else:
+            x1, y1 = self._lower(x, s)
+            qv1, s1 = self._upper(qv, y1)
         self.applications += 1
         return np.concatenate([qv1, s1, x1, y1.reshape(-1)])
 
@@ -319,3 +339,91 @@ class CosimMap:
                     return_eigenvectors=False)
         order = np.argsort(-np.abs(vals))
         return SpectralResult(vals[order], self.H)
+
+    def growth(self, **kw: Any) -> GrowthSpectrum:
+        """:func:`growth_spectrum` of this map (keywords as there)."""
+        return growth_spectrum(self.apply, self.n, self.H, v0=self.random_state(), **kw)
+
+
+@dataclass(frozen=True)
+class GrowthSpectrum:
+    """What :func:`growth_spectrum` found: the dominant eigenvalues of T (``spectrum``),
+    whether they converged, the method ("dense" or "arpack"), ``m`` macro steps per
+    operator application and the macro steps applied in all (``steps``)."""
+
+    spectrum: SpectralResult
+    converged: bool
+    method: str
+    m: int
+    steps: int
+
+
+#: Below this many state entries T is formed column by column and solved densely.
+DENSE_LIMIT = 400
+
+
+def growth_spectrum(
+    apply: Callable[[np.ndarray], np.ndarray],
+    n: int,
+    H: float,
+    *,
+    span: float = 1e-2,
+    k: int = 8,
+    ncv: int = 40,
+    tol: float = 1e-4,
+    max_steps: int = 200_000,
+    v0: np.ndarray | None = None,
+) -> GrowthSpectrum:
+    """The ``k`` eigenvalues of largest modulus of the linear map ``apply`` (n -> n), one
+    macro step ``H`` (s).
+
+    A state of at most :data:`DENSE_LIMIT` entries: T is formed by applying it to the
+    unit vectors and its eigenvalues are LAPACK's (round-off accurate). Larger: ARPACK
+    (implicitly restarted Arnoldi) on S = T^m, m = max(1, round(span / H)) macro steps
+    per application: a co-simulation's spectrum crowds |lambda| ~ 1 (its slow physical
+    modes, lambda = exp((sigma + i omega) H) with |sigma| H << 1), and S spreads it to
+    exp(sigma span), which ARPACK separates in far fewer macro steps. ``tol`` is
+    ARPACK's relative residual on S's eigenvalues mu: sigma = ln|mu| / span is resolved
+    to about tol / span (0.01 1/s for the defaults). Each converged eigenvector v of S
+    gives T's eigenvalue as its Rayleigh quotient v* T v / v* v (the argument of mu
+    fixes the frequency only modulo 1 / span); its modulus is |mu|^(1/m). At most
+    ``max_steps`` macro steps are applied: past them the eigenvalues converged so far
+    are returned, ``converged`` False.
+    """
+    from scipy.sparse.linalg import ArpackNoConvergence
+
+    if not (math.isfinite(H) and H > 0.0):
+        raise InvalidArgument("macro_step", f"must be > 0 s, got {H!r}")
+    if n <= DENSE_LIMIT:
+        T = np.column_stack([apply(e) for e in np.eye(n)])
+        vals = np.linalg.eigvals(T)
+        order = np.argsort(-np.abs(vals))[:k]
+        return GrowthSpectrum(SpectralResult(vals[order], H), True, "dense", 1, n)
+    m = max(1, round(span / H))
+    steps = 0
+
+    def power(z: np.ndarray) -> np.ndarray:
+        nonlocal steps
+        for _ in range(m):
+            z = apply(z)
+        steps += m
+        return z
+
+    op = LinearOperator((n, n), matvec=power, dtype=float)
+    if v0 is None:  # ARPACK's own start is random: the same answer every time instead
+        v0 = np.random.default_rng(0).standard_normal(n)
+    converged = True
+    try:
+        mu, vecs = eigs(op, k=k, which="LM", tol=tol, ncv=min(ncv, n - 1),
+                        maxiter=max(1, max_steps // (m * ncv)), v0=v0)
+    except ArpackNoConvergence as exc:
+        mu, vecs, converged = exc.eigenvalues, exc.eigenvectors, False
+    lam = np.empty(len(mu), dtype=complex)
+    for j in range(len(mu)):
+        v = vecs[:, j]
+        tv = apply(v.real) + 1j * apply(v.imag)
+        rq = np.vdot(v, tv) / np.vdot(v, v)
+        lam[j] = abs(mu[j]) ** (1.0 / m) * np.exp(1j * np.angle(rq))
+    steps += 2 * len(mu)
+    order = np.argsort(-np.abs(lam))
+    return GrowthSpectrum(SpectralResult(lam[order], H), converged, "arpack", m, steps)
