@@ -25,7 +25,7 @@ slower than ``hot``, per-message Python costs that factor more in a live
 run than in a tight loop (caches, branch predictors and TLB refilled; on a
 VM also whatever the host ran meanwhile). The factor is a property of the
 host: it is why the same code gives different overhead ratios on different
-instances of the same VM type (docs/performance.md §7).
+instances of the same VM type (docs/performance.md, "Per-message code runs cold").
 
 Samples are interleaved across the rows (one of each in turn), so a drift of
 the machine's speed affects all rows alike; medians per row and their ratio
@@ -64,6 +64,7 @@ class OneRequest:
         ct = COUPLING_TYPES["x-t"]()
         self.runtime = SolverRuntime(NoopSolver(), idle_timeout=math.inf)
         self.rid = 0
+        self.session: str | None = None  # the token a 1.3 configure reply gives
         self.t = 0.0
         self.H = 1e-3
         self._call("hello", {"protocol": [1, 0]})
@@ -77,11 +78,14 @@ class OneRequest:
     def _call(self, op: str, args: dict, arrays: dict | None = None):
         self.rid += 1
         # Received frames are the socket's own bytes: copy, as a socket would.
-        frames = [bytes(memoryview(f)) for f in encode_request(self.rid, op, args, arrays)]
+        frames = [bytes(memoryview(f)) for f in encode_request(self.rid, op, args, arrays,
+                                                               session=self.session)]
         out = self.runtime.handle(frames, b"master")
         reply = decode_reply([bytes(memoryview(f)) for f in out.frames])
         if not reply.ok:
             raise RuntimeError(f"{op} failed: {reply.error}")
+        if reply.session is not None:
+            self.session = reply.session
         return reply
 
     def step(self) -> None:

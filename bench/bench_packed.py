@@ -18,7 +18,8 @@ per message, medians:
   the message has arrived (the poll before it is not timed).
 
 The ratio is packed / one frame per array, per row. This is a hot loop:
-live, per-message code costs 2-3x as much (docs/performance.md §7).
+live, per-message code costs 2-3x as much (docs/performance.md, "Per-message code runs
+cold").
 """
 
 from __future__ import annotations

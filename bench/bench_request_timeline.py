@@ -35,7 +35,7 @@ Printed per server, medians over the run (warm-up excluded):
 
 The Python rows are what railcosim costs per request; compare them with the
 same code in a hot loop (bench/bench_cold.py) to see the cost of running once
-per macro step (docs/performance.md §7).
+per macro step (docs/performance.md, "Per-message code runs cold").
 """
 
 from __future__ import annotations

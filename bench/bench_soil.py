@@ -23,13 +23,7 @@ installed, else SuperLU). Targets: >= 150 M DOF*steps/s at 500k DOF,
 >= 10x the CSR baseline, cost per DOF flat across sizes. Other jobs share the
 cores: compare the ratios of one run, not absolute figures across runs.
 
-Measured (2026-12, this 2-vCPU machine shared with other jobs, load average ~10):
-CPU-time rates 0.88 / 1.34 / 1.54 / 1.56e8 DOF*steps/s at 54k / 212k / 517k / 2.0M
-DOF (CPU ns per DOF-step 22.6 / 14.9 / 13.0 / 12.8: flat above 200k), 12.6x the
-CSR product at 517k and 13.7x at 2.0M; state 48 B/DOF; HHT at 54k DOF (PARDISO)
-29 s to factorise, 0.27 s per solve (both inflated ~3-5x by the load). On the
-idle machine (load 0.4) the two kernels took 1.67 + 0.28 ms per microstep at
-503k DOF against 29-36 ms for scipy's K@u: ~2 ms, 2.5e8 DOF*steps/s, ~15x.
+Figures and how to read them: docs/performance.md ("The solvers alone").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``railcosim monolithic SCENARIO [--out FILE]``: the monolithic reference of a scenario.
+"""``railcosim monolithic SCENARIO [-o FILE] [--soil-preset NAME]``: the monolithic reference.
 
 The command of :mod:`railcosim.monolithic` in ``railcosim``'s command line
 (:data:`railcosim.railway.cli.COMMANDS`); ``railcosim study`` computes the same reference
@@ -12,6 +12,8 @@ from pathlib import Path
 
 import click
 from railcosim.protocol.errors import SetupError, SolverError
+
+from .renamed_option import renamed_option
 
 __all__ = ["default_path", "monolithic_command"]
 
@@ -31,21 +33,24 @@ def default_path(scenario) -> Path:
 
 @click.command("monolithic")
 @click.argument("scenario", type=click.Path(exists=True, dir_okay=False))
-@click.option("--out", "out", type=click.Path(dir_okay=False), default=None,
+@click.option("-o", "--out", "out", type=click.Path(dir_okay=False), default=None,
               help="Results file (HDF5). Default: the scenario's results template with "
                    "name '<soil>-monolithic'.")
-@click.option("--soil", "soil", type=click.Choice(["soft", "medium", "hard"]), default=None,
-              help="Soil preset instead of the scenario's.")
+@click.option("--soil-preset", "soil", type=click.Choice(["soft", "medium", "hard"]),
+              default=None, help="Soil material preset (paper Table 3) instead of the "
+                                 "scenario's soil.material.")
 @click.option("--microstep", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Microstep of the monolithic trapezoidal rule (s); default 2.5e-5, "
                    "rounded down to divide the macro step.")
-@click.option("--soil-solver", type=click.Choice(["auto", "pcg", "direct"]), default="auto",
-              show_default=True, help="Linear solver of the soil block.")
+@click.option("--linear-solver", "linear_solver", type=click.Choice(["auto", "pcg", "direct"]),
+              default="auto", show_default=True, help="Linear solver of the soil block.")
 @click.option("--overwrite", is_flag=True, default=False,
               help="Replace the results file if it exists [default: refuse it, exit 2, "
               "before computing].")
+@renamed_option("--soil", "--soil-preset", what="the soil material preset")
+@renamed_option("--soil-solver", "--linear-solver", what="the soil block's linear solver")
 def monolithic_command(scenario: str, out: str | None, soil: str | None,
-                       microstep: float | None, soil_solver: str, overwrite: bool) -> None:
+                       microstep: float | None, linear_solver: str, overwrite: bool) -> None:
     """Integrate SCENARIO's vehicle/track and soil together (interface solved exactly)."""
     from railcosim.master.results import ResultsFileError
     from railcosim.monolithic.reference import DEFAULT_MICROSTEP, run
@@ -62,7 +67,7 @@ def monolithic_command(scenario: str, out: str | None, soil: str | None,
         if path.exists() and not overwrite:  # refused before the computation, not after
             raise ResultsFileError("exists", details={"path": str(path), "reason": "exists"})
         res = run(sc, microstep=DEFAULT_MICROSTEP if microstep is None else microstep,
-                  soil_solver=soil_solver)
+                  soil_solver=linear_solver)
         if overwrite:  # the writer creates its file exclusively
             path.unlink(missing_ok=True)
         write_results(path, res, sc)

@@ -45,6 +45,8 @@ from railcosim.protocol.errors import CosimError
 from railcosim.protocol.security import client_security, client_security_options
 from railcosim.protocol.transport import SocketSecurity
 
+from .renamed_option import renamed_option
+
 __all__ = [
     "OscillatorErrors",
     "connect_oscillators",
@@ -222,7 +224,8 @@ def _with_security_options(f):
 )
 @click.option(
     "-o",
-    "--output",
+    "--out",
+    "output",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     help="Results file [default: results/oscillator-<coupling>-<scheme>-k<order>.h5, with "
@@ -258,6 +261,7 @@ def _with_security_options(f):
     default=None,
     help="Running server for mass 2 (with --upper).",
 )
+@renamed_option("--output", "--out", what="the results file")
 @_with_security_options
 @click.pass_context
 def oscillator_command(

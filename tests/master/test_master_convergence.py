@@ -9,7 +9,7 @@ its order is the extrapolation's: global error O(H^(k+1)).
 
 Measured: e(H) = max over the macro grid of |x - x_exact| of both masses, for
 H = 4, 2, 1 ms over t_end = 0.2 s; the slope of log e vs log H (least squares)
-must be k+1 within +-0.15 (issue 2). Why this range:
+must be k+1 within +-0.15. Why this range:
 
 * asymptotic regime: the fastest mode has omega ~ sqrt(k2 + kc) ~ 33 rad/s,
   so omega*H = 0.03..0.13 << 1; the next error term is smaller by a factor
@@ -21,7 +21,8 @@ must be k+1 within +-0.15 (issue 2). Why this range:
   long enough for the accumulated error to dominate the one-off start-up
   error (the start-up iteration, railcosim.master.cosimulation, keeps that at
   O(H^(k+1)) — without it order 2 would show slope 2, see
-  test_master_startup.py) and short enough for the CI budget
+  tests/master/test_master_local_endpoint.py,
+  test_startup_iteration_keeps_order_three) and short enough for the CI budget
   (12 cases x 350 macro steps).
 
 The interface energy residual is measured in the same runs

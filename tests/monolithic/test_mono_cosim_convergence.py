@@ -14,7 +14,7 @@ wheel displacement and the contact force.
 
 Asserted:
 
-* issue 5 acceptance: e shrinks by at least 3x from H = 1e-3 to 1e-4 s for
+* convergence: e shrinks by at least 3x from H = 1e-3 to 1e-4 s for
   every quantity; and the observed order log10(e(1e-3)/e(1e-4)) is the
   ZOH's first order, 1 +- 0.2 (measured 0.97-1.02; the soil's explicit
   microstep is H at both H on soft soil, and its handling of the held input

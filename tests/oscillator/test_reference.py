@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 
 
 def test_matches_solve_ivp_over_the_benchmark():
-    # DESIGN §6 benchmark, 10 s. DOP853 at rtol = atol = 1e-12 on |z| <= ~100
+    # The two-mass oscillator benchmark, 10 s. DOP853 at rtol = atol = 1e-12 on |z| <= ~100
     # keeps its global error well below 1e-7 over 10 s; asserted at 1e-7.
     p = OscillatorParams()
     times = np.linspace(0.0, 10.0, 201)

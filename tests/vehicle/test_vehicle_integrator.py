@@ -1,7 +1,7 @@
 """The Newmark integrator: convergence order 2, the error estimator, the controller.
 
 References: the log-log slope of the error against a 2^3-times finer run
-(trapezoidal rule: order 2, asserted +-0.15 as the issue asks); for the
+(trapezoidal rule: order 2, asserted +-0.15); for the
 estimator, the true local error of one microstep measured against the same
 microstep integrated 2^12 times finer from the same state.
 

@@ -1,8 +1,8 @@
 """A constant load moving on the track vs the steady-state moving-load solution.
 
-Reference (DESIGN §6): a beam (EI, mass m per length) on a Winkler
-foundation (k per length) under a load P moving at v < v_cr = (4 k EI/m^2)^(1/4)
-deflects in steady state, undamped, as
+Reference (Fryba, *Vibration of Solids and Structures under Moving Loads*): a
+beam (EI, mass m per length) on a Winkler foundation (k per length) under a load
+P moving at v < v_cr = (4 k EI/m^2)^(1/4) deflects in steady state, undamped, as
 
     w(s) = -P lam/(2k)/a e^{-lam a|s|} [cos(lam b s) + (a/b) sin(lam b|s|)],
     s = x - v t,  a = sqrt(1 - alpha^2),  b = sqrt(1 + alpha^2),  alpha = v/v_cr.
@@ -12,7 +12,7 @@ integral w(s) = -(P/pi) int_0^inf Re[e^{i kappa s} / D(kappa)] dkappa,
 D = EI kappa^4 - m v^2 kappa^2 + k - i c v kappa (from
 EI w'''' + m w'' + c w' + k w = -P delta(x - v t)); at c = 0 it must reproduce
 the closed form, which the test checks first, so the damped reference is tied
-to DESIGN's formula.
+to the closed form above.
 
 Configuration designed for the test (why): the contact is the
 ``moving_force`` law (the constant load m_v g, no wheel dynamics), supports

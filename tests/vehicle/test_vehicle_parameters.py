@@ -1,6 +1,6 @@
 """Model parameters: paper defaults, wire round trip, and bad input refused by name.
 
-Reference for the defaults: the paper's Tables 1-2 (DESIGN §3), in SI units.
+Reference for the defaults: the paper's Tables 1-2, in SI units.
 """
 
 from __future__ import annotations

@@ -209,7 +209,8 @@ def test_finalize_summary():
 
 
 def test_the_physics_does_not_import_zmq():
-    """Only the serving layer (cli.py, __main__.py) may reach ZeroMQ (DESIGN §1).
+    """Only the serving layer (cli.py, __main__.py) may reach ZeroMQ: the physics knows no
+    transport.
 
     A source check: ``protocol/__init__`` itself loads the client and server,
     so at run time any ``protocol.*`` import brings zmq into the process.
