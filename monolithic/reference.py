@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,8 +127,10 @@ def integrate(
     receiver_every: int = 1,
     soil_solver: str = "auto",
     rtol: float = 1e-9,
+    progress: Callable[[int], None] | None = None,
 ) -> MonolithicResult:
-    """Integrate ``cm`` from its static state over ``n_steps`` steps of H (outputs at each)."""
+    """Integrate ``cm`` from its static state over ``n_steps`` steps of H (outputs at each).
+    ``progress(n)``: called after each macro step with the steps done (a display)."""
     if not (H > 0.0 and microstep > 0.0):
         raise InvalidArgument("microstep", f"H and the microstep must be > 0 s, got {H}, "
                               f"{microstep}")
@@ -160,6 +163,8 @@ def integrate(
                 rec.sample(s)
         s.t = t_n + H  # exact grid (no drift from summing h)
         rec.record(n + 1, s, lost)
+        if progress is not None:
+            progress(n + 1)
         if (n + 1) % every == 0:
             log.info("monolithic: t = %.4g s (%d/%d steps, %.1f s wall)", s.t, n + 1, n_steps,
                      time.perf_counter() - wall0)
@@ -197,7 +202,8 @@ def integrate(
 def run(scenario: Any, **options: Any) -> MonolithicResult:
     """The monolithic reference of a parsed :class:`railcosim.railway.scenario.Scenario`.
 
-    ``options``: microstep (s), receiver_every, soil_solver, rtol (see :func:`integrate`).
+    ``options``: microstep (s), receiver_every, soil_solver, rtol, progress (see
+    :func:`integrate`).
     """
     r = scenario.run
     cm = from_scenario(scenario)

@@ -33,6 +33,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+from railcosim.master.dimensions import label_dimensions
 from railcosim.master.record import StepRecord
 from railcosim.master.results import ResultsWriter
 from railcosim.protocol.endpoint import StepStats
@@ -93,6 +94,7 @@ def write_results(path: str | Path, res: MonolithicResult,
         ds.attrs["units"] = "m/s"
         ds.attrs["names"] = json.dumps(list(res.receiver_names))
         ds.attrs["positions"] = json.dumps(np.asarray(res.receiver_positions).tolist())
+        label_dimensions(f)  # the receiver samples added after close, too
     return path
 
 

@@ -67,12 +67,15 @@ def run_jobs(
     parallel: int,
     *,
     on_done: Callable[[Job, int, float], None] | None = None,
+    on_tick: Callable[[Mapping[str, float]], None] | None = None,
     grace: float = 20.0,
     poll: float = 0.2,
 ) -> dict[str, int]:
     """Run ``jobs`` at most ``parallel`` at a time; ``name -> exit status``.
 
-    ``on_done(job, status, wall_seconds)`` is called as each one ends.
+    ``on_done(job, status, wall_seconds)`` is called as each one ends;
+    ``on_tick(running)`` every ``poll`` seconds with each running job's name -> its
+    seconds so far (a progress display).
     """
     pending = list(jobs)
     running: dict[str, tuple[Job, subprocess.Popen[bytes], float]] = {}
@@ -98,6 +101,9 @@ def run_jobs(
                 status[name] = rc
                 if on_done is not None:
                     on_done(job, rc, time.monotonic() - t0)
+            if on_tick is not None:
+                now = time.monotonic()
+                on_tick({n: now - t0 for n, (_, _, t0) in running.items()})
             if running:
                 time.sleep(poll)
     except BaseException as exc:

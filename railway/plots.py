@@ -38,6 +38,7 @@ __all__ = [
     "fig7_soil_velocity",
     "fig8_ballast_force",
     "fig9_vehicle_displacement",
+    "fig_contact_force",
     "fig_ppv",
     "save_figure",
 ]
@@ -119,7 +120,8 @@ def _grid(
     title: str,
 ) -> Any:
     Figure, FigureCanvasAgg = _mpl()
-    fig = Figure(figsize=(5.0 * len(cols), 2.8 * len(rows)), layout="constrained")
+    fig = Figure(figsize=(max(7.0, 5.0 * len(cols)), max(3.6, 2.8 * len(rows))),
+                 layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(rows), len(cols), squeeze=False, sharex=True)
     for i, r in enumerate(rows):
@@ -131,38 +133,47 @@ def _grid(
                 ax.set_ylabel(ylabel)
             if i == len(rows) - 1:
                 ax.set_xlabel("time t (s)")
-    fig.suptitle(title)
+    _suptitle(fig, title)
     return fig
+
+
+def _suptitle(fig: Any, title: str) -> None:
+    """The figure's title; what follows a " — " (which run) goes on a line of its own so
+    that a narrow figure does not cut it."""
+    fig.suptitle(title.replace(" — ", "\n"), fontsize="medium")
 
 
 def fig7_soil_velocity(
     panels: Mapping[tuple[str, str], Sequence[Curve]],
     rows: Sequence[str] = ("soft", "medium", "hard"),
     cols: Sequence[str] = ("x-t", "x-x"),
+    title: str = "Soil surface velocity under the mid-track sleeper",
 ) -> Any:
     """Paper Fig. 7: velocity of the soil surface under the mid-track sleeper (m/s in,
     mm/s plotted); ``panels[(soil, coupling)]`` the curves of that panel."""
-    return _grid(panels, rows, cols, ylabel="soil velocity under mid sleeper (mm/s)",
-                 scale=1e3, title="Soil surface velocity under the mid-track sleeper")
+    return _grid(panels, rows, cols, ylabel="soil velocity (mm/s)",
+                 scale=1e3, title=title)
 
 
 def fig8_ballast_force(
     panels: Mapping[tuple[str, str], Sequence[Curve]],
     rows: Sequence[str] = ("soft", "medium", "hard"),
     cols: Sequence[str] = ("x-t", "x-x"),
+    title: str = "Force of the mid-track sleeper on the soil",
 ) -> Any:
     """Paper Fig. 8: force of the mid-track sleeper on the soil (N in, kN plotted); X-X
     panels carry the vehicle's and the soil's ballast force."""
     return _grid(panels, rows, cols, ylabel="ballast force on soil (kN)", scale=1e-3,
-                 title="Force of the mid-track sleeper on the soil")
+                 title=title)
 
 
 def fig9_vehicle_displacement(
-    panels: Mapping[str, Sequence[Curve]], cols: Sequence[str] = ("x-t", "x-x")
+    panels: Mapping[str, Sequence[Curve]], cols: Sequence[str] = ("x-t", "x-x"),
+    title: str = "Vehicle vertical displacement",
 ) -> Any:
     """Paper Fig. 9: vehicle vertical displacement q_v (m in, mm plotted), X-T and X-X."""
     Figure, FigureCanvasAgg = _mpl()
-    fig = Figure(figsize=(5.0 * len(cols), 3.2), layout="constrained")
+    fig = Figure(figsize=(max(7.0, 5.0 * len(cols)), 3.6), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(cols), squeeze=False, sharey=True)[0]
     for ax, c in zip(axes, cols, strict=True):
@@ -170,7 +181,41 @@ def fig9_vehicle_displacement(
         ax.set_title(COUPLING_TITLES.get(c, c))
         ax.set_xlabel("time t (s)")
     axes[0].set_ylabel("vehicle displacement q_v (mm)")
-    fig.suptitle("Vehicle vertical displacement")
+    _suptitle(fig, title)
+    return fig
+
+
+def _plain(value: float, _pos: Any = None) -> str:
+    """A tick label in plain numbers: 400, 0.5, 1000 (not 4x10^2)."""
+    return f"{value:.10g}"
+
+
+def plain_log_ticks(ax: Any) -> None:
+    """Plain labels on a log y axis: the decades, and 2 and 5 times them when the axis
+    spans less than two decades (where few decades would leave it nearly unlabelled)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = ax.get_ylim()
+    ax.yaxis.set_major_formatter(FuncFormatter(_plain))
+    if lo > 0 and hi / lo < 100.0:
+        ax.yaxis.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0)))
+        ax.yaxis.set_minor_formatter(FuncFormatter(_plain))
+    else:
+        ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+def fig_contact_force(curves: Sequence[Curve], title: str) -> Any:
+    """The wheel/rail contact force (N in, kN plotted) against time, one curve per run:
+    where it is 0 the wheel has lost contact."""
+    Figure, FigureCanvasAgg = _mpl()
+    fig = Figure(figsize=(7.0, 3.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    _draw(ax, curves, 1e-3)
+    ax.axhline(0.0, color="0.5", linewidth=0.6)
+    ax.set_xlabel("time t (s)")
+    ax.set_ylabel("contact force (kN)")
+    _suptitle(fig, title)
     return fig
 
 
@@ -180,7 +225,7 @@ def fig_ppv(
     """Paper Figs. 10-11: PPV (m/s in, mm/s plotted) against distance from the track (m),
     one panel per (title, curves); unstable runs carry a cross in the legend."""
     Figure, FigureCanvasAgg = _mpl()
-    fig = Figure(figsize=(5.0 * max(1, len(panels)), 3.6), layout="constrained")
+    fig = Figure(figsize=(max(7.0, 5.0 * len(panels)), 3.8), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, max(1, len(panels)), squeeze=False)[0]
     for ax, (name, curves) in zip(axes, panels, strict=False):
@@ -189,8 +234,9 @@ def fig_ppv(
         ax.set_xlabel("distance from the track (m)")
         if logy and any(np.all(c.y > 0) for c in curves):
             ax.set_yscale("log")
+            plain_log_ticks(ax)
     axes[0].set_ylabel("PPV (mm/s)")
-    fig.suptitle(title or "Peak particle velocity vs distance")
+    _suptitle(fig, title or "Peak particle velocity vs distance")
     return fig
 
 

@@ -362,7 +362,7 @@ def ppv_table(
 _PPV_HEADER = (
     "# railcosim PPV vs distance from the track centre line; paper Eq. 6b (ppv_z = max|v_z|), "
     "Eq. 6a (ppv_tot = max||v||), DIN 4150-2 KB_Fmax of v_z (f0 = 5.6 Hz, tau = 0.125 s); "
-    "SI units"
+    "SI units; an empty cell: not defined (no samples)"
 )
 
 
@@ -377,7 +377,7 @@ def write_ppv_csv(path: str | Path, table: PPVTable) -> Path:
         w = csv.writer(fh)
         w.writerow(PPVTable.COLUMNS)
         for row in table.rows():
-            w.writerow([repr(x) for x in row])
+            w.writerow([_cell(x) for x in row])
     return p
 
 
@@ -395,7 +395,8 @@ def read_ppv_csv(path: str | Path) -> PPVTable:
     header, rows = _data_rows(path)
     if tuple(header) != PPVTable.COLUMNS:
         raise InvalidArgument(str(path), f"header {header} is not {list(PPVTable.COLUMNS)}")
-    cols = np.array([[float(x) for x in r] for r in rows], dtype=np.float64).reshape(-1, 4)
+    cols = np.array([[float(x) if x else np.nan for x in r] for r in rows],
+                    dtype=np.float64).reshape(-1, 4)
     return PPVTable(cols[:, 0].copy(), cols[:, 1].copy(), cols[:, 2].copy(), cols[:, 3].copy())
 
 
@@ -408,13 +409,20 @@ def write_bands_csv(path: str | Path, bands: BandLevels, names: Sequence[str]) -
     p = Path(path)
     with p.open("w", newline="", encoding="utf-8") as fh:
         fh.write("# railcosim one-third-octave velocity levels L_v = 20 log10(v_rms / 1e-9 m/s), "
-                 "dB; IEC 61260-1 base-10 bands (ideal FFT band sums)\n")
+                 "dB; IEC 61260-1 base-10 bands (ideal FFT band sums); an empty cell: no "
+                 "energy in that band (the level is -infinity)\n")
         w = csv.writer(fh)
         w.writerow(["nominal_hz", "centre_hz", *names])
         for i in range(len(bands.centre)):
             w.writerow([repr(float(bands.nominal[i])), repr(float(bands.centre[i])),
-                        *(repr(float(x)) for x in lv[i])])
+                        *(_cell(x) for x in lv[i])])
     return p
+
+
+def _cell(x: float) -> str:
+    """A CSV cell every spreadsheet and parser reads: repr() (exact), "" when not finite."""
+    x = float(x)
+    return repr(x) if np.isfinite(x) else ""
 
 
 def read_bands_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
@@ -422,7 +430,6 @@ def read_bands_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str],
     header, rows = _data_rows(path)
     if header[:2] != ["nominal_hz", "centre_hz"]:
         raise InvalidArgument(str(path), f"header {header[:2]} is not ['nominal_hz', 'centre_hz']")
-    a = np.array([[float(x) for x in r] for r in rows], dtype=np.float64).reshape(
-        -1, len(header)
-    )
+    a = np.array([[float(x) if x else -np.inf for x in r] for r in rows],
+                 dtype=np.float64).reshape(-1, len(header))
     return a[:, 0].copy(), a[:, 1].copy(), header[2:], a[:, 2:].copy()

@@ -10,7 +10,8 @@ from the track centre line:
   from ``--f-lo`` up to the highest band below the Nyquist frequency of the
   receiver sampling.
 
-Defaults: ``<results>-ppv.csv`` and ``<results>-bands.csv`` beside the file.
+Written: the PPV table to ``-o/--out`` (also ``--csv``), the band levels to
+``--bands-csv``; defaults ``<results>-ppv.csv`` and ``<results>-bands.csv`` beside the file.
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ __all__ = ["ppv_command"]
 
 @click.command("ppv")
 @click.argument("results", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="PPV CSV [default: RESULTS stem + '-ppv.csv'].")
+@click.option("-o", "--out", "--csv", "csv_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="The PPV table (CSV) [default: RESULTS stem + '-ppv.csv'].")
 @click.option("--bands-csv", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="One-third-octave CSV [default: RESULTS stem + '-bands.csv'].")
 @click.option("--f-lo", type=click.FloatRange(min=0, min_open=True), default=1.0,
@@ -51,7 +52,9 @@ def ppv_command(results: Path, csv_path: Path | None, bands_csv: Path | None,
     names = [f"y={d:g}m" for d in table.distance]
     write_bands_csv(bands_csv, bands, names)
     flag = " (UNSTABLE run)" if res.unstable else ""
-    click.echo(f"{results}: {res.label} {res.coupling} {res.soil} soil, status {res.status}{flag}")
+    what = (f"{res.label} {res.coupling.upper()}" if res.kind == "cosimulation"
+            else f"{res.kind} reference (one coupled system, no co-simulation)")
+    click.echo(f"{results}: {what}, {res.soil} soil, status {res.status}{flag}")
     click.echo("   d (m)   PPV max|v_z| (mm/s)   PPV_tot max||v|| (mm/s)   KB_Fmax (mm/s)")
     for d, a, b, c in table.rows():
         click.echo(f" {d:7.2f}   {1e3 * a:19.4g}   {1e3 * b:23.4g}   {1e3 * c:14.4g}")

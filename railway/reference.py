@@ -79,8 +79,15 @@ def write_monolithic(scenario: Any, path: str | Path, *, overwrite: bool = False
 
 def _compute_and_write(scenario: Any, path: Path, claim: ResultsClaim,
                        options: dict[str, Any]) -> Path:
+    from railcosim.master.progress import ProgressBar
+
     w0 = time.perf_counter()
-    res = _run_function()(scenario, **options)
+    bar = ProgressBar(scenario.run.n_steps, label="monolithic reference")  # on a terminal
+    bar.phase("assembling the coupled model")
+    try:
+        res = _run_function()(scenario, **{"progress": bar.update, **options})
+    finally:
+        bar.close()
     wall = time.perf_counter() - w0
     log.info("monolithic reference of %s in %.1f s", scenario.run_name, wall)
     with deferred():  # an interrupt now waits: the file is written whole or not at all
@@ -104,6 +111,7 @@ def _write(scenario: Any, path: Path, claim: ResultsClaim, res: Any, wall: float
         summary={"wall_time": wall, "microstep": res.microstep, "stats": dict(res.stats),
                  "info": dict(res.info)},
         units=_units(),
+        source_text=getattr(scenario, "text", None),
     )
 
 

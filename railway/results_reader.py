@@ -252,7 +252,9 @@ def read_results(path: str | Path) -> Results:
 
         def visit(name: str, obj: Any) -> None:
             if isinstance(obj, h5py.Dataset) and "units" in obj.attrs:
-                units[name] = str(obj.attrs["units"])
+                u = obj.attrs["units"]  # one unit, or one per component: "m, m/s" here
+                units[name] = (", ".join(str(x.decode() if isinstance(x, bytes) else x)
+                                         for x in u) if isinstance(u, np.ndarray) else str(u))
 
         f.visititems(visit)
         receivers = _receivers(f)

@@ -2,9 +2,13 @@
 
 * PPV = max|v_z| (paper Eq. 6b), PPV_tot (Eq. 6a) and KB_Fmax at the receiver distances;
 * peak wheel/rail contact force (total, compression +) and its minimum (0 = loss of
-  contact), peak dynamic ballast force over the coupling sleepers — in X-X both the
+  contact); whether the wheel lost contact, in how many macro steps and from when;
+  peak dynamic ballast force over the coupling sleepers — in X-X both the
   vehicle's and the soil's copy;
-* the interface energy residual R (final and max |R|, J; :mod:`railcosim.master.energy`);
+* the interface energy residual R (final and max |R|, J; :mod:`railcosim.master.energy`):
+  the energy the coupling created, and that as a fraction of the energy that crossed
+  the interface (the master's summary: ``energy_exchanged``, ``energy_created_fraction``;
+  absent from files written before the master reported them);
 * wall time split (s): set-up (hello/configure/initialize/finalize, including the
   soil's assembly), vehicle solver, soil solver, and communication + master — the
   macro-step loop's wall time minus the solvers' critical path (Gauss-Seidel: the
@@ -61,6 +65,21 @@ class WallSplit:
         return cls(total, max(0.0, total - loop), vehicle, soil, max(0.0, loop - critical))
 
 
+def _contact_loss(res: Results, cf: np.ndarray) -> dict[str, Any]:
+    """How often and from when the wheel lost contact: the vehicle's ``loss_of_contact``
+    flag per step (1 if the contact force was zero at any microstep), else a zero
+    contact force at the step ends (which can miss a short loss within a step)."""
+    if res.has("upper", "loss_of_contact"):
+        lost = res.output("upper", "loss_of_contact")[1:, 0] > 0.5
+    else:
+        lost = cf[1:] == 0.0
+    hits = np.flatnonzero(lost)
+    if hits.size == 0:
+        return {"contact_lost_steps": 0, "contact_lost_from": None}
+    return {"contact_lost_steps": int(hits.size),
+            "contact_lost_from": float(res.time[hits[0] + 1])}
+
+
 @dataclass(frozen=True)
 class RunReport:
     """Everything the summary prints (module doc)."""
@@ -72,6 +91,10 @@ class RunReport:
     ppv: PPVTable | None
     contact_force_max: float
     contact_force_min: float
+    #: Macro steps in which the wheel left the rail at some microstep, and when the first
+    #: of them ended (s; None: never).
+    contact_lost_steps: int
+    contact_lost_from: float | None
     ballast_force_peak: float
     soil_ballast_force_peak: float | None
     energy_residual: float
@@ -80,6 +103,8 @@ class RunReport:
     verdict: Verdict | None
     errors: tuple[RunErrors, ...] = ()
     iteration: Mapping[str, Any] | None = None  # the summary's, when the run iterated
+    energy_exchanged: float | None = None  # J, both directions (the master's summary)
+    energy_created_fraction: float | None = None  # R / energy_exchanged
 
     @classmethod
     def of(cls, res: Results, errors: tuple[RunErrors, ...] = ()) -> RunReport:
@@ -101,11 +126,14 @@ class RunReport:
             ppv=ppv,
             contact_force_max=float(np.max(cf)),
             contact_force_min=float(np.min(cf)),
+            **_contact_loss(res, cf),
             ballast_force_peak=float(np.max(np.abs(bf))),
             soil_ballast_force_peak=None if sbf is None else float(np.max(np.abs(sbf))),
             energy_residual=float(R[-1]) if R.size else 0.0,
             energy_residual_max=float(np.max(np.abs(R))) if R.size else 0.0,
             wall=WallSplit.of(res),
+            energy_exchanged=_number(res.summary.get("energy_exchanged")),
+            energy_created_fraction=_number(res.summary.get("energy_created_fraction")),
             verdict=res.verdict,
             errors=errors,
             iteration=res.summary.get("iteration"),
@@ -116,10 +144,12 @@ class RunReport:
         v: dict[str, Any] = {
             "contact_force_max": self.contact_force_max,
             "contact_force_min": self.contact_force_min,
+            "contact_lost_steps": self.contact_lost_steps,
             "ballast_force_peak": self.ballast_force_peak,
             "energy_residual_max": self.energy_residual_max,
         }
-        u = {"contact_force_max": "N", "contact_force_min": "N", "ballast_force_peak": "N",
+        u = {"contact_force_max": "N", "contact_force_min": "N", "contact_lost_steps": "1",
+             "ballast_force_peak": "N",
              "energy_residual_max": "J"}
         if self.soil_ballast_force_peak is not None:
             v["soil_ballast_force_peak"] = self.soil_ballast_force_peak
@@ -150,12 +180,23 @@ class RunReport:
                              f"{1e3 * c:14.4g}")
         lines.append(f"  contact force: max {1e-3 * self.contact_force_max:.4g} kN, "
                      f"min {1e-3 * self.contact_force_min:.4g} kN")
+        if self.contact_lost_steps:
+            share = 100.0 * self.contact_lost_steps / max(1, self.steps)
+            lines.append(f"  CONTACT LOST: the wheel left the rail in {self.contact_lost_steps} "
+                         f"macro step(s) ({share:.3g} % of the run), the first ending at "
+                         f"t = {self.contact_lost_from:.6g} s")
+        else:
+            lines.append("  contact: kept throughout (the wheel never left the rail)")
         bl = f"  peak dynamic ballast force: {1e-3 * self.ballast_force_peak:.4g} kN (vehicle)"
         if self.soil_ballast_force_peak is not None:
             bl += f", {1e-3 * self.soil_ballast_force_peak:.4g} kN (soil's copy, X-X)"
         lines.append(bl)
         lines.append(f"  interface energy residual: final {self.energy_residual:.4g} J, "
                      f"max |R| {self.energy_residual_max:.4g} J")
+        if self.energy_exchanged is not None and self.energy_created_fraction is not None:
+            created = 100 * self.energy_created_fraction
+            lines.append(f"  energy created by the coupling: {created:+.3g} % of the "
+                         f"{self.energy_exchanged:.4g} J that crossed the interface")
         it = self.iteration
         if it and self.steps:
             lines.append(f"  coupling iteration: {it['passes_total'] / self.steps:.3g} passes "
@@ -169,3 +210,10 @@ class RunReport:
                          f"velocity under mid sleeper {100 * e.mid_velocity:.3g} %, vehicle "
                          f"displacement {100 * e.vehicle_displacement:.3g} %")
         return "\n".join(lines)
+
+
+def _number(value: Any) -> float | None:
+    """A summary's number, None when absent or not one (an older file, no exchange)."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    return None

@@ -63,6 +63,8 @@ import dataclasses
 import logging
 import os
 import sys
+import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -210,15 +212,93 @@ def _refused(plan: list[Any], out_dir: Path, kept: set[str], resume: bool) -> li
     return [p for p in paths if p.exists() and not (resume and _unfinished(p))]
 
 
-def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
-    """Run the jobs, then the failed ones again up to ``retries`` times; name -> status."""
+def _execute(plan: list[Any], parallel: int, retries: int,
+             steps: Mapping[str, int] | None = None) -> dict[str, int]:
+    """Run the jobs, then the failed ones again up to ``retries`` times; name -> status.
+    On a terminal, :class:`StudyProgress` shows the study's bar and the running runs."""
     from .jobs import run_jobs
+
+    board = StudyProgress([j.name for j in plan], parallel, steps or {})
 
     def done(job: Any, rc: int, wall: float) -> None:
         what = {0: "done", 3: "UNSTABLE"}.get(rc, f"FAILED (exit {rc}, {job.log_file})")
-        click.echo(f"  {job.name}: {what} in {wall:.1f} s")
+        board.finished(job.name, wall)
+        line = f"  {job.name}: {what} in {wall:.1f} s"
+        if board.enabled:
+            board.print(line)
+        else:
+            click.echo(line)
 
-    status = run_jobs(plan, parallel, on_done=done)
+    try:
+        return _with_retries(plan, parallel, retries, run_jobs, done, board.tick)
+    finally:
+        board.close()
+
+
+class StudyProgress:
+    """The study's live display on a terminal (stderr): one overall bar — runs done of
+    all, the time left — and a line per running run with its time so far.
+
+    The time left weighs each run by its macro steps: the seconds per step of the runs
+    done so far, times the steps still to run, over the runs that run at once. A run
+    whose step count is not known (the monolithic reference) counts as the mean run.
+    """
+
+    def __init__(self, names: Sequence[str], parallel: int, steps: Mapping[str, int], *,
+                 stream: Any = None, enabled: bool | None = None, columns: int | None = None):
+        from railcosim.master.progress import ProgressBoard
+
+        self.columns = columns
+        self._board = ProgressBoard(stream=stream, enabled=enabled, columns=columns)
+        self.enabled = self._board.enabled
+        self.names = list(names)
+        self.parallel = max(1, parallel)
+        known = [v for k, v in steps.items() if k in self.names]
+        mean = sum(known) / len(known) if known else 1.0
+        self.steps = {n: float(steps.get(n, mean)) for n in self.names}
+        self.wall: dict[str, float] = {}
+        self.start = time.monotonic()
+
+    def finished(self, name: str, wall: float) -> None:
+        self.wall[name] = wall
+
+    def eta(self, running: Mapping[str, float]) -> float:
+        done_steps = sum(self.steps.get(n, 0.0) for n in self.wall)
+        if not done_steps:
+            return float("nan")
+        per_step = sum(self.wall.values()) / done_steps
+        left = sum(self.steps[n] for n in self.names if n not in self.wall)
+        left -= sum(min(t / per_step, self.steps.get(n, 0.0)) for n, t in running.items())
+        return max(0.0, left) * per_step / self.parallel
+
+    def lines(self, running: Mapping[str, float], columns: int) -> list[str]:
+        from railcosim.master.progress import fit, format_duration
+
+        n, k = len(self.names), len(self.wall)
+        head = fit([(1, "study"), (0, f"{k}/{n} runs"),
+                    (2, f"elapsed {format_duration(time.monotonic() - self.start)}"),
+                    (0, f"ETA {format_duration(self.eta(running))}")],
+                   columns, bar=(1, k / max(1, n)))
+        return [head, *(f"  {name}: running {format_duration(t)}"
+                        for name, t in sorted(running.items()))]
+
+    def tick(self, running: Mapping[str, float]) -> None:
+        if self.enabled:
+            from railcosim.master.progress import terminal_columns
+
+            columns = self.columns or terminal_columns(self._board.stream)
+            self._board.draw(self.lines(running, columns))
+
+    def print(self, line: str) -> None:
+        self._board.print(line)
+
+    def close(self) -> None:
+        self._board.close()
+
+
+def _with_retries(plan: list[Any], parallel: int, retries: int, run_jobs: Any, done: Any,
+                  tick: Any) -> dict[str, int]:
+    status = run_jobs(plan, parallel, on_done=done, on_tick=tick)
     for attempt in range(1, retries + 1):
         # Exit 2 is bad usage (a refused results file, say): it would be refused again.
         again = [j for j in plan if status.get(j.name) not in (0, 2, 3)]
@@ -228,7 +308,8 @@ def _execute(plan: list[Any], parallel: int, retries: int) -> dict[str, int]:
             click.echo(f"  {j.name}: starting again (attempt {attempt + 1}) after: "
                        f"{_tail(j.log_file, 300)}")
             j.log_file.replace(j.log_file.with_name(f"{j.log_file.name}.{attempt}"))
-        status.update(run_jobs([j.restart() for j in again], parallel, on_done=done))
+        status.update(run_jobs([j.restart() for j in again], parallel, on_done=done,
+                               on_tick=tick))
     return status
 
 
@@ -349,7 +430,8 @@ def study_command(ctx: click.Context, scenario: Path, couplings: tuple[str, ...]
             for j in plan if j.name not in kept]  # only the files allowed just above
     with interrupt_signals():
         try:
-            status = {**kept, **_execute(todo, parallel, retries)}
+            status = {**kept, **_execute(todo, parallel, retries,
+                                         {c.name: c.scenario.run.n_steps for c in cases})}
         except RunInterrupted as exc:
             click.echo(f"interrupted by {exc.signal_name}: every run stopped (each closed "
                        "its results file as interrupted, finalized its sessions and stopped "

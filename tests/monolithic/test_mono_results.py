@@ -80,7 +80,7 @@ def test_results_file_round_trip_and_layout(tiny, tmp_path):
         assert f.attrs["kind"] == "monolithic"
         assert json.loads(f.attrs["scenario"])["name"] == "tiny"
         assert f["outputs/upper/contact_force"].attrs["units"] == "N"
-        assert f["outputs/lower/ground_motion"].attrs["units"] == "m, m/s"
+        assert list(f["outputs/lower/ground_motion"].attrs["units"]) == ["m", "m/s"]
         assert f["time"].shape == (21,)
         assert f["stats/monolithic/microsteps"][0] == 10
     # receivers: one sample per microstep (0.1 ms), the mid-sleeper one on the rigid surface
@@ -111,6 +111,38 @@ def test_cli_bad_input_names_the_problem(tiny, tmp_path):
     r = CliRunner().invoke(monolithic_command, [str(tiny), "--microstep", "-1"])
     assert r.exit_code != 0
     assert "microstep" in r.output
+
+
+def test_cli_soil_preset_replaces_the_scenarios_soil(tiny, tmp_path):
+    """``--soil-preset`` (the name ``railcosim run`` and ``study`` give the preset) picks the
+    soil: the default path and the file say "hard", and the run is the hard-soil model."""
+    r = CliRunner().invoke(monolithic_command, [str(tiny), "--microstep", "2e-4",
+                                                "--soil-preset", "hard"])
+    assert r.exit_code == 0, r.output
+    path = tiny.parent / "hard-monolithic.h5"
+    assert path.exists() and "(hard)" in r.output
+    with h5py.File(path) as f:
+        assert json.loads(f.attrs["scenario"])["soil"]["material"] == "hard"
+    r = CliRunner().invoke(monolithic_command, [str(tiny), "-o", str(tmp_path / "o.h5"),
+                                                "--microstep", "2e-4"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "o.h5").exists()
+
+
+@pytest.mark.parametrize(("old", "value", "new"), [("--soil", "hard", "--soil-preset"),
+                                                   ("--soil-solver", "pcg", "--linear-solver")])
+def test_cli_refuses_the_old_option_names_naming_the_new(tiny, tmp_path, old, value, new):
+    """``--soil`` is a soil server's endpoint on ``railcosim run``: here it is refused (exit 2,
+    nothing computed or written) with the option to use instead; so is ``--soil-solver``,
+    which on ``run`` picks the soil server, not a linear solver."""
+    out = tmp_path / "never.h5"
+    r = CliRunner().invoke(monolithic_command, [str(tiny), old, value, "-o", str(out)])
+    assert r.exit_code == 2, r.output
+    assert f"{old} is not an option" in r.output and f"{new} {value}" in r.output
+    assert not out.exists()
+    shown = {o for p in monolithic_command.params if not getattr(p, "hidden", False)
+             for o in p.opts}
+    assert new in shown and old not in shown
 
 
 def test_discretisation_id_ignores_time_integration_only(tiny):

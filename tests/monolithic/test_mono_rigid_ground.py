@@ -72,3 +72,13 @@ def test_rigid_soil_reproduces_the_vehicle_on_rigid_ground():
         assert np.max(np.abs(gm[..., 1])) < 1e-5
     assert e_cf[0] / e_cf[1] > 3.0
     assert e_cf[1] < 2e-3
+
+
+def test_integrate_reports_each_macro_step_to_a_progress_display():
+    cm = small_model(VEHICLE, small_soil(material={"E": 1e14, "beta": 0.0}, boundary="fixed"))
+    seen: list[int] = []
+    quiet = integrate(cm, H, 5, microstep=2.5e-5)
+    shown = integrate(cm, H, 5, microstep=2.5e-5, progress=seen.append)
+    assert seen == [1, 2, 3, 4, 5]
+    for var in ("wheel_displacement", "contact_force"):  # watching changes nothing
+        assert np.array_equal(quiet.output("upper", var), shown.output("upper", var))

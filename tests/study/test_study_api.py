@@ -49,10 +49,10 @@ def test_run_accepts_a_parsed_scenario_and_overrides(tmp_path):
     assert res.time.size == round(0.24 / 2e-3) + 1
     # The file is there now: another run replaces it only when asked to.
     with pytest.raises(ResultsFileError, match="already exists"):
-        railcosim.run(sc, out=tmp_path / "x.h5", macro_step=4e-3)
+        railcosim.run(sc, out=tmp_path / "x.h5", macro_step=1e-3)
     assert railcosim.read_results(tmp_path / "x.h5").macro_step == 2e-3
-    res = railcosim.run(sc, out=tmp_path / "x.h5", macro_step=4e-3, overwrite=True)
-    assert res.macro_step == 4e-3 and res.time.size == round(0.24 / 4e-3) + 1
+    res = railcosim.run(sc, out=tmp_path / "x.h5", macro_step=1e-3, overwrite=True)
+    assert res.macro_step == 1e-3 and res.time.size == round(0.24 / 1e-3) + 1
 
 
 def test_an_existing_file_is_refused_before_any_server_starts(tmp_path, monkeypatch):
@@ -106,9 +106,11 @@ def test_the_sweep_example_converges_in_the_macro_step(tmp_path):
 
 def test_the_sweep_example_runs_from_its_command_line(tmp_path, capsys):
     example = _example()
-    assert example.main([str(CI), "--out-dir", str(tmp_path), "-H", "4e-3"]) == 0
+    # (At 4e-3 s the zeroth-order hold creates more than half the energy that crosses
+    # the interface, and the alarm stops the run.)
+    assert example.main([str(CI), "--out-dir", str(tmp_path), "-H", "2e-3"]) == 0
     out = capsys.readouterr().out
-    assert "PPV at 6 m" in out and "0.004" in out and "completed" in out
+    assert "PPV at 6 m" in out and "0.002" in out and "completed" in out
 
 
 def test_the_sweep_example_names_a_missing_receiver_before_running(tmp_path, capsys):

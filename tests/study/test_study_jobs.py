@@ -8,6 +8,7 @@ and on an interrupt no job left running.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sys
@@ -120,3 +121,38 @@ def test_sigterm_is_passed_on_to_every_running_job(tmp_path):
     assert info.value.signum == signal.SIGTERM
     assert time.monotonic() - t0 < 10.0
     assert [p.read_text() for p in got] == [str(int(signal.SIGTERM))] * 2
+
+
+def test_study_progress_weighs_the_time_left_by_macro_steps():
+    import io
+
+    from railcosim.railway.study import StudyProgress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    steps = {"a": 100, "b": 100, "c": 200, "d": 200}
+    sp = StudyProgress(list(steps), 2, steps, stream=Tty(), columns=80)
+    assert math.isnan(sp.eta({"a": 1.0, "b": 1.0}))  # nothing done: not known
+    sp.finished("a", 10.0)  # 0.1 s a step
+    # b has run 5 s (50 of its steps): 450 steps left at 0.1 s over 2 at once.
+    assert sp.eta({"b": 5.0}) == pytest.approx(22.5, rel=1e-12)
+    lines = sp.lines({"b": 5.0, "c": 1.0}, 80)
+    assert lines[0].startswith("study [") and "1/4 runs" in lines[0] and "ETA 00:" in lines[0]
+    assert lines[1:] == ["  b: running 00:05", "  c: running 00:01"]
+    assert all(len(ln) <= 79 for ln in lines)
+    # The monolithic reference, of no known step count, weighs as the mean run.
+    sp = StudyProgress(["a", "soft-monolithic"], 1, {"a": 100})
+    assert sp.steps["soft-monolithic"] == 100.0
+
+
+def test_run_jobs_reports_the_running_jobs_on_each_tick(tmp_path):
+    seen = []
+    jobs = [Job(f"j{i}", (sys.executable, "-c", "import time; time.sleep(0.6)"),
+                tmp_path / f"j{i}.log") for i in range(2)]
+    status = run_jobs(jobs, 2, on_tick=lambda running: seen.append(dict(running)), poll=0.1)
+    assert status == {"j0": 0, "j1": 0}
+    assert any(set(s) == {"j0", "j1"} for s in seen)
+    assert all(t >= 0.0 for s in seen for t in s.values())
+    assert seen[-1] == {}  # the last tick: nothing running

@@ -214,6 +214,19 @@ def test_bands_csv_round_trip(tmp_path):
     np.testing.assert_array_equal(nom, bl.nominal)
     np.testing.assert_array_equal(cen, bl.centre)
     np.testing.assert_array_equal(lv, bl.level)  # -inf round-trips too
+    # ... as an empty cell, which spreadsheets and csv readers take: no "-inf" text.
+    bl = ppv.band_levels(np.column_stack([v[:, 0], 0.0 * t]), t, f_lo=4.0, f_hi=200.0)
+    nom, cen, names, lv = ppv.read_bands_csv(
+        ppv.write_bands_csv(tmp_path / "b.csv", bl, ["near", "still"]))
+    np.testing.assert_array_equal(lv, bl.level)
+    text = (tmp_path / "b.csv").read_text()
+    assert "an empty cell: no energy in that band" in text.splitlines()[0]
+    import csv
+
+    rows = list(csv.reader(ln for ln in text.splitlines() if not ln.startswith("#")))
+    assert np.isneginf(bl.level).any() and not any("inf" in c.lower() for r in rows for c in r)
+    empty = [r for r in rows[1:] if "" in r]
+    assert len(empty) == int(np.isneginf(bl.level).any(axis=-1).sum())
 
 
 def test_read_ppv_csv_refuses_other_files(tmp_path):

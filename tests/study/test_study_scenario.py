@@ -179,9 +179,14 @@ def test_overrides_apply_and_revalidate():
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_default_names_differ_for_every_option_that_changes_the_results(name):
+def test_default_names_differ_for_every_option_that_changes_the_results(name, monkeypatch):
     """``railcosim run ci.toml`` and ``... --order 2`` (or another iteration, soil
     integrator, ...) never share a default results file; the defaults keep their name."""
+    # Names, not memory: the paper's mesh with HHT needs about 16.5 GiB, more than 80 %
+    # of what a busy machine has free, and the soil's check would refuse it here.
+    import railcosim.soil_server.system as soil_system
+
+    monkeypatch.setattr(soil_system, "_available_memory", lambda: 1e12)
     sc = load_scenario(SCENARIOS / f"{name}.toml")
     r = sc.run
     base = f"{sc.soil_name}-{r.coupling}-{r.scheme}-H{r.macro_step:g}"

@@ -11,7 +11,7 @@ Synthetic signals with a known answer:
 * the energy criterion, non-finite values and bad criteria.
 
 A physical check with an independent reference: the two-mass oscillator
-(DESIGN §6, stiffened coupling kc = 1000 N/m, dampers d1 = d2 = 5 N s/m)
+(with a stiffened coupling kc = 1000 N/m, dampers d1 = d2 = 5 N s/m)
 co-simulated with X-T coupling and ZOH through the real master
 (railcosim.master.cosimulation + railcosim.protocol.local.LocalEndpoint + oscillator_server).
 The reference is the discrete co-simulation map z_{n+1} = T z_n built here
@@ -357,3 +357,23 @@ def test_oscillator_alarm_agrees_with_spectral_radius(scheme, h, t_end):
         # And the envelope rate it measures is the map's decay rate (within 10 %).
         rates = [r for k, r in alarm.rates.items() if k != "energy_residual"]
         assert max(rates) == pytest.approx(sigma, rel=0.10)
+
+
+def test_the_live_indicator_says_in_words_what_the_alarm_sees():
+    """The progress display's note: checking before a full window, suspect while a growth
+    meets every criterion in fewer than ``persistence`` windows, then UNSTABLE; a decaying
+    response is "stable so far" however large the rates its start-up fits."""
+    t = _grid(1.0)
+    alarm = InstabilityAlarm()
+    seen = []
+    for tk, x in zip(t, 1e-9 * np.exp(80.0 * t) * np.cos(2 * np.pi * 140.0 * t), strict=True):
+        alarm.update(tk, {"x": np.atleast_1d(x)})
+        seen.append(alarm.indicator())
+    states = list(dict.fromkeys(seen))  # in order of first appearance
+    # exp(80 t) grows 10^7-fold over the first 0.2 s window: suspect from the first fit.
+    assert states == ["checking stability", "suspect growth (1 of 3 windows)",
+                      "suspect growth (2 of 3 windows)", "UNSTABLE"], states
+    alarm = InstabilityAlarm()
+    for tk in t:
+        alarm.update(tk, {"x": np.atleast_1d(np.exp(-5.0 * tk) * np.sin(2 * np.pi * 50 * tk))})
+    assert alarm.indicator() == "stable so far"
