@@ -45,9 +45,10 @@ from typing import Any
 import h5py
 import msgpack
 import numpy as np
-from railcosim.protocol.errors import InvalidArgument, SetupError
+from railcosim.protocol.errors import InvalidArgument
 from railcosim.protocol.state_tree import decode, encode
 
+from .file_error import FileError
 from .iteration import STATE_CLASSES as _ITERATION_CLASSES
 from .stability import STATE_CLASSES as _ALARM_CLASSES
 
@@ -78,23 +79,14 @@ KILL_AFTER_ENV = "RAILCOSIM_TEST_KILL_AFTER_STEP"
 ENGINE_CLASSES: tuple[type, ...] = (*_ALARM_CLASSES, *_ITERATION_CLASSES)
 
 
-class CheckpointError(SetupError):
+class CheckpointError(FileError):
     """A checkpoint that cannot be written or resumed from: ``reason`` is "missing", "unreadable"
     (not an HDF5 checkpoint), "format" (another format or version, or a state that does
     not decode), "mismatch" (not of this results file or configuration) or "capability"
     (a solver that cannot export or import); ``path`` names the file."""
 
-    @property
-    def path(self) -> Path:
-        return Path(self.details["path"])
 
-    @property
-    def reason(self) -> str:
-        return str(self.details["reason"])
-
-
-def _error(path: Path, reason: str, message: str) -> CheckpointError:
-    return CheckpointError(message, details={"path": str(path), "reason": reason})
+_error = CheckpointError.of
 
 
 def checkpoint_path(results: str | Path) -> Path:

@@ -72,9 +72,9 @@ from typing import Any
 import h5py
 import numpy as np
 from railcosim.protocol.codec import PROTOCOL_VERSION
-from railcosim.protocol.errors import SetupError
 from railcosim.protocol.variables import VARIABLES
 
+from .file_error import FileError
 from .record import STAT_FIELDS, StepRecord
 
 __all__ = [
@@ -171,23 +171,14 @@ def _label(f: h5py.File) -> None:
         log.warning("results: dimension scales not written to %s: %s", f.filename, exc)
 
 
-class ResultsFileError(SetupError):
+class ResultsFileError(FileError):
     """A results file this run may not write: ``reason`` is "exists" (and overwriting was
     not asked for), "locked" (another run is writing it) or "os" (the system refused:
     a directory, no permission, ...); ``path`` names it. Raised before any server starts.
     """
 
-    @property
-    def path(self) -> Path:
-        return Path(self.details["path"])
 
-    @property
-    def reason(self) -> str:
-        return str(self.details["reason"])
-
-
-def _refusal(path: Path, reason: str, message: str) -> ResultsFileError:
-    return ResultsFileError(message, details={"path": str(path), "reason": reason})
+_refusal = ResultsFileError.of
 
 
 try:  # Not on every platform: without it a claim still creates exclusively, unlocked.
@@ -514,17 +505,17 @@ class ResultsWriter:
         try:
             return h5py.File(self.path, "r+", locking=False, **_CHUNK_CACHE)
         except (OSError, ValueError) as exc:
-            raise ResultsResumeError(
-                f"results file {self.path} cannot be opened to resume ({exc}): a kill while "
-                "it was being written can leave an HDF5 file unreadable; nothing was changed",
-                details={"path": str(self.path), "reason": "unreadable"}) from None
+            raise ResultsResumeError.of(
+                self.path, "unreadable", f"results file {self.path} cannot be opened to "
+                f"resume ({exc}): a kill while it was being written can leave an HDF5 file "
+                "unreadable; nothing was changed") from None
 
     def _check_resumable(self, f: h5py.File, rows: Mapping[str, Any], created: str,
                          config: str) -> None:
         def refuse(why: str) -> ResultsResumeError:
-            return ResultsResumeError(
-                f"results file {self.path} does not match the checkpoint: {why}; nothing was "
-                "changed", details={"path": str(self.path), "reason": "mismatch"})
+            return ResultsResumeError.of(
+                self.path, "mismatch", f"results file {self.path} does not match the "
+                f"checkpoint: {why}; nothing was changed")
 
         if f.attrs.get("format") != FORMAT or f.attrs.get("kind") != "cosimulation":
             raise refuse("it is not a co-simulation results file")
@@ -750,18 +741,10 @@ class ResultsWriter:
         return {"sign": v.sign, "description": v.description} if v is not None else {}
 
 
-class ResultsResumeError(SetupError):
+class ResultsResumeError(FileError):
     """A results file a resumed run cannot continue: ``reason`` is "unreadable" (HDF5
     cannot open it) or "mismatch" (not the file of the checkpoint's run, or fewer rows than
     it recorded); ``path`` names it. Raised before anything in the file changes."""
-
-    @property
-    def path(self) -> Path:
-        return Path(self.details["path"])
-
-    @property
-    def reason(self) -> str:
-        return str(self.details["reason"])
 
 
 #: The groups whose datasets are series appended per step (resumable).
