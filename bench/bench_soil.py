@@ -16,7 +16,10 @@ absorbing boundary, 3 rigid footprints, 22 receivers) is built and timed:
   structural zeros dropped), median over the same repeats — one product only,
   so the ratio is conservative (a CSR-based step would also need the updates);
 * memory: bytes of the integrator's arrays per DOF and the tracemalloc peak
-  of building the model and integrator, per DOF.
+  of building the model and integrator, per DOF;
+* bandwidth: the kernel's state traffic per second (those bytes per DOF, moved once a
+  microstep: a lower bound) as a share of a STREAM-like triad run with the same numba
+  threads in the same run (target >= 60 %).
 
 Then one HHT-alpha factorisation and solve at ~50k DOF (pardiso when
 installed, else SuperLU). Targets: >= 150 M DOF*steps/s at 500k DOF,
@@ -115,6 +118,27 @@ def bench_explicit(n_dofs: float, repeats: int) -> dict:
     }
 
 
+@numba.njit(parallel=True, cache=True)
+def _triad(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: float) -> None:
+    for i in numba.prange(a.shape[0]):
+        a[i] = b[i] + s * c[i]
+
+
+def bench_triad(n_bytes: float, repeats: int) -> float:
+    """A STREAM-like triad a = b + s c with the kernels' numba threads, on arrays of
+    ``n_bytes`` in all (at least 256 MB: far beyond the caches); the median bandwidth in
+    bytes/s, counting STREAM's 24 B per element (read b, c; write a)."""
+    n = max(int(n_bytes / 24), (256 << 20) // 24)
+    a, b, c = np.zeros(n), np.ones(n), np.full(n, 2.0)
+    _triad(a, b, c, 3.0)  # compile and touch the pages
+    times = []
+    for _ in range(max(5, repeats)):
+        t0 = time.perf_counter()
+        _triad(a, b, c, 3.0)
+        times.append(time.perf_counter() - t0)
+    return 24.0 * n / statistics.median(times)
+
+
 def bench_hht(n_dofs: float, solves: int) -> dict:
     params = SoilParameters.from_mapping(model_for(n_dofs, "hht"))
     system = SoilSystem(params)
@@ -190,6 +214,16 @@ def main() -> None:
             r["state_B_per_dof"],
             r["peak_B_per_dof"],
         )
+    # Memory bandwidth: the kernel's state traffic (its arrays' bytes per DOF, read or
+    # written once a microstep: a lower bound on what it moves) against a triad of the
+    # same threads measured in this run, per size.
+    log.info("%10s %14s %14s %12s", "DOF", "kernel GB/s", "triad GB/s", "of triad")
+    for r in rows:
+        triad = bench_triad(r["state_B_per_dof"] * r["dofs"], args.repeats)
+        moved = r["state_B_per_dof"] * r["dofs"] / r["step_s"]
+        r["kernel_bw"], r["triad_bw"] = moved, triad
+        log.info("%10d %14.2f %14.2f %11.0f%%", r["dofs"], moved / 1e9, triad / 1e9,
+                 100.0 * moved / triad)
     # CPU seconds are less sensitive to other jobs than wall time: the step's CPU time
     # summed over its threads, and the rate it implies with every thread on its own core.
     nt = numba.get_num_threads()
