@@ -105,7 +105,8 @@ def test_every_key_has_its_row():
     assert expected <= rows, sorted(expected - rows)
     assert not {r for r in rows if r.startswith(("soil.receivers", "soil.ballast"))}
     # every key documented is one the code has (nothing stale)
-    tables = {"vehicle.profile"}  # a row for the whole table (it may be left out)
+    # a row for the whole table (it may be left out)
+    tables = {"vehicle.profile", "vehicle.unevenness"}
     assert rows - expected <= tables, sorted(rows - expected - tables)
 
 

@@ -67,7 +67,7 @@ from .integrator import (
     KernelData,
 )
 from .parameters import VehicleParams
-from .profile import profile_table, profile_value
+from .profile import profile_table, profile_value, rail_profile
 from .track import DofMap, TrackMatrices, assemble
 
 __all__ = ["VehicleModel"]
@@ -79,7 +79,10 @@ class VehicleModel:
     def __init__(self, params: VehicleParams):
         self.params = params
         self.track: TrackMatrices = assemble(params)
-        self.profile = profile_table(params.profile)
+        samples, self.unevenness = rail_profile(params)
+        #: The superposed profile samples the spline is built from (None: smooth rail).
+        self.profile_samples = samples
+        self.profile = profile_table(samples)
         self.x0 = params.start_position
 
     @classmethod

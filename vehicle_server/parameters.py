@@ -43,11 +43,13 @@ __all__ = [
     "MAX_DOF",
     "BallastParams",
     "ContactParams",
+    "DefectParams",
     "IntegratorParams",
     "ProfileParams",
     "RailParams",
     "RailpadParams",
     "SleeperParams",
+    "UnevennessParams",
     "VehicleParams",
     "WheelsetParams",
     "memory_estimate",
@@ -57,6 +59,19 @@ __all__ = [
 #: "moving_force" replaces the contact by the constant static wheel load
 #: m_v * g moving at the wheel speed (the moving-load problem).
 CONTACT_MODELS = ("hertz", "moving_force")
+
+#: Spectra of the random rail unevenness (:mod:`.unevenness`) and their classes.
+SPECTRA = ("iso8608", "fra")
+ISO8608_CLASSES = ("A", "B", "C", "D", "E", "F", "G", "H")
+FRA_CLASSES = (1, 6)
+#: Local defect kinds (:mod:`.defects`).
+DEFECT_KINDS = ("joint_dip",)
+#: The unevenness grid's spacing is at most wavelength_min / SAMPLES_PER_WAVELENGTH: the
+#: not-a-knot cubic spline through 6 samples a period reproduces a cosine to within
+#: 5/384 (2 pi / 6)^4 = 1.6 % of its amplitude.
+SAMPLES_PER_WAVELENGTH = 6
+#: The most samples the unevenness grid may have (128 MiB of doubles).
+MAX_PROFILE_SAMPLES = 1 << 24
 
 #: Integer ranges, [low, high], shared with the model schema (:mod:`.schema`).
 ELEMENTS_PER_BAY = (1, 64)
@@ -377,6 +392,127 @@ class ProfileParams:
 
 
 @dataclass(frozen=True)
+class UnevennessParams:
+    """Random vertical rail unevenness from a standard PSD (:mod:`.unevenness`).
+
+    ``spectrum`` "iso8608" (``class`` "A".."H") or "fra" (``class`` 1..6); ``seed``
+    (integer >= 0) of numpy's PCG64 generator; the wavelength band
+    [``wavelength_min``, ``wavelength_max``] (m); ``dx`` (m) the sample spacing, at
+    most wavelength_min / 6, default wavelength_min / 8.
+    """
+
+    spectrum: str
+    klass: str | int
+    seed: int
+    wavelength_min: float
+    wavelength_max: float
+    dx: float
+
+    KEYS: ClassVar[tuple[str, ...]] = ("spectrum", "class", "seed", "wavelength_min",
+                                       "wavelength_max", "dx")
+
+    def __post_init__(self) -> None:
+        p = "model.unevenness"
+        if self.spectrum not in SPECTRA:
+            raise InvalidArgument(f"{p}.spectrum",
+                                  f"must be one of {list(SPECTRA)}, got {self.spectrum!r}")
+        if self.spectrum == "iso8608" and self.klass not in ISO8608_CLASSES:
+            raise InvalidArgument(f"{p}.class", "an ISO 8608 class must be one of "
+                                  f"{list(ISO8608_CLASSES)}, got {self.klass!r}")
+        if self.spectrum == "fra" and not (
+                isinstance(self.klass, int) and not isinstance(self.klass, bool)
+                and FRA_CLASSES[0] <= self.klass <= FRA_CLASSES[1]):
+            raise InvalidArgument(f"{p}.class", "an FRA track class must be an integer in "
+                                  f"[{FRA_CLASSES[0]}, {FRA_CLASSES[1]}], got {self.klass!r}")
+        _int_range(f"{p}.seed", self.seed, 0, (1 << 63) - 1)
+        _positive(f"{p}.wavelength_min", self.wavelength_min)
+        if not self.wavelength_max > self.wavelength_min:
+            raise InvalidArgument(f"{p}.wavelength_max", "must be > wavelength_min "
+                                  f"({self.wavelength_min!r} m), got {self.wavelength_max!r}")
+        _positive(f"{p}.dx", self.dx)
+        limit = self.wavelength_min / SAMPLES_PER_WAVELENGTH
+        if self.dx > limit:
+            raise InvalidArgument(f"{p}.dx", f"too coarse for wavelength_min: must be <= "
+                                  f"wavelength_min / {SAMPLES_PER_WAVELENGTH} = {limit:g} m, "
+                                  f"got {self.dx!r}")
+
+    @classmethod
+    def from_mapping(cls, mapping: Any, path: str = "model.unevenness") -> UnevennessParams:
+        if not isinstance(mapping, Mapping):
+            raise InvalidArgument(path, f"must be a map, got {type(mapping).__name__}")
+        for key in mapping:
+            if key not in cls.KEYS:
+                raise InvalidArgument(f"{path}.{key}",
+                                      f"unknown parameter; known: {sorted(cls.KEYS)}")
+        for key in ("spectrum", "class", "seed", "wavelength_min", "wavelength_max"):
+            if key not in mapping:
+                raise InvalidArgument(f"{path}.{key}", "missing")
+        spectrum = mapping["spectrum"]
+        if not isinstance(spectrum, str):
+            raise InvalidArgument(f"{path}.spectrum", f"must be a string, got {spectrum!r}")
+        klass = mapping["class"]
+        if isinstance(klass, np.integer):
+            klass = int(klass)
+        if isinstance(klass, bool) or not isinstance(klass, str | int):
+            raise InvalidArgument(f"{path}.class",
+                                  f"must be a string (ISO 8608) or an integer (FRA), got {klass!r}")
+        lmin = _number(f"{path}.wavelength_min", mapping["wavelength_min"])
+        dx = mapping.get("dx")
+        return cls(spectrum=spectrum, klass=klass,
+                   seed=_integer(f"{path}.seed", mapping["seed"]), wavelength_min=lmin,
+                   wavelength_max=_number(f"{path}.wavelength_max", mapping["wavelength_max"]),
+                   dx=lmin / 8.0 if dx is None else _number(f"{path}.dx", dx))
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {"spectrum": self.spectrum, "class": self.klass, "seed": self.seed,
+                "wavelength_min": self.wavelength_min, "wavelength_max": self.wavelength_max,
+                "dx": self.dx}
+
+
+@dataclass(frozen=True)
+class DefectParams:
+    """One local rail defect (:mod:`.defects`): ``kind`` "joint_dip", a dip of ``depth``
+    (m, > 0, downward) over ``length`` (m, > 0) centred at ``x`` (m); the whole dip must
+    lie on the rail (checked by :class:`VehicleParams`)."""
+
+    KINDS: ClassVar[dict[str, str]] = {"kind": "str"}
+    kind: str = ""
+    x: float = math.nan
+    depth: float = math.nan
+    length: float = math.nan
+
+    def __post_init__(self) -> None:
+        if self.kind not in DEFECT_KINDS:
+            raise InvalidArgument(f"{self.path}.kind",
+                                  f"must be one of {list(DEFECT_KINDS)}, got {self.kind!r}")
+        _positive(f"{self.path}.depth", self.depth)
+        _positive(f"{self.path}.length", self.length)
+
+    path: str = "model.defects"
+
+    @classmethod
+    def from_mapping(cls, mapping: Any, path: str) -> DefectParams:
+        if not isinstance(mapping, Mapping):
+            raise InvalidArgument(path, f"must be a map, got {type(mapping).__name__}")
+        known = ("kind", "x", "depth", "length")
+        for key in mapping:
+            if key not in known:
+                raise InvalidArgument(f"{path}.{key}", f"unknown parameter; known: {sorted(known)}")
+        for key in known:
+            if key not in mapping:
+                raise InvalidArgument(f"{path}.{key}", "missing")
+        kind = mapping["kind"]
+        if not isinstance(kind, str):
+            raise InvalidArgument(f"{path}.kind", f"must be a string, got {kind!r}")
+        return cls(kind=kind, x=_number(f"{path}.x", mapping["x"]),
+                   depth=_number(f"{path}.depth", mapping["depth"]),
+                   length=_number(f"{path}.length", mapping["length"]), path=path)
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {"kind": self.kind, "x": self.x, "depth": self.depth, "length": self.length}
+
+
+@dataclass(frozen=True)
 class VehicleParams:
     """The whole upper subsystem. Build from a configure ``model`` map with
     :meth:`from_mapping`; :meth:`to_mapping` gives it back in wire form."""
@@ -390,6 +526,8 @@ class VehicleParams:
     integrator: IntegratorParams = field(default_factory=IntegratorParams)
     gravity: float = 9.81
     profile: ProfileParams | None = None
+    unevenness: UnevennessParams | None = None
+    defects: tuple[DefectParams, ...] = ()
 
     SECTIONS: ClassVar[dict[str, type]] = {
         "wheelset": WheelsetParams,
@@ -413,6 +551,20 @@ class VehicleParams:
                 f"wheel start must lie on the rail, allowed range [{x_lo:g}, {x_hi:g}] m, "
                 f"got {x0!r}",
             )
+        for d in self.defects:
+            if not (x_lo <= d.x - 0.5 * d.length and d.x + 0.5 * d.length <= x_hi):
+                raise InvalidArgument(
+                    f"{d.path}.x", f"the defect [x - length/2, x + length/2] = "
+                    f"[{d.x - 0.5 * d.length:g}, {d.x + 0.5 * d.length:g}] m must lie on the "
+                    f"rail, [{x_lo:g}, {x_hi:g}] m")
+        if self.unevenness is not None:
+            n = math.ceil(max(x_hi - x_lo, 8.0 * self.unevenness.wavelength_max)
+                          / self.unevenness.dx) + 1
+            if n > MAX_PROFILE_SAMPLES:
+                raise InvalidArgument(
+                    "model.unevenness.dx", f"the unevenness grid would take {n} samples, more "
+                    f"than {MAX_PROFILE_SAMPLES} (its length is the larger of the rail and 8 "
+                    "wavelength_max)")
 
     def _check_size(self) -> None:
         """The DOF count against :data:`MAX_DOF`, in closed form, before anything is
@@ -494,7 +646,7 @@ class VehicleParams:
         """Validate a configure ``model`` map; errors name the field (``model.rail.E``)."""
         if not isinstance(model, Mapping):
             raise InvalidArgument(prefix, f"must be a map, got {type(model).__name__}")
-        known = [*cls.SECTIONS, "gravity", "profile"]
+        known = [*cls.SECTIONS, "gravity", "profile", "unevenness", "defects"]
         kw: dict[str, Any] = {}
         for key, value in model.items():
             if key in cls.SECTIONS:
@@ -503,6 +655,14 @@ class VehicleParams:
                 kw[key] = _number(f"{prefix}.gravity", value)
             elif key == "profile":
                 kw[key] = None if value is None else ProfileParams.from_mapping(value)
+            elif key == "unevenness":
+                kw[key] = None if value is None else UnevennessParams.from_mapping(value)
+            elif key == "defects":
+                if isinstance(value, np.ndarray | str) or not isinstance(value, list | tuple):
+                    raise InvalidArgument(f"{prefix}.defects",
+                                          f"must be a list of maps, got {value!r}")
+                kw[key] = tuple(DefectParams.from_mapping(v, f"{prefix}.defects[{i}]")
+                                for i, v in enumerate(value))
             else:
                 raise InvalidArgument(f"{prefix}.{key}", f"unknown section; known: {known}")
         return cls(**kw)
@@ -513,4 +673,8 @@ class VehicleParams:
         out["gravity"] = self.gravity
         if self.profile is not None:
             out["profile"] = {"x": list(self.profile.x), "r": list(self.profile.r)}
+        if self.unevenness is not None:
+            out["unevenness"] = self.unevenness.to_mapping()
+        if self.defects:
+            out["defects"] = [d.to_mapping() for d in self.defects]
         return out

@@ -11,22 +11,29 @@ descriptions: ``integrator.min_halvings <= integrator.max_halvings`` (and 2^min_
 <= ``integrator.max_microsteps``), at least two sleepers in all and at most
 :data:`~railcosim.vehicle_server.parameters.MAX_DOF` DOF, element matrices in double
 precision, ``wheelset.x0`` on the rail, ``profile.x`` strictly increasing with as many
-``profile.r``.
+``profile.r``, ``unevenness.class`` of its spectrum's kind,
+``unevenness.wavelength_min < unevenness.wavelength_max``, ``unevenness.dx`` <=
+wavelength_min / 6, every defect on the rail.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from railcosim.protocol.schema import array, boolean, integer, number, obj, string
+from railcosim.protocol.schema import array, boolean, integer, number, obj, one_of, string
 
 from .parameters import (
     CONTACT_MODELS,
+    DEFECT_KINDS,
     ELEMENTS_PER_BAY,
+    FRA_CLASSES,
     HALVINGS,
+    ISO8608_CLASSES,
     MICROSTEPS_MAX,
     NEWTON_ITERATIONS,
     NEWTON_TOLERANCE_MAX,
+    SAMPLES_PER_WAVELENGTH,
+    SPECTRA,
     ZONE_SLEEPERS,
     BallastParams,
     ContactParams,
@@ -148,6 +155,49 @@ def _profile() -> dict[str, Any]:
     return schema
 
 
+def _unevenness() -> dict[str, Any]:
+    schema = obj({
+        "spectrum": string("PSD: 'iso8608' (Phi(n0) (n/n0)^-2, n0 = 0.1 cycles/m) or 'fra' "
+                           "(FRA vertical profile, k = 0.25)", enum=SPECTRA),
+        "class": one_of(
+            string("ISO 8608 class, roughness growing A to H", enum=ISO8608_CLASSES),
+            integer("FRA track class, roughness falling 1 to 6", minimum=FRA_CLASSES[0],
+                    maximum=FRA_CLASSES[1]),
+            description="roughness class: 'A'..'H' for iso8608, 1..6 for fra"),
+        "seed": integer("seed of numpy's PCG64 generator drawing the phases", minimum=0,
+                        maximum=(1 << 63) - 1),
+        "wavelength_min": _positive("shortest wavelength of the band", "m", None),
+        "wavelength_max": _positive("longest wavelength of the band; > wavelength_min", "m",
+                                    None),
+        "dx": number(f"sample spacing; <= wavelength_min / {SAMPLES_PER_WAVELENGTH}; "
+                     "null: wavelength_min / 8", unit="m", default=None, exclusive_minimum=0.0,
+                     nullable=True),
+    }, "random vertical rail unevenness (spectral representation, random phases), "
+       "superposed on the profile; null: none",
+       required=("spectrum", "class", "seed", "wavelength_min", "wavelength_max"),
+       nullable=True)
+    for key in ("wavelength_min", "wavelength_max"):
+        del schema["properties"][key]["default"]
+    schema["default"] = None
+    return schema
+
+
+def _defects() -> dict[str, Any]:
+    item = obj({
+        "kind": string("'joint_dip': -depth/2 (1 + cos(2 pi (x - x_d)/length)) over "
+                       "|x - x_d| <= length/2", enum=DEFECT_KINDS),
+        "x": number("centre x_d; the whole defect on the rail", unit="m"),
+        "depth": _positive("depth, downward", "m", None),
+        "length": _positive("length", "m", None),
+    }, "one local defect", required=("kind", "x", "depth", "length"))
+    for key in ("depth", "length"):
+        del item["properties"][key]["default"]
+    return array(item, "local rail defects, superposed on the profile: tables {kind = "
+                 "'joint_dip', x (m, centre), depth (m, > 0, downward), length (m, > 0)}, "
+                 "r = -depth/2 (1 + cos(2 pi (x - x_d)/length)) over the length, on the rail",
+                 default=[])
+
+
 def model_schema() -> dict[str, Any]:
     """The schema of the whole ``model`` map (every key optional, paper defaults)."""
     return obj({
@@ -161,6 +211,8 @@ def model_schema() -> dict[str, Any]:
         "integrator": _integrator(),
         "gravity": _non_negative("gravitational acceleration", "m/s^2", VehicleParams().gravity),
         "profile": _profile(),
+        "unevenness": _unevenness(),
+        "defects": _defects(),
     }, "2D vehicle/track (upper) subsystem; SI units, z up")
 
 

@@ -94,6 +94,8 @@ MONITORED: dict[str, tuple[str, str]] = {
     "rail_deflection_under_wheel": ("m", "rail deflection w(x_c), up +, from unloaded"),
     "loss_of_contact": ("1", "1 if the contact force was zero at any microstep of the step"),
     "wheel_position": ("m", "x of the contact point"),
+    "rail_profile_under_wheel": ("m", "rail profile r(x_c) under the wheel, up + (explicit "
+                                 "profile + unevenness + defects; 0 on a smooth rail)"),
 }
 
 
@@ -109,7 +111,8 @@ def example_configure(coupling: str = "x-t", order: int = 1) -> dict[str, Any]:
 
     A short track (2 + 5 + 2 sleepers), the wheel starting near the first
     sleeper: a few hundred macro steps of 1e-3 s fit on the rail. Every key of the
-    model schema is written out (paper defaults elsewhere, a flat rail profile), so
+    model schema is written out (paper defaults elsewhere, a flat rail profile with a
+    mild ISO 8608 class A unevenness and a 10 micrometre joint dip), so
     that the kit's schema check reaches every constraint the schema states.
     """
     params = VehicleParams(
@@ -117,7 +120,10 @@ def example_configure(coupling: str = "x-t", order: int = 1) -> dict[str, Any]:
         sleeper=SleeperParams(n_start=2, n_coupling=5, n_end=2),
         integrator=IntegratorParams(tolerance=1e-7),
     )
-    model = {**params.to_mapping(), "profile": {"x": [-3.0, 3.0], "r": [0.0, 0.0]}}
+    model = {**params.to_mapping(), "profile": {"x": [-3.0, 3.0], "r": [0.0, 0.0]},
+             "unevenness": {"spectrum": "iso8608", "class": "A", "seed": 1,
+                            "wavelength_min": 1.0, "wavelength_max": 4.0, "dx": 0.125},
+             "defects": [{"kind": "joint_dip", "x": 0.0, "depth": 1e-5, "length": 0.5}]}
     spec = CouplingSpec(coupling, "upper", ("ground_motion",), COUPLING_OUTPUTS, order, 5)
     return {"model": model, "coupling": spec.to_wire()}
 
@@ -201,7 +207,17 @@ def _info(params: VehicleParams) -> dict[str, Any]:
         f"at most {integ.max_microsteps} microsteps a step)",
         "contact": params.contact.model,
         "memory_estimate_bytes": memory_estimate(params),
+        "rail_profile": _profile_info(params),
     }
+
+
+def _profile_info(params: VehicleParams) -> dict[str, Any]:
+    """What the rail profile is made of (the unevenness's rms is added at configure)."""
+    out: dict[str, Any] = {"explicit": params.profile is not None,
+                           "defects": [d.to_mapping() for d in params.defects]}
+    if params.unevenness is not None:
+        out["unevenness"] = params.unevenness.to_mapping()
+    return out
 
 
 class VehicleSolver(Solver):
@@ -245,6 +261,8 @@ class VehicleSolver(Solver):
         self._rigid_ground = np.zeros((n, 2))
         info = {**_info(params), "dof": model_.n_dof, "rail_elements": model_.dofs.n_elements,
                 "half_bandwidth": int(model_.track.kd)}
+        if model_.unevenness is not None:
+            info["rail_profile"]["unevenness"] = model_.unevenness.info(params.rail_extent[1])
         log.info("vehicle configured: %d DOF, %d coupling sleepers", model_.n_dof, n)
         positions = model_.point_positions
         return ConfigureResult(
@@ -404,6 +422,7 @@ class VehicleSolver(Solver):
             "rail_deflection_under_wheel": np.array([model.rail_deflection(q, x)]),
             "loss_of_contact": np.array([1.0 if lost else 0.0]),
             "wheel_position": np.array([x]),
+            "rail_profile_under_wheel": np.array([model.rail_profile(x)]),
         }
 
     @property
