@@ -17,7 +17,10 @@ its own; a clean-up that still hangs is for SIGKILL.
 
 :func:`deferred` marks a section a signal must not land in: one step's
 bookkeeping (record, results rows, alarm), so an interrupted file never
-holds half a step. A signal that arrives inside it is raised as it ends.
+holds half a step; and every message sent to a solver (the protocol's send
+guard), so no solver ever receives half a message — the finalize sent after the
+interrupt would otherwise complete it into one the server cannot answer. A
+signal that arrives inside it is raised as it ends.
 Outside :func:`interrupt_signals` (a Python caller's own process) both are
 no-ops and SIGINT is the caller's KeyboardInterrupt, as Python makes it.
 """
@@ -30,6 +33,8 @@ import signal
 import threading
 from collections.abc import Iterator
 from types import FrameType, TracebackType
+
+from railcosim.protocol.transport import set_send_guard
 
 __all__ = ["SIGNALS", "RunInterrupted", "deferred", "interrupt_signals"]
 
@@ -113,9 +118,12 @@ def interrupt_signals() -> Iterator[None]:
     handler = _Handler()
     previous = {s: signal.signal(s, handler) for s in SIGNALS}
     outer, _active = _active, handler
+    # A message to a solver goes out whole: a signal between its frames waits for the last.
+    previous_guard = set_send_guard(deferred)
     try:
         yield
     finally:
+        set_send_guard(previous_guard)
         _active = outer
         for s, h in previous.items():
             signal.signal(s, h)

@@ -26,6 +26,7 @@ session token (§9), not through its routing id.
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import os
 from collections.abc import Callable, Sequence
@@ -185,18 +186,46 @@ def is_loopback(endpoint: str) -> bool:
 _backend_send = zmq.backend.Socket.send
 
 
+#: What every multipart send runs inside (:func:`set_send_guard`); None: nothing.
+_send_guard: Callable[[], contextlib.AbstractContextManager[Any]] | None = None
+
+
+def set_send_guard(
+    guard: Callable[[], contextlib.AbstractContextManager[Any]] | None,
+) -> Callable[[], contextlib.AbstractContextManager[Any]] | None:
+    """Run every :func:`send_frames` inside ``guard()``; returns the previous guard.
+
+    The frames of one message are sent one call each, and a Python signal handler
+    runs between any two calls: a KeyboardInterrupt there would leave half a message
+    on the socket, which the next send (the interrupt's own ``finalize``) completes
+    into one malformed message the peer cannot answer. A program that turns signals
+    into exceptions installs a guard that holds them until the message is whole (the
+    engine's :func:`railcosim.master.interrupts.interrupt_signals` does).
+    """
+    global _send_guard
+    previous, _send_guard = _send_guard, guard
+    return previous
+
+
 def send_frames(socket: zmq.Socket, frames: Sequence[Any], flags: int = 0) -> None:
     """Send ``frames`` as one multipart message without copying large frames.
 
     What ``socket.send_multipart(frames, copy=False, flags=flags)`` does, without
     pyzmq's per-frame Python layer (comment above). Frames are bytes-like (bytes,
     memoryview, bytearray) as the codec makes them; ZeroMQ queues the parts of a
-    message and delivers all or none.
+    message and delivers all or none — once they are all sent, which the send guard
+    (:func:`set_send_guard`) makes sure of under signals.
     """
     more = zmq.SNDMORE | flags
     last = len(frames) - 1
-    for i, frame in enumerate(frames):
-        _backend_send(socket, frame, more if i < last else flags, False)
+    guard = _send_guard
+    if guard is None:
+        for i, frame in enumerate(frames):
+            _backend_send(socket, frame, more if i < last else flags, False)
+        return
+    with guard():
+        for i, frame in enumerate(frames):
+            _backend_send(socket, frame, more if i < last else flags, False)
 
 
 _backend_recv = zmq.backend.Socket.recv

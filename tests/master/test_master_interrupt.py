@@ -183,3 +183,40 @@ def test_a_second_signal_does_not_cut_the_clean_up_short():
             time.sleep(0.05)
             done.append("cleaned up")
     assert done == ["cleaned up"]
+
+
+def _signal_after_first_frame(monkeypatch, signum):
+    """send_frames through a backend that records each frame's flags and signals the
+    process once the first frame is out, where a handler would run."""
+    import zmq
+    from railcosim.protocol import transport
+
+    sent = []
+
+    def backend(socket, frame, flags, copy):
+        sent.append((bytes(frame), bool(flags & zmq.SNDMORE)))
+        if len(sent) == 1:
+            os.kill(os.getpid(), signum)
+            time.sleep(0.05)  # the Python handler runs before the next frame's call
+
+    monkeypatch.setattr(transport, "_backend_send", backend)
+    return transport, sent
+
+
+def test_a_signal_between_the_frames_of_a_message_waits_for_the_last(monkeypatch):
+    transport, sent = _signal_after_first_frame(monkeypatch, signal.SIGTERM)
+    frames = [b"header", b"array-1", b"array-2"]
+    with interrupt_signals(), pytest.raises(RunInterrupted) as info:
+        transport.send_frames(None, frames)
+    # Whole: every frame sent, all but the last with SNDMORE, then the interrupt.
+    assert sent == [(b"header", True), (b"array-1", True), (b"array-2", False)]
+    assert info.value.signum == signal.SIGTERM
+    assert transport._send_guard is None  # the guard is the block's only
+
+
+def test_without_the_guard_a_signal_cuts_a_message_in_half(monkeypatch):
+    # What the guard prevents: Python's own Ctrl-C, between two frames.
+    transport, sent = _signal_after_first_frame(monkeypatch, signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        transport.send_frames(None, [b"header", b"array-1", b"array-2"])
+    assert sent == [(b"header", True)]  # SNDMORE pending: the next send would append to it
