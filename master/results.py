@@ -160,6 +160,23 @@ def unit_attribute(unit: str) -> str | np.ndarray:
     return np.array(parts, dtype=h5py.string_dtype())
 
 
+def _write_header(f: h5py.File, kind: str, config: Mapping[str, Any],
+                  scenario: Mapping[str, Any] | None, source_text: str | None) -> None:
+    """The root attributes every results file starts with (module doc's layout)."""
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["kind"] = kind
+    f.attrs["created"] = datetime.now(UTC).isoformat()
+    v = versions()
+    f.attrs["railcosim_version"] = v["railcosim"]
+    f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
+    f.attrs["versions"] = _json(v)
+    f.attrs["config"] = _json(config)
+    f.attrs["scenario"] = _json(scenario or {})
+    if source_text is not None:
+        f.attrs["scenario_source"] = source_text
+
+
 def _label(f: h5py.File) -> None:
     """Named dimensions (:mod:`railcosim.master.dimensions`); a file is never lost over
     them: a failure is logged and the file closed as it is."""
@@ -396,19 +413,8 @@ class ResultsWriter:
             self.release()
             raise
         self._f = f
-        f.attrs["format"] = FORMAT
-        f.attrs["format_version"] = FORMAT_VERSION
+        _write_header(f, "cosimulation", config, scenario, self.source_text)
         f.attrs["status"] = "running"
-        f.attrs["kind"] = "cosimulation"
-        f.attrs["created"] = datetime.now(UTC).isoformat()
-        v = versions()
-        f.attrs["railcosim_version"] = v["railcosim"]
-        f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
-        f.attrs["versions"] = _json(v)
-        f.attrs["config"] = _json(config)
-        f.attrs["scenario"] = _json(scenario or {})
-        if self.source_text is not None:
-            f.attrs["scenario_source"] = self.source_text
         for g in ("solvers", "outputs", "inputs", "stats", "steps", "monitor"):
             f.create_group(g)
         f.flush()
@@ -832,16 +838,7 @@ def write_reference(
         else:
             claim.acquire()
         with h5py.File(p, "w", locking=False) as f:
-            f.attrs["format"] = FORMAT
-            f.attrs["format_version"] = FORMAT_VERSION
-            f.attrs["kind"] = kind
-            f.attrs["created"] = datetime.now(UTC).isoformat()
-            v = versions()
-            f.attrs["railcosim_version"] = v["railcosim"]
-            f.attrs["protocol_version"] = ".".join(str(x) for x in v["protocol"])
-            f.attrs["versions"] = _json(v)
-            f.attrs["config"] = _json(config)
-            f.attrs["scenario"] = _json(scenario)
+            _write_header(f, kind, config, scenario, source_text)
             ds = f.create_dataset("time", data=np.asarray(time, dtype=np.float64))
             ds.attrs["units"] = "s"
             for role, outs in outputs.items():
@@ -865,8 +862,6 @@ def write_reference(
                 if receiver_positions is not None:
                     _write_receiver_positions(f, receiver_names or [], receiver_positions)
             f.attrs["summary"] = _json(summary or {})
-            if source_text is not None:
-                f.attrs["scenario_source"] = source_text
             _label(f)
             f.attrs["status"] = "completed"
     return p

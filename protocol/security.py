@@ -68,6 +68,7 @@ __all__ = [
     "parse_server_keys",
     "server_security",
     "server_security_options",
+    "with_client_security_options",
 ]
 
 log = logging.getLogger(__name__)
@@ -359,6 +360,13 @@ def client_security_options() -> list[Callable[[Any], Any]]:
             "every server without its own (repeatable).",
         ),
     ]
+
+
+def with_client_security_options(f: Any) -> Any:
+    """A master command decorated with :func:`client_security_options`, in their order."""
+    for deco in reversed(client_security_options()):
+        f = deco(f)
+    return f
 
 
 def parse_server_keys(values: Iterable[str], names: Sequence[str]) -> dict[str, Path]:

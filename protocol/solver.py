@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Collection, Mapping
@@ -48,6 +49,7 @@ __all__ = [
     "Solver",
     "StepResult",
     "check_role_variables",
+    "check_step_time",
     "configure_fingerprint",
 ]
 
@@ -370,6 +372,18 @@ def configure_fingerprint(model: Mapping[str, Any], coupling: CouplingSpec) -> s
     text = json.dumps({"model": model, "coupling": coupling.to_wire()}, sort_keys=True,
                       separators=(",", ":"), default=repr, allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def check_step_time(t: float, H: float) -> None:
+    """INVALID_ARGUMENT naming ``H`` for a step a solver cannot represent in double
+    precision: one whose end ``t + H`` overflows, or an H that does not move the time
+    (subnormal, or ``t + H == t``). The common part of a solver's own step checks."""
+    if not math.isfinite(t + H):
+        raise InvalidArgument("H", f"the step ends at t + H = {t!r} + {H!r} s, past the "
+                              "largest double")
+    if abs(H) < sys.float_info.min or t + H == t:
+        raise InvalidArgument("H", f"{H!r} s is below the time resolution at t = {t!r} s "
+                              "(subnormal, or t + H == t)")
 
 
 def _time_matches(a: float, b: float) -> bool:

@@ -27,7 +27,7 @@ import click
 from .client import SolverClient, Timeouts
 from .errors import ServerUnreachable, SetupError
 from .logsafe import printable
-from .security import client_security, client_security_options
+from .security import client_security, with_client_security_options
 from .transport import SocketSecurity
 
 __all__ = ["parse_named_endpoints", "wait_command", "wait_for_servers"]
@@ -95,11 +95,6 @@ def parse_named_endpoints(values: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
-def _with_security_options(f: Any) -> Any:
-    for deco in reversed(client_security_options()):
-        f = deco(f)
-    return f
-
 
 @click.command("wait")
 @click.argument("endpoints", nargs=-1, required=True, metavar="[NAME=]ENDPOINT...")
@@ -110,7 +105,7 @@ def _with_security_options(f: Any) -> Any:
     show_default=True,
     help="Give up after this many seconds (all servers together).",
 )
-@_with_security_options
+@with_client_security_options
 def wait_command(
     endpoints: tuple[str, ...],
     timeout: float,

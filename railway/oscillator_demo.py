@@ -42,7 +42,7 @@ from railcosim.oscillator_server.params import OscillatorParams
 from railcosim.oscillator_server.reference import exact_solution
 from railcosim.protocol.endpoint import Endpoint
 from railcosim.protocol.errors import CosimError
-from railcosim.protocol.security import client_security, client_security_options
+from railcosim.protocol.security import client_security, with_client_security_options
 from railcosim.protocol.transport import SocketSecurity
 
 from .renamed_option import renamed_option
@@ -163,11 +163,6 @@ def connect_oscillators(
         yield eps
 
 
-def _with_security_options(f):
-    for deco in reversed(client_security_options()):
-        f = deco(f)
-    return f
-
 
 @click.command("oscillator")
 @click.option(
@@ -262,7 +257,7 @@ def _with_security_options(f):
     help="Running server for mass 2 (with --upper).",
 )
 @renamed_option("--output", "--out", what="the results file")
-@_with_security_options
+@with_client_security_options
 @click.pass_context
 def oscillator_command(
     ctx,

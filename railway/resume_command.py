@@ -25,25 +25,19 @@ file that cannot be opened or does not match it (each named; nothing is changed)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import click
 from railcosim.master.checkpoint import CheckpointError
 from railcosim.master.interrupts import RunInterrupted, interrupt_signals
 from railcosim.master.results import ResultsFileError, ResultsResumeError
 from railcosim.protocol.errors import CosimError
-from railcosim.protocol.security import client_security, client_security_options
+from railcosim.protocol.security import client_security, with_client_security_options
 
 from .run_command import EXIT_UNSTABLE
 from .run_messages import interrupt_message, refusal_message
 
 __all__ = ["resume_command"]
 
-
-def _with_security_options(f: Any) -> Any:
-    for deco in reversed(client_security_options()):
-        f = deco(f)
-    return f
 
 
 @click.command("resume")
@@ -59,7 +53,7 @@ def _with_security_options(f: Any) -> Any:
               help="Results file of a reference run to report errors against (repeatable).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr [default: when stderr is a terminal].")
-@_with_security_options
+@with_client_security_options
 @click.pass_context
 def resume_command(ctx: click.Context, results: Path, vehicle_endpoint: str | None,
                    soil_endpoint: str | None, wait: float | None,

@@ -57,7 +57,7 @@ from railcosim.master.acceleration import ACCELERATIONS
 from railcosim.master.interrupts import RunInterrupted, interrupt_signals
 from railcosim.master.results import ResultsFileError
 from railcosim.protocol.errors import CosimError, InvalidArgument, SetupError
-from railcosim.protocol.security import client_security, client_security_options
+from railcosim.protocol.security import client_security, with_client_security_options
 
 from .run_messages import interrupt_message, refusal_message
 from .runs import SOIL_SOLVERS, claim_files, execute_run, report, spawned_servers
@@ -104,11 +104,6 @@ def load(path: Path, **overrides: Any) -> Scenario:
     except ScenarioError as exc:
         raise click.UsageError(str(exc)) from None
 
-
-def _with_security_options(f: Any) -> Any:
-    for deco in reversed(client_security_options()):
-        f = deco(f)
-    return f
 
 
 @click.command("run")
@@ -173,7 +168,7 @@ def _with_security_options(f: Any) -> Any:
               "the run's error against it.")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar on stderr [default: when stderr is a terminal].")
-@_with_security_options
+@with_client_security_options
 @click.pass_context
 def run_command(ctx: click.Context, scenario: Path, vehicle_endpoint: str | None,
                 soil_endpoint: str | None, coupling: str | None, scheme: str | None,

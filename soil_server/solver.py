@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -60,6 +59,7 @@ from railcosim.protocol.solver import (
     Solver,
     StepResult,
     check_role_variables,
+    check_step_time,
 )
 
 from .confined_path import snapshot_directory
@@ -181,12 +181,7 @@ def check_step(integrator: Integrator, t: float, H: float, max_microsteps: int) 
     end overflows or does not move the time, a subnormal H, and one that would need more
     than ``max_microsteps`` microsteps (``model.integrator.max_microsteps``), which would
     hold the server, and the receiver buffers, in proportion to H."""
-    if not math.isfinite(t + H):
-        raise InvalidArgument("H", f"the step ends at t + H = {t!r} + {H!r} s, past the "
-                              "largest double")
-    if abs(H) < sys.float_info.min or t + H == t:
-        raise InvalidArgument("H", f"{H!r} s is below the time resolution at t = {t!r} s "
-                              "(subnormal, or t + H == t)")
+    check_step_time(t, H)
     dt = integrator.dt
     if not H / dt * (1.0 - 1e-12) <= max_microsteps:  # what Integrator.microsteps counts
         raise InvalidArgument(

@@ -42,6 +42,7 @@ from railcosim.protocol.solver import (
     Solver,
     StepResult,
     check_role_variables,
+    check_step_time,
 )
 from railcosim.protocol.variables import VARIABLES
 
@@ -149,12 +150,7 @@ def check_macro_step(params: VehicleParams, t: float, H: float) -> None:
     H / 2^max_halvings has no 4 / h^2 in double precision (the Newmark effective
     matrix's M term: H = 1e-300 s divides by zero). How many microsteps a step needs is
     the adaptive stepping's to find, bounded by ``integrator.max_microsteps``."""
-    if not math.isfinite(t + H):
-        raise InvalidArgument("H", f"the step ends at t + H = {t!r} + {H!r} s, past the "
-                              "largest double")
-    if abs(H) < sys.float_info.min or t + H == t:
-        raise InvalidArgument("H", f"{H!r} s is below the time resolution at t = {t!r} s "
-                              "(subnormal, or t + H == t)")
+    check_step_time(t, H)
     m = params.integrator.max_halvings
     h = H / (1 << m)
     if not (h * h > 0.0 and math.isfinite(4.0 / (h * h))):
